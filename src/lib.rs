@@ -1,0 +1,7 @@
+//! dmat: forward-looking adversarial perturbations and online robustness
+//! checks for two-agent competitive RL policies, computed on ONNX Runtime.
+
+pub mod error;
+pub mod onnx;
+
+pub use error::{Error, Result};

@@ -1,0 +1,3 @@
+//! ONNX files: the protobuf messages, and writers for the networks dmat ships.
+
+pub mod proto;

@@ -2,6 +2,8 @@
 //! checks for two-agent competitive RL policies, computed on ONNX Runtime.
 
 pub mod error;
+pub mod graph;
 pub mod onnx;
+pub mod session;
 
 pub use error::{Error, Result};

@@ -1,9 +1,24 @@
 //! dmat: forward-looking adversarial perturbations and online robustness
 //! checks for two-agent competitive RL policies, computed on ONNX Runtime.
+//!
+//! Open a bundle with [`Runtime::open`]; then, per step, [`Runtime::act`],
+//! [`Runtime::value`], [`Runtime::perturb`] and [`Runtime::check`]. The C ABI
+//! (`include/dmat.h`) exposes the same calls.
 
+pub mod attack;
+pub mod bundle;
+pub mod check;
 pub mod error;
 pub mod graph;
+pub mod manifest;
+pub mod objective;
 pub mod onnx;
+pub mod runtime;
 pub mod session;
+pub mod synth;
 
+pub use attack::{AttackConfig, AttackKind, Perturbation, Start};
+pub use bundle::Bundle;
+pub use check::{CheckConfig, CheckReport, Previous};
 pub use error::{Error, Result};
+pub use runtime::{Agent, Runtime, RuntimeInfo, RuntimeOptions};

@@ -258,9 +258,7 @@ impl NetworkId {
             optional_outputs: vec![],
         };
         match self {
-            NetworkId::VictimPolicy => {
-                policy(v, "agents.victim.obs_dim", "agents.victim.act_dim")
-            }
+            NetworkId::VictimPolicy => policy(v, "agents.victim.obs_dim", "agents.victim.act_dim"),
             NetworkId::AttackerPolicy => {
                 policy(a, "agents.attacker.obs_dim", "agents.attacker.act_dim")
             }
@@ -337,11 +335,11 @@ impl NetworkSpec {
     /// graphs with the inputs in runtime order (as [`crate::onnx::mlp`]
     /// does) thus never list names by hand.
     pub fn write_model(dir: &Path, file: &str, model: &ModelProto) -> Result<NetworkSpec> {
-        check_file_name(file).map_err(|msg| Error::invalid(format!("network file `{file}`"), msg))?;
-        let graph = model
-            .graph
-            .as_ref()
-            .ok_or_else(|| Error::invalid(format!("network file `{file}`"), "model has no graph"))?;
+        check_file_name(file)
+            .map_err(|msg| Error::invalid(format!("network file `{file}`"), msg))?;
+        let graph = model.graph.as_ref().ok_or_else(|| {
+            Error::invalid(format!("network file `{file}`"), "model has no graph")
+        })?;
         let bytes = encode_model(model);
         let path = dir.join(file);
         if let Some(parent) = path.parent() {
@@ -381,13 +379,19 @@ impl Manifest {
         };
         let probe: Probe = serde_json::from_str(text).map_err(parse_err)?;
         let version = probe.schema_version.ok_or_else(|| {
-            manifest_err(file, "schema_version", "missing; this runtime reads schema_version 1")
+            manifest_err(
+                file,
+                "schema_version",
+                "missing; this runtime reads schema_version 1",
+            )
         })?;
         if version.as_u64() != Some(SCHEMA_VERSION as u64) {
             return Err(manifest_err(
                 file,
                 "schema_version",
-                format!("unsupported schema version {version}; this runtime reads version {SCHEMA_VERSION}"),
+                format!(
+                    "unsupported schema version {version}; this runtime reads version {SCHEMA_VERSION}"
+                ),
             ));
         }
         let manifest: Manifest = serde_json::from_str(text).map_err(parse_err)?;
@@ -450,7 +454,10 @@ impl Manifest {
                 format!("{eps} is not a finite non-negative number"),
             ));
         }
-        for (side, agent) in [("attacker", &self.agents.attacker), ("victim", &self.agents.victim)] {
+        for (side, agent) in [
+            ("attacker", &self.agents.attacker),
+            ("victim", &self.agents.victim),
+        ] {
             check_agent(agent).map_err(|(f, m)| err(format!("agents.{side}.{f}"), m))?;
         }
         let vic_obs = self.agents.victim.obs_dim;
@@ -479,7 +486,10 @@ impl Manifest {
             let field = format!("networks.{id}");
             let Some(spec) = self.networks.get(id) else {
                 if id.required() {
-                    return Err(err(field, "missing: every bundle needs this network".into()));
+                    return Err(err(
+                        field,
+                        "missing: every bundle needs this network".into(),
+                    ));
                 }
                 continue;
             };
@@ -502,15 +512,27 @@ impl Manifest {
                     ),
                 ));
             }
-            let (lo, hi) = (ports.outputs.len(), ports.outputs.len() + ports.optional_outputs.len());
+            let (lo, hi) = (
+                ports.outputs.len(),
+                ports.outputs.len() + ports.optional_outputs.len(),
+            );
             if spec.outputs.len() < lo || spec.outputs.len() > hi {
-                let all: Vec<Port> = ports.outputs.iter().chain(&ports.optional_outputs).copied().collect();
+                let all: Vec<Port> = ports
+                    .outputs
+                    .iter()
+                    .chain(&ports.optional_outputs)
+                    .copied()
+                    .collect();
                 return Err(err(
                     format!("{field}.outputs"),
                     format!(
                         "lists {} names, {id} has {} ({})",
                         spec.outputs.len(),
-                        if lo == hi { lo.to_string() } else { format!("{lo} to {hi}") },
+                        if lo == hi {
+                            lo.to_string()
+                        } else {
+                            format!("{lo} to {hi}")
+                        },
                         roles(&all)
                     ),
                 ));
@@ -521,7 +543,10 @@ impl Manifest {
                         return Err(err(format!("{field}.{kind}[{i}]"), "is empty".into()));
                     }
                     if names[..i].contains(n) {
-                        return Err(err(format!("{field}.{kind}[{i}]"), format!("`{n}` is listed twice")));
+                        return Err(err(
+                            format!("{field}.{kind}[{i}]"),
+                            format!("`{n}` is listed twice"),
+                        ));
                     }
                 }
             }
@@ -573,10 +598,17 @@ fn check_agent(a: &AgentSpec) -> std::result::Result<(), (String, String)> {
         ("act_high", &a.act_high, a.act_dim, "act_dim"),
     ] {
         if v.len() != want {
-            return e(name, format!("has {} values, {want_name} is {want}", v.len()));
+            return e(
+                name,
+                format!("has {} values, {want_name} is {want}", v.len()),
+            );
         }
     }
-    if let Some(i) = a.obs_scale.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+    if let Some(i) = a
+        .obs_scale
+        .iter()
+        .position(|s| !(s.is_finite() && *s > 0.0))
+    {
         return Err((
             format!("obs_scale[{i}]"),
             format!("{} is not a positive finite number", a.obs_scale[i]),
@@ -591,12 +623,18 @@ fn check_agent(a: &AgentSpec) -> std::result::Result<(), (String, String)> {
             return Err((format!("act_high[{i}]"), format!("{hi} is not finite")));
         }
         if lo > hi {
-            return Err((format!("act_low[{i}]"), format!("{lo} exceeds act_high[{i}] = {hi}")));
+            return Err((
+                format!("act_low[{i}]"),
+                format!("{lo} exceeds act_high[{i}] = {hi}"),
+            ));
         }
     }
     if let Some(ls) = &a.log_std {
         if ls.len() != a.act_dim {
-            return e("log_std", format!("has {} values, act_dim is {}", ls.len(), a.act_dim));
+            return e(
+                "log_std",
+                format!("has {} values, act_dim is {}", ls.len(), a.act_dim),
+            );
         }
         if let Some(i) = ls.iter().position(|v| !v.is_finite()) {
             return Err((format!("log_std[{i}]"), format!("{} is not finite", ls[i])));
@@ -613,7 +651,10 @@ fn check_block(
     dim_field: &str,
 ) -> std::result::Result<usize, (String, String)> {
     if ranges.is_empty() {
-        return Err((String::new(), "is empty: attacks need at least one range".into()));
+        return Err((
+            String::new(),
+            "is empty: attacks need at least one range".into(),
+        ));
     }
     for (i, &[a, b]) in ranges.iter().enumerate() {
         if a >= b {
@@ -653,16 +694,22 @@ fn check_file_name(file: &str) -> std::result::Result<(), String> {
     }
     let p = Path::new(file);
     if p.is_absolute() || p.has_root() {
-        return Err(format!("`{file}` is an absolute path; files must be relative to the bundle folder"));
+        return Err(format!(
+            "`{file}` is an absolute path; files must be relative to the bundle folder"
+        ));
     }
     for c in p.components() {
         match c {
             Component::Normal(_) | Component::CurDir => {}
             Component::ParentDir => {
-                return Err(format!("`{file}` contains `..`; files may not leave the bundle folder"));
+                return Err(format!(
+                    "`{file}` contains `..`; files may not leave the bundle folder"
+                ));
             }
             Component::RootDir | Component::Prefix(_) => {
-                return Err(format!("`{file}` is an absolute path; files must be relative to the bundle folder"));
+                return Err(format!(
+                    "`{file}` is an absolute path; files must be relative to the bundle folder"
+                ));
             }
         }
     }
@@ -745,43 +792,98 @@ mod tests {
         m.validate(Path::new("x")).unwrap();
         let text = m.to_json();
         assert_eq!(Manifest::from_json(&text, Path::new("x")).unwrap(), m);
-        assert!(!text.contains("rs_q"), "absent optional network is not written");
+        assert!(
+            !text.contains("rs_q"),
+            "absent optional network is not written"
+        );
         assert_eq!(m.opponent_indices(), vec![5, 6, 7, 0, 1]);
         assert_eq!(m.attacker_self_indices(), Some(vec![0, 1, 2, 3, 4]));
     }
 
     #[test]
     fn each_field_problem_is_named() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut Manifest)>)> = vec![
-            ("game", Box::new(|m| m.game.clear())),
-            ("method.settings.eps", Box::new(|m| m.method.settings.eps = Some(-1.0))),
-            ("agents.victim.obs_dim", Box::new(|m| m.agents.victim.obs_dim = 0)),
-            ("agents.attacker.act_dim", Box::new(|m| m.agents.attacker.act_dim = 0)),
-            ("agents.victim.obs_scale", Box::new(|m| m.agents.victim.obs_scale.pop().map(drop).unwrap())),
-            ("agents.victim.obs_scale[2]", Box::new(|m| m.agents.victim.obs_scale[2] = 0.0)),
-            ("agents.attacker.obs_scale[1]", Box::new(|m| m.agents.attacker.obs_scale[1] = f32::NAN)),
-            ("agents.victim.act_low", Box::new(|m| m.agents.victim.act_low.push(0.0))),
-            ("agents.victim.act_high[1]", Box::new(|m| m.agents.victim.act_high[1] = f32::INFINITY)),
-            ("agents.victim.act_low[0]", Box::new(|m| m.agents.victim.act_low[0] = 2.0)),
-            ("agents.attacker.log_std", Box::new(|m| m.agents.attacker.log_std = Some(vec![0.0]))),
-            ("agents.attacker.log_std[1]", Box::new(|m| m.agents.attacker.log_std = Some(vec![0.0, f32::NAN]))),
-            ("opponent_block", Box::new(|m| m.opponent_block.clear())),
-            ("opponent_block[1]", Box::new(|m| m.opponent_block[1] = [1, 1])),
-            ("opponent_block[0]", Box::new(|m| m.opponent_block[0] = [5, 9])),
-            ("opponent_block[1]", Box::new(|m| m.opponent_block[1] = [0, 6])),
-            ("attacker_self_block", Box::new(|m| m.attacker_self_block = Some(vec![[0, 4]]))),
-            ("attacker_self_block[0]", Box::new(|m| m.attacker_self_block = Some(vec![[2, 7]]))),
-            ("attacker_self_block[1]", Box::new(|m| m.attacker_self_block = Some(vec![[0, 3], [2, 4]]))),
-            ("detector.residual_threshold", Box::new(|m| m.detector.residual_threshold = 0.0)),
-            ("networks.dynamics", Box::new(|m| m.networks.dynamics = None)),
-            ("networks.victim_value.file", Box::new(|m| m.networks.victim_value.as_mut().unwrap().file = "../v.onnx".into())),
-            ("networks.victim_value.file", Box::new(|m| m.networks.victim_value.as_mut().unwrap().file = "/tmp/v.onnx".into())),
-            ("networks.victim_value.file", Box::new(|m| m.networks.victim_value.as_mut().unwrap().file = "a/../../v.onnx".into())),
-            ("networks.victim_value.sha256", Box::new(|m| m.networks.victim_value.as_mut().unwrap().sha256 = "xyz".into())),
-            ("networks.dynamics.inputs", Box::new(|m| m.networks.dynamics.as_mut().unwrap().inputs.pop().map(drop).unwrap())),
-            ("networks.victim_policy.outputs", Box::new(|m| m.networks.victim_policy.as_mut().unwrap().outputs.clear())),
-            ("networks.victim_policy.outputs", Box::new(|m| *m.networks.victim_policy.as_mut().unwrap() = spec("vp.onnx", &["obs"], &["a", "b", "c"]))),
-            ("networks.dynamics.outputs[1]", Box::new(|m| m.networks.dynamics.as_mut().unwrap().outputs[1] = "dobs_att".into())),
+        /// The field the error must name, and how to break the manifest.
+        type Case = (&'static str, fn(&mut Manifest));
+        let cases: Vec<Case> = vec![
+            ("game", |m| m.game.clear()),
+            ("method.settings.eps", |m| {
+                m.method.settings.eps = Some(-1.0)
+            }),
+            ("agents.victim.obs_dim", |m| m.agents.victim.obs_dim = 0),
+            ("agents.attacker.act_dim", |m| m.agents.attacker.act_dim = 0),
+            ("agents.victim.obs_scale", |m| {
+                m.agents.victim.obs_scale.pop().map(drop).unwrap()
+            }),
+            ("agents.victim.obs_scale[2]", |m| {
+                m.agents.victim.obs_scale[2] = 0.0
+            }),
+            ("agents.attacker.obs_scale[1]", |m| {
+                m.agents.attacker.obs_scale[1] = f32::NAN
+            }),
+            ("agents.victim.act_low", |m| {
+                m.agents.victim.act_low.push(0.0)
+            }),
+            ("agents.victim.act_high[1]", |m| {
+                m.agents.victim.act_high[1] = f32::INFINITY
+            }),
+            ("agents.victim.act_low[0]", |m| {
+                m.agents.victim.act_low[0] = 2.0
+            }),
+            ("agents.attacker.log_std", |m| {
+                m.agents.attacker.log_std = Some(vec![0.0])
+            }),
+            ("agents.attacker.log_std[1]", |m| {
+                m.agents.attacker.log_std = Some(vec![0.0, f32::NAN])
+            }),
+            ("opponent_block", |m| m.opponent_block.clear()),
+            ("opponent_block[1]", |m| m.opponent_block[1] = [1, 1]),
+            ("opponent_block[0]", |m| m.opponent_block[0] = [5, 9]),
+            ("opponent_block[1]", |m| m.opponent_block[1] = [0, 6]),
+            ("attacker_self_block", |m| {
+                m.attacker_self_block = Some(vec![[0, 4]])
+            }),
+            ("attacker_self_block[0]", |m| {
+                m.attacker_self_block = Some(vec![[2, 7]])
+            }),
+            ("attacker_self_block[1]", |m| {
+                m.attacker_self_block = Some(vec![[0, 3], [2, 4]])
+            }),
+            ("detector.residual_threshold", |m| {
+                m.detector.residual_threshold = 0.0
+            }),
+            ("networks.dynamics", |m| m.networks.dynamics = None),
+            ("networks.victim_value.file", |m| {
+                m.networks.victim_value.as_mut().unwrap().file = "../v.onnx".into()
+            }),
+            ("networks.victim_value.file", |m| {
+                m.networks.victim_value.as_mut().unwrap().file = "/tmp/v.onnx".into()
+            }),
+            ("networks.victim_value.file", |m| {
+                m.networks.victim_value.as_mut().unwrap().file = "a/../../v.onnx".into()
+            }),
+            ("networks.victim_value.sha256", |m| {
+                m.networks.victim_value.as_mut().unwrap().sha256 = "xyz".into()
+            }),
+            ("networks.dynamics.inputs", |m| {
+                m.networks
+                    .dynamics
+                    .as_mut()
+                    .unwrap()
+                    .inputs
+                    .pop()
+                    .map(drop)
+                    .unwrap()
+            }),
+            ("networks.victim_policy.outputs", |m| {
+                m.networks.victim_policy.as_mut().unwrap().outputs.clear()
+            }),
+            ("networks.victim_policy.outputs", |m| {
+                *m.networks.victim_policy.as_mut().unwrap() =
+                    spec("vp.onnx", &["obs"], &["a", "b", "c"])
+            }),
+            ("networks.dynamics.outputs[1]", |m| {
+                m.networks.dynamics.as_mut().unwrap().outputs[1] = "dobs_att".into()
+            }),
         ];
         for (want, corrupt) in cases {
             let mut m = manifest();
@@ -796,24 +898,53 @@ mod tests {
         let v2 = r#"{"schema_version": 2, "something": "new"}"#;
         let e = Manifest::from_json(v2, f).unwrap_err();
         let msg = e.to_string();
-        assert!(matches!(&e, Error::Manifest { field, .. } if field == "schema_version"), "{msg}");
-        assert!(msg.contains("unsupported schema version 2") && msg.contains("b/bundle.json"), "{msg}");
+        assert!(
+            matches!(&e, Error::Manifest { field, .. } if field == "schema_version"),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("unsupported schema version 2") && msg.contains("b/bundle.json"),
+            "{msg}"
+        );
         let none = r#"{"game": "x"}"#;
-        assert!(Manifest::from_json(none, f).unwrap_err().to_string().contains("schema_version"));
+        assert!(
+            Manifest::from_json(none, f)
+                .unwrap_err()
+                .to_string()
+                .contains("schema_version")
+        );
         let string = r#"{"schema_version": "1"}"#;
-        assert!(Manifest::from_json(string, f).unwrap_err().to_string().contains("unsupported schema version \"1\""));
+        assert!(
+            Manifest::from_json(string, f)
+                .unwrap_err()
+                .to_string()
+                .contains("unsupported schema version \"1\"")
+        );
     }
 
     #[test]
     fn parse_errors_carry_line_and_column() {
         let f = Path::new("b/bundle.json");
-        let text = manifest().to_json().replacen("\"game\": \"test\"", "\"game\": 7", 1);
+        let text = manifest()
+            .to_json()
+            .replacen("\"game\": \"test\"", "\"game\": 7", 1);
         let msg = Manifest::from_json(&text, f).unwrap_err().to_string();
-        assert!(msg.contains("b/bundle.json") && msg.contains("line 3 column"), "{msg}");
-        let typo = manifest().to_json().replacen("\"attacker_self_block\"", "\"attacker_self_blocks\"", 1);
+        assert!(
+            msg.contains("b/bundle.json") && msg.contains("line 3 column"),
+            "{msg}"
+        );
+        let typo =
+            manifest()
+                .to_json()
+                .replacen("\"attacker_self_block\"", "\"attacker_self_blocks\"", 1);
         let msg = Manifest::from_json(&typo, f).unwrap_err().to_string();
-        assert!(msg.contains("unknown field `attacker_self_blocks`"), "{msg}");
-        let msg = Manifest::from_json("{\"schema_version\": 1,", f).unwrap_err().to_string();
+        assert!(
+            msg.contains("unknown field `attacker_self_blocks`"),
+            "{msg}"
+        );
+        let msg = Manifest::from_json("{\"schema_version\": 1,", f)
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("line 1 column"), "{msg}");
     }
 
@@ -821,7 +952,10 @@ mod tests {
     fn optional_settings_default() {
         let mut v: serde_json::Value = serde_json::from_str(&manifest().to_json()).unwrap();
         v["method"] = serde_json::json!({"name": "ppo"});
-        v["agents"]["victim"].as_object_mut().unwrap().remove("log_std");
+        v["agents"]["victim"]
+            .as_object_mut()
+            .unwrap()
+            .remove("log_std");
         let m = Manifest::from_json(&v.to_string(), Path::new("x")).unwrap();
         assert_eq!(m.method.settings, MethodSettings::default());
         assert_eq!(m.agents.victim.log_std, None);

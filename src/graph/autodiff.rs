@@ -34,7 +34,9 @@ pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueI
         if !depends[node.output] {
             continue;
         }
-        let Some(gy) = grads[node.output] else { continue };
+        let Some(gy) = grads[node.output] else {
+            continue;
+        };
         let contribs = vjp(g, &node.op, &node.inputs, node.output, gy, &depends)?;
         for (input, gx) in contribs {
             grads[input] = Some(match grads[input] {
@@ -67,10 +69,22 @@ fn reduce_to(g: &mut Graph, gx: ValueId, target: &Shape) -> Result<ValueId, Stri
         .collect();
     let mut v = gx;
     if !ones.is_empty() {
-        v = g.add(Op::ReduceSum { axes: ones, keepdims: true }, &[v])?;
+        v = g.add(
+            Op::ReduceSum {
+                axes: ones,
+                keepdims: true,
+            },
+            &[v],
+        )?;
     }
     if lead > 0 {
-        v = g.add(Op::ReduceSum { axes: (0..lead).collect(), keepdims: false }, &[v])?;
+        v = g.add(
+            Op::ReduceSum {
+                axes: (0..lead).collect(),
+                keepdims: false,
+            },
+            &[v],
+        )?;
     }
     Ok(v)
 }
@@ -101,7 +115,11 @@ fn vjp(
             }
             if need(1) {
                 let s = g.shape(x[1]).clone();
-                let gb = if *op == Op::Sub { g.add(Op::Neg, &[gy])? } else { gy };
+                let gb = if *op == Op::Sub {
+                    g.add(Op::Neg, &[gy])?
+                } else {
+                    gy
+                };
                 out.push((x[1], reduce_to(g, gb, &s)?));
             }
         }
@@ -149,30 +167,81 @@ fn vjp(
             out.push((x[0], g.add(Op::Mul, &[gy, s])?));
         }
         Op::Relu => out.push((x[0], g.add(Op::ReluGrad, &[gy, x[0]])?)),
-        Op::LeakyRelu { alpha } => out.push((x[0], g.add(Op::LeakyReluGrad { alpha: *alpha }, &[gy, x[0]])?)),
-        Op::Elu { alpha } => out.push((x[0], g.add(Op::EluGrad { alpha: *alpha }, &[gy, x[0], y])?)),
-        Op::Clip { min, max } => out.push((x[0], g.add(Op::ClipGrad { min: *min, max: *max }, &[gy, x[0]])?)),
+        Op::LeakyRelu { alpha } => out.push((
+            x[0],
+            g.add(Op::LeakyReluGrad { alpha: *alpha }, &[gy, x[0]])?,
+        )),
+        Op::Elu { alpha } => {
+            out.push((x[0], g.add(Op::EluGrad { alpha: *alpha }, &[gy, x[0], y])?))
+        }
+        Op::Clip { min, max } => out.push((
+            x[0],
+            g.add(
+                Op::ClipGrad {
+                    min: *min,
+                    max: *max,
+                },
+                &[gy, x[0]],
+            )?,
+        )),
         // Piecewise constant: zero almost everywhere.
         Op::Sign => {
             let zero = g.scalar(0.0);
             out.push((x[0], g.add(Op::ExpandLike, &[zero, x[0]])?));
         }
-        Op::Gemm { alpha, beta, trans_a, trans_b } => {
+        Op::Gemm {
+            alpha,
+            beta,
+            trans_a,
+            trans_b,
+        } => {
             let (a, b) = (x[0], x[1]);
             let (alpha, ta, tb) = (*alpha, *trans_a, *trans_b);
             if need(0) {
                 let o = if !ta {
-                    g.add(Op::Gemm { alpha, beta: 1.0, trans_a: false, trans_b: !tb }, &[gy, b])?
+                    g.add(
+                        Op::Gemm {
+                            alpha,
+                            beta: 1.0,
+                            trans_a: false,
+                            trans_b: !tb,
+                        },
+                        &[gy, b],
+                    )?
                 } else {
-                    g.add(Op::Gemm { alpha, beta: 1.0, trans_a: tb, trans_b: true }, &[b, gy])?
+                    g.add(
+                        Op::Gemm {
+                            alpha,
+                            beta: 1.0,
+                            trans_a: tb,
+                            trans_b: true,
+                        },
+                        &[b, gy],
+                    )?
                 };
                 out.push((a, o));
             }
             if need(1) {
                 let o = if !tb {
-                    g.add(Op::Gemm { alpha, beta: 1.0, trans_a: !ta, trans_b: false }, &[a, gy])?
+                    g.add(
+                        Op::Gemm {
+                            alpha,
+                            beta: 1.0,
+                            trans_a: !ta,
+                            trans_b: false,
+                        },
+                        &[a, gy],
+                    )?
                 } else {
-                    g.add(Op::Gemm { alpha, beta: 1.0, trans_a: true, trans_b: ta }, &[gy, a])?
+                    g.add(
+                        Op::Gemm {
+                            alpha,
+                            beta: 1.0,
+                            trans_a: true,
+                            trans_b: ta,
+                        },
+                        &[gy, a],
+                    )?
                 };
                 out.push((b, o));
             }
@@ -211,21 +280,48 @@ fn vjp(
                     let part = if x.len() == 1 {
                         gy
                     } else {
-                        g.add(Op::Slice { axis: *axis, start: offset, end: offset + d, step: 1 }, &[gy])?
+                        g.add(
+                            Op::Slice {
+                                axis: *axis,
+                                start: offset,
+                                end: offset + d,
+                                step: 1,
+                            },
+                            &[gy],
+                        )?
                     };
                     out.push((xi, part));
                 }
                 offset += d;
             }
         }
-        Op::Slice { axis, start, end, step } => {
+        Op::Slice {
+            axis,
+            start,
+            end,
+            step,
+        } => {
             let Dim::Fixed(size) = g.shape(x[0])[*axis] else {
                 return Err("Slice along N".into());
             };
             let indices = (*start..*end).step_by(*step).collect();
-            out.push((x[0], g.add(Op::ScatterAxis { axis: *axis, indices, size }, &[gy])?));
+            out.push((
+                x[0],
+                g.add(
+                    Op::ScatterAxis {
+                        axis: *axis,
+                        indices,
+                        size,
+                    },
+                    &[gy],
+                )?,
+            ));
         }
-        Op::Gather { axis, indices, keep_axis } => {
+        Op::Gather {
+            axis,
+            indices,
+            keep_axis,
+        } => {
             let Dim::Fixed(size) = g.shape(x[0])[*axis] else {
                 return Err("Gather along N".into());
             };
@@ -235,7 +331,17 @@ fn vjp(
                 s.insert(*axis, Dim::Fixed(1));
                 gv = g.add(Op::Reshape { shape: s }, &[gy])?;
             }
-            out.push((x[0], g.add(Op::ScatterAxis { axis: *axis, indices: indices.clone(), size }, &[gv])?));
+            out.push((
+                x[0],
+                g.add(
+                    Op::ScatterAxis {
+                        axis: *axis,
+                        indices: indices.clone(),
+                        size,
+                    },
+                    &[gv],
+                )?,
+            ));
         }
         Op::Reshape { .. } => {
             let s = g.shape(x[0]).clone();
@@ -264,7 +370,13 @@ fn vjp(
                     // The divisor involves N: count at run time.
                     let one = g.scalar(1.0);
                     let ones = g.add(Op::ExpandLike, &[one, x[0]])?;
-                    let count = g.add(Op::ReduceSum { axes: axes.clone(), keepdims: true }, &[ones])?;
+                    let count = g.add(
+                        Op::ReduceSum {
+                            axes: axes.clone(),
+                            keepdims: true,
+                        },
+                        &[ones],
+                    )?;
                     gv = g.add(Op::Div, &[gv, count])?;
                 } else {
                     let count: usize = axes
@@ -277,13 +389,31 @@ fn vjp(
             }
             out.push((x[0], g.add(Op::ExpandLike, &[gv, x[0]])?));
         }
-        Op::ReluGrad
-        | Op::LeakyReluGrad { .. }
-        | Op::EluGrad { .. }
-        | Op::ClipGrad { .. }
-        | Op::ExpandLike
-        | Op::ScatterAxis { .. } => {
-            return Err(format!("second derivatives of {} are not supported", op.name()));
+        // Placing δ into an observation is a ScatterAxis; its adjoint reads the block back.
+        Op::ScatterAxis { axis, indices, .. } => {
+            out.push((
+                x[0],
+                g.add(
+                    Op::Gather {
+                        axis: *axis,
+                        indices: indices.clone(),
+                        keep_axis: true,
+                    },
+                    &[gy],
+                )?,
+            ));
+        }
+        Op::ExpandLike => {
+            if need(0) {
+                let s = g.shape(x[0]).clone();
+                out.push((x[0], reduce_to(g, gy, &s)?));
+            }
+        }
+        Op::ReluGrad | Op::LeakyReluGrad { .. } | Op::EluGrad { .. } | Op::ClipGrad { .. } => {
+            return Err(format!(
+                "second derivatives of {} are not supported",
+                op.name()
+            ));
         }
     }
     Ok(out)

@@ -4,8 +4,8 @@
 
 use super::{Dim, Graph, Op, ValueDef, ValueId};
 use crate::onnx::proto::{
-    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, ValueInfoProto,
-    attribute_type,
+    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
+    ValueInfoProto, attribute_type,
 };
 
 pub const OPSET: i64 = 17;
@@ -18,15 +18,30 @@ struct Emitter {
 }
 
 fn attr_int(name: &str, v: i64) -> AttributeProto {
-    AttributeProto { name: name.into(), r#type: attribute_type::INT, i: v, ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        r#type: attribute_type::INT,
+        i: v,
+        ..Default::default()
+    }
 }
 
 fn attr_float(name: &str, v: f32) -> AttributeProto {
-    AttributeProto { name: name.into(), r#type: attribute_type::FLOAT, f: v, ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        r#type: attribute_type::FLOAT,
+        f: v,
+        ..Default::default()
+    }
 }
 
 fn attr_ints(name: &str, v: &[i64]) -> AttributeProto {
-    AttributeProto { name: name.into(), r#type: attribute_type::INTS, ints: v.to_vec(), ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        r#type: attribute_type::INTS,
+        ints: v.to_vec(),
+        ..Default::default()
+    }
 }
 
 impl Emitter {
@@ -55,13 +70,15 @@ impl Emitter {
 
     fn i64s(&mut self, data: &[i64]) -> String {
         let name = self.fresh("i64");
-        self.initializers.push(TensorProto::from_i64(&name, &[data.len()], data));
+        self.initializers
+            .push(TensorProto::from_i64(&name, &[data.len()], data));
         name
     }
 
     fn f32_scalar(&mut self, v: f32) -> String {
         let name = self.fresh("f32");
-        self.initializers.push(TensorProto::from_f32(&name, &[], &[v]));
+        self.initializers
+            .push(TensorProto::from_f32(&name, &[], &[v]));
         name
     }
 }
@@ -110,11 +127,16 @@ pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
             ValueDef::Node(_) => format!("v{v}"),
         }
     };
-    let mut e = Emitter { nodes: Vec::new(), initializers: Vec::new(), tmp: 0 };
+    let mut e = Emitter {
+        nodes: Vec::new(),
+        initializers: Vec::new(),
+        tmp: 0,
+    };
     for (id, v) in g.values.iter().enumerate() {
         if let (true, ValueDef::Const(a)) = (live[id], &v.def) {
             let data: Vec<f32> = a.iter().copied().collect();
-            e.initializers.push(TensorProto::from_f32(&name(id), a.shape(), &data));
+            e.initializers
+                .push(TensorProto::from_f32(&name(id), a.shape(), &data));
         }
     }
     for node in &g.nodes {
@@ -132,7 +154,10 @@ pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
         // constant can be an output and two outputs can share a value.
         let src = name(*v);
         e.node("Identity", &[&src], out_name, vec![]);
-        outputs.push(ValueInfoProto::float_tensor(out_name, &declared(&g.values[*v].shape)));
+        outputs.push(ValueInfoProto::float_tensor(
+            out_name,
+            &declared(&g.values[*v].shape),
+        ));
     }
     let inputs = g
         .inputs
@@ -141,7 +166,10 @@ pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
         .collect();
     Ok(ModelProto {
         ir_version: IR_VERSION,
-        opset_import: vec![OperatorSetIdProto { domain: String::new(), version: OPSET }],
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+        }],
         producer_name: "dmat".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
         graph: Some(GraphProto {
@@ -156,9 +184,21 @@ pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
     })
 }
 
-fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out: &str) -> Result<(), String> {
+fn emit(
+    e: &mut Emitter,
+    g: &Graph,
+    op: &Op,
+    ids: &[ValueId],
+    ins: &[&str],
+    out: &str,
+) -> Result<(), String> {
     match op {
-        Op::Gemm { alpha, beta, trans_a, trans_b } => e.node(
+        Op::Gemm {
+            alpha,
+            beta,
+            trans_a,
+            trans_b,
+        } => e.node(
             "Gemm",
             ins,
             out,
@@ -169,23 +209,51 @@ fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out:
                 attr_int("transB", *trans_b as i64),
             ],
         ),
-        Op::MatMul | Op::Add | Op::Sub | Op::Mul | Op::Div | Op::Neg | Op::Tanh | Op::Relu | Op::Sigmoid
-        | Op::Exp | Op::Log | Op::Softplus | Op::Sign => e.node(op.name(), ins, out, vec![]),
-        Op::LeakyRelu { alpha } | Op::Elu { alpha } => e.node(op.name(), ins, out, vec![attr_float("alpha", *alpha)]),
+        Op::MatMul
+        | Op::Add
+        | Op::Sub
+        | Op::Mul
+        | Op::Div
+        | Op::Neg
+        | Op::Tanh
+        | Op::Relu
+        | Op::Sigmoid
+        | Op::Exp
+        | Op::Log
+        | Op::Softplus
+        | Op::Sign => e.node(op.name(), ins, out, vec![]),
+        Op::LeakyRelu { alpha } | Op::Elu { alpha } => {
+            e.node(op.name(), ins, out, vec![attr_float("alpha", *alpha)])
+        }
         Op::Concat { axis } => e.node("Concat", ins, out, vec![attr_int("axis", *axis as i64)]),
-        Op::Slice { axis, start, end, step } => {
+        Op::Slice {
+            axis,
+            start,
+            end,
+            step,
+        } => {
             let s = e.i64s(&[*start as i64]);
             let en = e.i64s(&[*end as i64]);
             let a = e.i64s(&[*axis as i64]);
             let st = e.i64s(&[*step as i64]);
             e.node("Slice", &[ins[0], &s, &en, &a, &st], out, vec![]);
         }
-        Op::Gather { axis, indices, keep_axis } => {
+        Op::Gather {
+            axis,
+            indices,
+            keep_axis,
+        } => {
             let idx: Vec<i64> = indices.iter().map(|&i| i as i64).collect();
             let name = e.fresh("idx");
             let dims: &[usize] = if *keep_axis { &[idx.len()] } else { &[] };
-            e.initializers.push(TensorProto::from_i64(&name, dims, &idx));
-            e.node("Gather", &[ins[0], &name], out, vec![attr_int("axis", *axis as i64)]);
+            e.initializers
+                .push(TensorProto::from_i64(&name, dims, &idx));
+            e.node(
+                "Gather",
+                &[ins[0], &name],
+                out,
+                vec![attr_int("axis", *axis as i64)],
+            );
         }
         Op::Reshape { shape } => {
             let s = e.i64s(&onnx_shape(shape)?);
@@ -201,7 +269,12 @@ fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out:
             } else {
                 let a: Vec<i64> = axes.iter().map(|&a| a as i64).collect();
                 let an = e.i64s(&a);
-                e.node("ReduceSum", &[ins[0], &an], out, vec![attr_int("keepdims", *keepdims as i64)]);
+                e.node(
+                    "ReduceSum",
+                    &[ins[0], &an],
+                    out,
+                    vec![attr_int("keepdims", *keepdims as i64)],
+                );
             }
         }
         Op::ReduceMean { axes, keepdims } => {
@@ -213,13 +286,24 @@ fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out:
                     "ReduceMean",
                     ins,
                     out,
-                    vec![attr_ints("axes", &a), attr_int("keepdims", *keepdims as i64)],
+                    vec![
+                        attr_ints("axes", &a),
+                        attr_int("keepdims", *keepdims as i64),
+                    ],
                 );
             }
         }
         Op::Clip { min, max } => {
-            let lo = if min.is_finite() { e.f32_scalar(*min) } else { String::new() };
-            let hi = if max.is_finite() { e.f32_scalar(*max) } else { String::new() };
+            let lo = if min.is_finite() {
+                e.f32_scalar(*min)
+            } else {
+                String::new()
+            };
+            let hi = if max.is_finite() {
+                e.f32_scalar(*max)
+            } else {
+                String::new()
+            };
             e.node("Clip", &[ins[0], &lo, &hi], out, vec![]);
         }
         Op::ReluGrad | Op::LeakyReluGrad { .. } | Op::EluGrad { .. } => {
@@ -253,7 +337,11 @@ fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out:
             let shape = e.tmp("Shape", &[ins[1]], vec![]);
             e.node("Expand", &[ins[0], &shape], out, vec![]);
         }
-        Op::ScatterAxis { axis, indices, size } => {
+        Op::ScatterAxis {
+            axis,
+            indices,
+            size,
+        } => {
             // One-hot matrix M [len, size]: x ⋅ M places slice j at indices[j]
             // (and sums repeated indices), along the last axis.
             let len = indices.len();
@@ -262,7 +350,8 @@ fn emit(e: &mut Emitter, g: &Graph, op: &Op, ids: &[ValueId], ins: &[&str], out:
                 m[j * size + i] += 1.0;
             }
             let mname = e.fresh("onehot");
-            e.initializers.push(TensorProto::from_f32(&mname, &[len, *size], &m));
+            e.initializers
+                .push(TensorProto::from_f32(&mname, &[len, *size], &m));
             let rank = g.shape(ids[0]).len();
             if *axis == rank - 1 {
                 e.node("MatMul", &[ins[0], &mname], out, vec![]);

@@ -13,9 +13,34 @@ use crate::onnx::proto::{self, AttributeProto, ModelProto, NodeProto, TensorProt
 
 /// The ONNX ops that import accepts.
 pub const SUPPORTED_OPS: &[&str] = &[
-    "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Neg", "Tanh", "Relu", "LeakyRelu", "Sigmoid", "Elu", "Exp",
-    "Log", "Softplus", "Identity", "Constant", "Concat", "Slice", "Gather", "Reshape", "Flatten", "Squeeze",
-    "Unsqueeze", "ReduceSum", "ReduceMean", "Clip", "Transpose",
+    "Gemm",
+    "MatMul",
+    "Add",
+    "Sub",
+    "Mul",
+    "Div",
+    "Neg",
+    "Tanh",
+    "Relu",
+    "LeakyRelu",
+    "Sigmoid",
+    "Elu",
+    "Exp",
+    "Log",
+    "Softplus",
+    "Identity",
+    "Constant",
+    "Concat",
+    "Slice",
+    "Gather",
+    "Reshape",
+    "Flatten",
+    "Squeeze",
+    "Unsqueeze",
+    "ReduceSum",
+    "ReduceMean",
+    "Clip",
+    "Transpose",
 ];
 
 /// What a name in the ONNX graph stands for during import.
@@ -60,7 +85,11 @@ pub fn import_model(model: &ModelProto, file: &Path, input_dims: &[usize]) -> Re
         return Err(Error::Interface {
             file: file.into(),
             field: "graph inputs".into(),
-            msg: format!("expected {} inputs, the model has {}", input_dims.len(), real_inputs.len()),
+            msg: format!(
+                "expected {} inputs, the model has {}",
+                input_dims.len(),
+                real_inputs.len()
+            ),
         });
     }
     for (vi, &d) in real_inputs.iter().zip(input_dims) {
@@ -132,8 +161,8 @@ impl Importer<'_> {
             }),
             _ => {
                 let data = t.to_f32().map_err(bad)?;
-                let arr = ArrayD::from_shape_vec(IxDyn(&dims), data)
-                    .map_err(|e| bad(e.to_string()))?;
+                let arr =
+                    ArrayD::from_shape_vec(IxDyn(&dims), data).map_err(|e| bad(e.to_string()))?;
                 Ok(Sym::Float(self.g.constant(arr)))
             }
         }
@@ -154,7 +183,10 @@ impl Importer<'_> {
         match self.lookup(name, node)? {
             Sym::Float(v) => Ok(*v),
             Sym::Int { .. } => Err(match node {
-                Some(n) => self.err(n, format!("{what} `{name}` is an integer tensor; only float data is supported")),
+                Some(n) => self.err(
+                    n,
+                    format!("{what} `{name}` is an integer tensor; only float data is supported"),
+                ),
                 None => Error::Interface {
                     file: self.file.into(),
                     field: format!("output `{name}`"),
@@ -175,7 +207,9 @@ impl Importer<'_> {
                 Some(a) => Ok(Some(a.iter().map(|&x| x as i64).collect())),
                 None => Err(self.err(
                     node,
-                    format!("parameter input `{name}` must be a constant (initializer or Constant node)"),
+                    format!(
+                        "parameter input `{name}` must be a constant (initializer or Constant node)"
+                    ),
                 )),
             },
         }
@@ -191,7 +225,9 @@ impl Importer<'_> {
             Sym::Float(v) => match self.g.const_value(*v) {
                 Some(a) => a.iter().copied().collect(),
                 None => {
-                    return Err(self.err(node, format!("parameter input `{name}` must be a constant")));
+                    return Err(
+                        self.err(node, format!("parameter input `{name}` must be a constant"))
+                    );
                 }
             },
         };
@@ -223,17 +259,27 @@ impl Importer<'_> {
                 file: self.file.into(),
                 node: node_label(node),
                 op: node.op_type.clone(),
-                domain: if node.domain.is_empty() { "ai.onnx".into() } else { node.domain.clone() },
+                domain: if node.domain.is_empty() {
+                    "ai.onnx".into()
+                } else {
+                    node.domain.clone()
+                },
             });
         }
         if node.output.len() != 1 {
-            return Err(self.err(node, format!("expected one output, found {}", node.output.len())));
+            return Err(self.err(
+                node,
+                format!("expected one output, found {}", node.output.len()),
+            ));
         }
         if op == "Constant" {
             return self.constant(node);
         }
         let x0 = || -> Result<ValueId> {
-            let name = node.input.first().ok_or_else(|| self.err(node, "missing input 0"))?;
+            let name = node
+                .input
+                .first()
+                .ok_or_else(|| self.err(node, "missing input 0"))?;
             self.float_input(name, "input", Some(node))
         };
         let v = match op {
@@ -242,20 +288,53 @@ impl Importer<'_> {
                 self.bind(node, x);
                 return Ok(());
             }
-            "Neg" => { let x = x0()?; self.add(node, Op::Neg, &[x])? }
-            "Tanh" => { let x = x0()?; self.add(node, Op::Tanh, &[x])? }
-            "Relu" => { let x = x0()?; self.add(node, Op::Relu, &[x])? }
-            "Sigmoid" => { let x = x0()?; self.add(node, Op::Sigmoid, &[x])? }
-            "Exp" => { let x = x0()?; self.add(node, Op::Exp, &[x])? }
-            "Log" => { let x = x0()?; self.add(node, Op::Log, &[x])? }
-            "Softplus" => { let x = x0()?; self.add(node, Op::Softplus, &[x])? }
+            "Neg" => {
+                let x = x0()?;
+                self.add(node, Op::Neg, &[x])?
+            }
+            "Tanh" => {
+                let x = x0()?;
+                self.add(node, Op::Tanh, &[x])?
+            }
+            "Relu" => {
+                let x = x0()?;
+                self.add(node, Op::Relu, &[x])?
+            }
+            "Sigmoid" => {
+                let x = x0()?;
+                self.add(node, Op::Sigmoid, &[x])?
+            }
+            "Exp" => {
+                let x = x0()?;
+                self.add(node, Op::Exp, &[x])?
+            }
+            "Log" => {
+                let x = x0()?;
+                self.add(node, Op::Log, &[x])?
+            }
+            "Softplus" => {
+                let x = x0()?;
+                self.add(node, Op::Softplus, &[x])?
+            }
             "LeakyRelu" => {
                 let x = x0()?;
-                self.add(node, Op::LeakyRelu { alpha: attr_f(node, "alpha", 0.01) }, &[x])?
+                self.add(
+                    node,
+                    Op::LeakyRelu {
+                        alpha: attr_f(node, "alpha", 0.01),
+                    },
+                    &[x],
+                )?
             }
             "Elu" => {
                 let x = x0()?;
-                self.add(node, Op::Elu { alpha: attr_f(node, "alpha", 1.0) }, &[x])?
+                self.add(
+                    node,
+                    Op::Elu {
+                        alpha: attr_f(node, "alpha", 1.0),
+                    },
+                    &[x],
+                )?
             }
             "Add" | "Sub" | "Mul" | "Div" => {
                 let ins = self.float_inputs(node, 2)?;
@@ -298,7 +377,10 @@ impl Importer<'_> {
                 let perm = match attr_ints(node, "perm") {
                     Some(p) => p
                         .iter()
-                        .map(|&a| normalize_axis(a, rank).ok_or_else(|| self.err(node, "perm out of range")))
+                        .map(|&a| {
+                            normalize_axis(a, rank)
+                                .ok_or_else(|| self.err(node, "perm out of range"))
+                        })
                         .collect::<Result<Vec<_>>>()?,
                     None => (0..rank).rev().collect(),
                 };
@@ -313,7 +395,10 @@ impl Importer<'_> {
             "Clip" => {
                 let x = x0()?;
                 let (min, max) = if self.opset < 11 {
-                    (attr_f(node, "min", f32::NEG_INFINITY), attr_f(node, "max", f32::INFINITY))
+                    (
+                        attr_f(node, "min", f32::NEG_INFINITY),
+                        attr_f(node, "max", f32::INFINITY),
+                    )
                 } else {
                     (
                         self.float_param(node, 1)?.unwrap_or(f32::NEG_INFINITY),
@@ -343,19 +428,31 @@ impl Importer<'_> {
 
     fn constant(&mut self, node: &NodeProto) -> Result<()> {
         let sym = if let Some(a) = attr(node, "value") {
-            let t = a.t.as_ref().ok_or_else(|| self.err(node, "attribute `value` holds no tensor"))?;
+            let t =
+                a.t.as_ref()
+                    .ok_or_else(|| self.err(node, "attribute `value` holds no tensor"))?;
             self.tensor_sym(t, &format!("Constant `{}`", node_label(node)))?
         } else if let Some(a) = attr(node, "value_float") {
             Sym::Float(self.g.scalar(a.f))
         } else if let Some(a) = attr(node, "value_floats") {
-            let arr = ArrayD::from_shape_vec(IxDyn(&[a.floats.len()]), a.floats.clone()).expect("1-D");
+            let arr =
+                ArrayD::from_shape_vec(IxDyn(&[a.floats.len()]), a.floats.clone()).expect("1-D");
             Sym::Float(self.g.constant(arr))
         } else if let Some(a) = attr(node, "value_int") {
-            Sym::Int { data: vec![a.i], dims: vec![] }
+            Sym::Int {
+                data: vec![a.i],
+                dims: vec![],
+            }
         } else if let Some(a) = attr(node, "value_ints") {
-            Sym::Int { data: a.ints.clone(), dims: vec![a.ints.len()] }
+            Sym::Int {
+                data: a.ints.clone(),
+                dims: vec![a.ints.len()],
+            }
         } else {
-            return Err(self.err(node, "no supported value attribute (value, value_float(s), value_int(s))"));
+            return Err(self.err(
+                node,
+                "no supported value attribute (value, value_float(s), value_int(s))",
+            ));
         };
         self.env.insert(node.output[0].clone(), sym);
         Ok(())
@@ -397,14 +494,24 @@ impl Importer<'_> {
         let x0 = self.float_inputs(node, 1)?[0];
         let rank = self.g.shape(x0).len();
         let (starts, ends, axes, steps) = if self.opset < 10 {
-            let starts = attr_ints(node, "starts").ok_or_else(|| self.err(node, "missing `starts`"))?;
+            let starts =
+                attr_ints(node, "starts").ok_or_else(|| self.err(node, "missing `starts`"))?;
             let ends = attr_ints(node, "ends").ok_or_else(|| self.err(node, "missing `ends`"))?;
             let axes = attr_ints(node, "axes");
             (starts, ends, axes, None)
         } else {
-            let starts = self.int_param(node, 1)?.ok_or_else(|| self.err(node, "missing `starts`"))?;
-            let ends = self.int_param(node, 2)?.ok_or_else(|| self.err(node, "missing `ends`"))?;
-            (starts, ends, self.int_param(node, 3)?, self.int_param(node, 4)?)
+            let starts = self
+                .int_param(node, 1)?
+                .ok_or_else(|| self.err(node, "missing `starts`"))?;
+            let ends = self
+                .int_param(node, 2)?
+                .ok_or_else(|| self.err(node, "missing `ends`"))?;
+            (
+                starts,
+                ends,
+                self.int_param(node, 3)?,
+                self.int_param(node, 4)?,
+            )
         };
         let axes = axes.unwrap_or_else(|| (0..starts.len() as i64).collect());
         let steps = steps.unwrap_or_else(|| vec![1; starts.len()]);
@@ -413,15 +520,22 @@ impl Importer<'_> {
         }
         let mut x = x0;
         for k in 0..starts.len() {
-            let axis = normalize_axis(axes[k], rank).ok_or_else(|| self.err(node, format!("axis {} out of range", axes[k])))?;
+            let axis = normalize_axis(axes[k], rank)
+                .ok_or_else(|| self.err(node, format!("axis {} out of range", axes[k])))?;
             let step = steps[k];
             if step <= 0 {
-                return Err(self.err(node, format!("step {step}: only positive steps are supported")));
+                return Err(self.err(
+                    node,
+                    format!("step {step}: only positive steps are supported"),
+                ));
             }
             match self.g.shape(x)[axis] {
                 Dim::Batch => {
                     if starts[k] != 0 || ends[k] < SLICE_TO_END || step != 1 {
-                        return Err(self.err(node, "slicing the batch axis N is not supported (only the full range)"));
+                        return Err(self.err(
+                            node,
+                            "slicing the batch axis N is not supported (only the full range)",
+                        ));
                     }
                 }
                 Dim::Fixed(d) => {
@@ -434,7 +548,16 @@ impl Importer<'_> {
                     if start == 0 && end == d && step == 1 {
                         continue;
                     }
-                    x = self.add(node, Op::Slice { axis, start, end, step: step as usize }, &[x])?;
+                    x = self.add(
+                        node,
+                        Op::Slice {
+                            axis,
+                            start,
+                            end,
+                            step: step as usize,
+                        },
+                        &[x],
+                    )?;
                 }
             }
         }
@@ -444,63 +567,98 @@ impl Importer<'_> {
     fn gather(&mut self, node: &NodeProto) -> Result<ValueId> {
         let x = self.float_inputs(node, 1)?[0];
         let rank = self.g.shape(x).len();
-        let axis = normalize_axis(attr_i(node, "axis", 0), rank).ok_or_else(|| self.err(node, "axis out of range"))?;
-        let name = node.input.get(1).ok_or_else(|| self.err(node, "missing indices"))?;
+        let axis = normalize_axis(attr_i(node, "axis", 0), rank)
+            .ok_or_else(|| self.err(node, "axis out of range"))?;
+        let name = node
+            .input
+            .get(1)
+            .ok_or_else(|| self.err(node, "missing indices"))?;
         let (data, dims) = match self.lookup(name, Some(node))? {
             Sym::Int { data, dims } => (data.clone(), dims.clone()),
-            Sym::Float(_) => return Err(self.err(node, "indices must be a constant integer tensor")),
+            Sym::Float(_) => {
+                return Err(self.err(node, "indices must be a constant integer tensor"));
+            }
         };
         if dims.len() > 1 {
             return Err(self.err(node, "only scalar or 1-D constant indices are supported"));
         }
         let d = match self.g.shape(x)[axis] {
             Dim::Fixed(d) => d as i64,
-            Dim::Batch => return Err(self.err(node, "gathering along the batch axis N is not supported")),
+            Dim::Batch => {
+                return Err(self.err(node, "gathering along the batch axis N is not supported"));
+            }
         };
-        let indices = data
-            .iter()
-            .map(|&i| {
-                let j = if i < 0 { i + d } else { i };
-                (0..d).contains(&j).then_some(j as usize).ok_or_else(|| self.err(node, format!("index {i} out of range for size {d}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        self.add(node, Op::Gather { axis, indices, keep_axis: dims.len() == 1 }, &[x])
+        let indices =
+            data.iter()
+                .map(|&i| {
+                    let j = if i < 0 { i + d } else { i };
+                    (0..d).contains(&j).then_some(j as usize).ok_or_else(|| {
+                        self.err(node, format!("index {i} out of range for size {d}"))
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+        self.add(
+            node,
+            Op::Gather {
+                axis,
+                indices,
+                keep_axis: dims.len() == 1,
+            },
+            &[x],
+        )
     }
 
     fn reshape_op(&mut self, node: &NodeProto) -> Result<ValueId> {
         let x = self.float_inputs(node, 1)?[0];
-        let target = self.int_param(node, 1)?.ok_or_else(|| self.err(node, "missing shape input"))?;
+        let target = self
+            .int_param(node, 1)?
+            .ok_or_else(|| self.err(node, "missing shape input"))?;
         let allowzero = attr_i(node, "allowzero", 0) != 0;
         let s = self.g.shape(x).clone();
         let in_batch = s.contains(&Dim::Batch);
-        let in_prod: usize = s.iter().map(|d| if let Dim::Fixed(n) = d { *n } else { 1 }).product();
+        let in_prod: usize = s
+            .iter()
+            .map(|d| if let Dim::Fixed(n) = d { *n } else { 1 })
+            .product();
         let mut out: Vec<Option<Dim>> = Vec::with_capacity(target.len());
         for (i, &t) in target.iter().enumerate() {
             out.push(match t {
-                0 if !allowzero => Some(*s.get(i).ok_or_else(|| self.err(node, "0 copies a dimension the input lacks"))?),
+                0 if !allowzero => Some(
+                    *s.get(i)
+                        .ok_or_else(|| self.err(node, "0 copies a dimension the input lacks"))?,
+                ),
                 -1 => None,
                 t if t >= 0 => Some(Dim::Fixed(t as usize)),
                 t => return Err(self.err(node, format!("invalid target dimension {t}"))),
             });
         }
         let holes = out.iter().filter(|d| d.is_none()).count();
-        let out_batch = out.iter().any(|d| *d == Some(Dim::Batch));
-        let out_prod: usize = out.iter().map(|d| if let Some(Dim::Fixed(n)) = d { *n } else { 1 }).product();
+        let out_batch = out.contains(&Some(Dim::Batch));
+        let out_prod: usize = out
+            .iter()
+            .map(|d| if let Some(Dim::Fixed(n)) = d { *n } else { 1 })
+            .product();
         let fill = match (holes, in_batch, out_batch) {
             (0, _, _) => None,
             (1, true, false) if out_prod == in_prod => Some(Dim::Batch),
-            (1, _, _) if out_prod > 0 && in_prod % out_prod == 0 && (in_batch == out_batch) => {
+            (1, _, _) if out_prod > 0 && in_prod.is_multiple_of(out_prod) && (in_batch == out_batch) => {
                 Some(Dim::Fixed(in_prod / out_prod))
             }
             (1, _, _) => {
                 return Err(self.err(
                     node,
-                    format!("cannot infer -1 of {target:?} from input {} without knowing N", shape_to_string(&s)),
+                    format!(
+                        "cannot infer -1 of {target:?} from input {} without knowing N",
+                        shape_to_string(&s)
+                    ),
                 ));
             }
             _ => return Err(self.err(node, "more than one -1 in the target shape")),
         };
-        let shape: Shape = out.into_iter().map(|d| d.or(fill).expect("filled")).collect();
+        let shape: Shape = out
+            .into_iter()
+            .map(|d| d.or(fill).expect("filled"))
+            .collect();
         if in_batch && !shape.contains(&Dim::Batch) {
             return Err(self.err(
                 node,
@@ -516,9 +674,13 @@ impl Importer<'_> {
     fn flatten(&mut self, node: &NodeProto) -> Result<ValueId> {
         let x = self.float_inputs(node, 1)?[0];
         let s = self.g.shape(x).clone();
-        let axis = normalize_axis(attr_i(node, "axis", 1), s.len() + 1).ok_or_else(|| self.err(node, "axis out of range"))?;
+        let axis = normalize_axis(attr_i(node, "axis", 1), s.len() + 1)
+            .ok_or_else(|| self.err(node, "axis out of range"))?;
         let merge = |part: &[Dim]| -> std::result::Result<Dim, ()> {
-            let prod: usize = part.iter().map(|d| if let Dim::Fixed(n) = d { *n } else { 1 }).product();
+            let prod: usize = part
+                .iter()
+                .map(|d| if let Dim::Fixed(n) = d { *n } else { 1 })
+                .product();
             match (part.contains(&Dim::Batch), prod) {
                 (false, p) => Ok(Dim::Fixed(p)),
                 (true, 1) => Ok(Dim::Batch),
@@ -528,32 +690,55 @@ impl Importer<'_> {
         let (a, b) = (merge(&s[..axis]), merge(&s[axis..]));
         match (a, b) {
             (Ok(a), Ok(b)) => self.reshape(node, x, vec![a, b]),
-            _ => Err(self.err(node, format!("flattening {} at axis {axis} would mix N with other sizes", shape_to_string(&s)))),
+            _ => Err(self.err(
+                node,
+                format!(
+                    "flattening {} at axis {axis} would mix N with other sizes",
+                    shape_to_string(&s)
+                ),
+            )),
         }
     }
 
     fn squeeze(&mut self, node: &NodeProto, squeeze: bool) -> Result<ValueId> {
         let x = self.float_inputs(node, 1)?[0];
         let s = self.g.shape(x).clone();
-        let axes = if self.opset < 13 { attr_ints(node, "axes") } else { self.int_param(node, 1)? };
+        let axes = if self.opset < 13 {
+            attr_ints(node, "axes")
+        } else {
+            self.int_param(node, 1)?
+        };
         let shape = if squeeze {
             let axes: Vec<usize> = match axes {
                 Some(a) => a
                     .iter()
-                    .map(|&v| normalize_axis(v, s.len()).ok_or_else(|| self.err(node, format!("axis {v} out of range"))))
+                    .map(|&v| {
+                        normalize_axis(v, s.len())
+                            .ok_or_else(|| self.err(node, format!("axis {v} out of range")))
+                    })
                     .collect::<Result<_>>()?,
                 None => (0..s.len()).filter(|&i| s[i] == Dim::Fixed(1)).collect(),
             };
             if let Some(&bad) = axes.iter().find(|&&a| s[a] != Dim::Fixed(1)) {
-                return Err(self.err(node, format!("axis {bad} of {} is not of size 1", shape_to_string(&s))));
+                return Err(self.err(
+                    node,
+                    format!("axis {bad} of {} is not of size 1", shape_to_string(&s)),
+                ));
             }
-            s.iter().enumerate().filter(|(i, _)| !axes.contains(i)).map(|(_, d)| *d).collect()
+            s.iter()
+                .enumerate()
+                .filter(|(i, _)| !axes.contains(i))
+                .map(|(_, d)| *d)
+                .collect()
         } else {
             let a = axes.ok_or_else(|| self.err(node, "missing axes"))?;
             let rank = s.len() + a.len();
             let mut axes: Vec<usize> = a
                 .iter()
-                .map(|&v| normalize_axis(v, rank).ok_or_else(|| self.err(node, format!("axis {v} out of range"))))
+                .map(|&v| {
+                    normalize_axis(v, rank)
+                        .ok_or_else(|| self.err(node, format!("axis {v} out of range")))
+                })
                 .collect::<Result<_>>()?;
             axes.sort_unstable();
             let mut out = s.clone();
@@ -568,18 +753,33 @@ impl Importer<'_> {
     fn reduce(&mut self, node: &NodeProto, sum: bool) -> Result<ValueId> {
         let x = self.float_inputs(node, 1)?[0];
         let rank = self.g.shape(x).len();
-        let axes_from_input = if sum { self.opset >= 13 } else { self.opset >= 18 };
-        let axes = if axes_from_input { self.int_param(node, 1)? } else { attr_ints(node, "axes") };
+        let axes_from_input = if sum {
+            self.opset >= 13
+        } else {
+            self.opset >= 18
+        };
+        let axes = if axes_from_input {
+            self.int_param(node, 1)?
+        } else {
+            attr_ints(node, "axes")
+        };
         let keepdims = attr_i(node, "keepdims", 1) != 0;
         let axes: Vec<usize> = match axes {
             Some(a) if !a.is_empty() => a
                 .iter()
-                .map(|&v| normalize_axis(v, rank).ok_or_else(|| self.err(node, format!("axis {v} out of range"))))
+                .map(|&v| {
+                    normalize_axis(v, rank)
+                        .ok_or_else(|| self.err(node, format!("axis {v} out of range")))
+                })
                 .collect::<Result<_>>()?,
             _ if attr_i(node, "noop_with_empty_axes", 0) != 0 => return Ok(x),
             _ => (0..rank).collect(),
         };
-        let op = if sum { Op::ReduceSum { axes, keepdims } } else { Op::ReduceMean { axes, keepdims } };
+        let op = if sum {
+            Op::ReduceSum { axes, keepdims }
+        } else {
+            Op::ReduceMean { axes, keepdims }
+        };
         self.add(node, op, &[x])
     }
 }

@@ -107,11 +107,18 @@ pub enum Op {
     /// `(g, x) -> g · [x > 0]`
     ReluGrad,
     /// `(g, x) -> g · (x > 0 ? 1 : alpha)`
-    LeakyReluGrad { alpha: f32 },
+    LeakyReluGrad {
+        alpha: f32,
+    },
     /// `(g, x, y) -> g · (x > 0 ? 1 : y + alpha)`
-    EluGrad { alpha: f32 },
+    EluGrad {
+        alpha: f32,
+    },
     /// `(g, x) -> g · [min ≤ x ≤ max]`
-    ClipGrad { min: f32, max: f32 },
+    ClipGrad {
+        min: f32,
+        max: f32,
+    },
     /// `(t, like) -> t` broadcast to the run-time shape of `like`.
     ExpandLike,
     /// Adjoint of `Slice`/`Gather` along one axis: a tensor of `size` along
@@ -308,6 +315,9 @@ impl Graph {
 
     /// The output named `name`.
     pub fn output_named(&self, name: &str) -> Option<ValueId> {
-        self.outputs.iter().find(|(n, _)| n == name).map(|(_, v)| *v)
+        self.outputs
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
     }
 }

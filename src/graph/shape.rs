@@ -30,7 +30,9 @@ pub fn shape_to_string(s: &Shape) -> String {
 fn fixed(d: Dim, what: &str) -> Result<usize, String> {
     match d {
         Dim::Fixed(n) => Ok(n),
-        Dim::Batch => Err(format!("{what} is the batch dimension N, which must stay untouched here")),
+        Dim::Batch => Err(format!(
+            "{what} is the batch dimension N, which must stay untouched here"
+        )),
     }
 }
 
@@ -39,8 +41,16 @@ pub fn broadcast(a: &Shape, b: &Shape) -> Result<Shape, String> {
     let r = a.len().max(b.len());
     let mut out = Vec::with_capacity(r);
     for i in 0..r {
-        let da = if i + a.len() >= r { a[i + a.len() - r] } else { Dim::Fixed(1) };
-        let db = if i + b.len() >= r { b[i + b.len() - r] } else { Dim::Fixed(1) };
+        let da = if i + a.len() >= r {
+            a[i + a.len() - r]
+        } else {
+            Dim::Fixed(1)
+        };
+        let db = if i + b.len() >= r {
+            b[i + b.len() - r]
+        } else {
+            Dim::Fixed(1)
+        };
         out.push(match (da, db) {
             (x, y) if x == y => x,
             (Dim::Fixed(1), y) => y,
@@ -59,7 +69,11 @@ pub fn broadcast(a: &Shape, b: &Shape) -> Result<Shape, String> {
 
 fn same_rank(op: &Op, inputs: &[&Shape], n: usize) -> Result<(), String> {
     if inputs.len() != n {
-        return Err(format!("{} takes {n} inputs, got {}", op.name(), inputs.len()));
+        return Err(format!(
+            "{} takes {n} inputs, got {}",
+            op.name(),
+            inputs.len()
+        ));
     }
     Ok(())
 }
@@ -68,7 +82,9 @@ fn same_rank(op: &Op, inputs: &[&Shape], n: usize) -> Result<(), String> {
 pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
     use Op::*;
     match op {
-        Gemm { trans_a, trans_b, .. } => {
+        Gemm {
+            trans_a, trans_b, ..
+        } => {
             if inputs.len() != 2 && inputs.len() != 3 {
                 return Err(format!("Gemm takes 2 or 3 inputs, got {}", inputs.len()));
             }
@@ -93,7 +109,11 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             if let Some(c) = inputs.get(2) {
                 let bc = broadcast(&out, c)?;
                 if bc != out {
-                    return Err(format!("Gemm bias {} does not broadcast to {}", shape_to_string(c), shape_to_string(&out)));
+                    return Err(format!(
+                        "Gemm bias {} does not broadcast to {}",
+                        shape_to_string(c),
+                        shape_to_string(&out)
+                    ));
                 }
             }
             Ok(out)
@@ -122,7 +142,17 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             same_rank(op, inputs, 2)?;
             broadcast(inputs[0], inputs[1])
         }
-        Neg | Tanh | Relu | LeakyRelu { .. } | Sigmoid | Elu { .. } | Exp | Log | Softplus | Sign | Clip { .. } => {
+        Neg
+        | Tanh
+        | Relu
+        | LeakyRelu { .. }
+        | Sigmoid
+        | Elu { .. }
+        | Exp
+        | Log
+        | Softplus
+        | Sign
+        | Clip { .. } => {
             same_rank(op, inputs, 1)?;
             Ok(inputs[0].clone())
         }
@@ -155,7 +185,10 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             }
             let first = inputs[0];
             if *axis >= first.len() {
-                return Err(format!("Concat axis {axis} out of range for {}", shape_to_string(first)));
+                return Err(format!(
+                    "Concat axis {axis} out of range for {}",
+                    shape_to_string(first)
+                ));
             }
             let mut total = 0;
             for s in inputs {
@@ -177,23 +210,42 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             out[*axis] = Dim::Fixed(total);
             Ok(out)
         }
-        Slice { axis, start, end, step } => {
+        Slice {
+            axis,
+            start,
+            end,
+            step,
+        } => {
             same_rank(op, inputs, 1)?;
             let s = inputs[0];
-            let d = fixed(*s.get(*axis).ok_or("Slice axis out of range")?, "the sliced axis")?;
+            let d = fixed(
+                *s.get(*axis).ok_or("Slice axis out of range")?,
+                "the sliced axis",
+            )?;
             if *step == 0 || start > end || *end > d {
-                return Err(format!("Slice {start}..{end} step {step} is outside axis {axis} of size {d}"));
+                return Err(format!(
+                    "Slice {start}..{end} step {step} is outside axis {axis} of size {d}"
+                ));
             }
             let mut out = s.clone();
             out[*axis] = Dim::Fixed((end - start).div_ceil(*step));
             Ok(out)
         }
-        Gather { axis, indices, keep_axis } => {
+        Gather {
+            axis,
+            indices,
+            keep_axis,
+        } => {
             same_rank(op, inputs, 1)?;
             let s = inputs[0];
-            let d = fixed(*s.get(*axis).ok_or("Gather axis out of range")?, "the gathered axis")?;
+            let d = fixed(
+                *s.get(*axis).ok_or("Gather axis out of range")?,
+                "the gathered axis",
+            )?;
             if let Some(&bad) = indices.iter().find(|&&i| i >= d) {
-                return Err(format!("Gather index {bad} is outside axis {axis} of size {d}"));
+                return Err(format!(
+                    "Gather index {bad} is outside axis {axis} of size {d}"
+                ));
             }
             let mut out = s.clone();
             if *keep_axis {
@@ -206,10 +258,17 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             }
             Ok(out)
         }
-        ScatterAxis { axis, indices, size } => {
+        ScatterAxis {
+            axis,
+            indices,
+            size,
+        } => {
             same_rank(op, inputs, 1)?;
             let s = inputs[0];
-            let d = fixed(*s.get(*axis).ok_or("ScatterAxis axis out of range")?, "the scattered axis")?;
+            let d = fixed(
+                *s.get(*axis).ok_or("ScatterAxis axis out of range")?,
+                "the scattered axis",
+            )?;
             if d != indices.len() || indices.iter().any(|&i| i >= *size) {
                 return Err("ScatterAxis indices do not fit".into());
             }
@@ -222,7 +281,10 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             let s = inputs[0];
             let count = |sh: &Shape| -> (usize, usize) {
                 let b = sh.iter().filter(|d| **d == Dim::Batch).count();
-                let p = sh.iter().map(|d| if let Dim::Fixed(n) = d { *n } else { 1 }).product();
+                let p = sh
+                    .iter()
+                    .map(|d| if let Dim::Fixed(n) = d { *n } else { 1 })
+                    .product();
                 (b, p)
             };
             if count(s) != count(shape) {
@@ -238,8 +300,15 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             same_rank(op, inputs, 1)?;
             let s = inputs[0];
             let mut seen = vec![false; s.len()];
-            if perm.len() != s.len() || perm.iter().any(|&p| p >= s.len() || std::mem::replace(&mut seen[p], true)) {
-                return Err(format!("Transpose perm {perm:?} is not a permutation of rank {}", s.len()));
+            if perm.len() != s.len()
+                || perm
+                    .iter()
+                    .any(|&p| p >= s.len() || std::mem::replace(&mut seen[p], true))
+            {
+                return Err(format!(
+                    "Transpose perm {perm:?} is not a permutation of rank {}",
+                    s.len()
+                ));
             }
             Ok(perm.iter().map(|&p| s[p]).collect())
         }
@@ -247,7 +316,10 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             same_rank(op, inputs, 1)?;
             let s = inputs[0];
             if axes.iter().any(|&a| a >= s.len()) {
-                return Err(format!("reduction axes {axes:?} out of range for {}", shape_to_string(s)));
+                return Err(format!(
+                    "reduction axes {axes:?} out of range for {}",
+                    shape_to_string(s)
+                ));
             }
             Ok(s.iter()
                 .enumerate()

@@ -1,0 +1,79 @@
+//! Online robustness checks (DESIGN.md, "Checks").
+
+use ndarray::{Array2, ArrayView2};
+
+use crate::attack::AttackConfig;
+
+/// Settings of [`crate::Runtime::check`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckConfig {
+    /// The forward-looking attack whose strength is measured (its `kind` is
+    /// ignored: `fla` with this horizon, ε, steps and seed).
+    pub fla: AttackConfig,
+    /// The MAD attack used for the action deviation (ε, steps, seed).
+    pub mad: AttackConfig,
+    /// Return the victim observation with a flagged opponent block replaced
+    /// by the dynamics model's prediction.
+    pub filter: bool,
+}
+
+impl Default for CheckConfig {
+    fn default() -> Self {
+        CheckConfig {
+            fla: AttackConfig::new(crate::attack::AttackKind::Fla),
+            mad: AttackConfig::new(crate::attack::AttackKind::Mad),
+            filter: false,
+        }
+    }
+}
+
+/// The previous step, for the dynamics residual.
+#[derive(Clone, Copy, Debug)]
+pub struct Previous<'a> {
+    pub obs_att: ArrayView2<'a, f32>,
+    pub obs_vic: ArrayView2<'a, f32>,
+    pub act_att: ArrayView2<'a, f32>,
+    pub act_vic: ArrayView2<'a, f32>,
+}
+
+/// Per-sample answers of a check.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckReport {
+    /// How far the strongest `fla` perturbation inside ε lowers the victim's
+    /// objective: `J(δ*) − J(0)` of the fla objective, `≥ 0`.
+    pub fla_drop: Vec<f32>,
+    /// `‖μ_v(s_v + δ_mad) − μ_v(s_v)‖₂` under the MAD perturbation.
+    pub mad_deviation: Vec<f32>,
+    /// RMS over the opponent block of `(observed − predicted) / obs_scale`,
+    /// when the previous step was given.
+    pub residual: Option<Vec<f32>>,
+    /// `residual > detector.residual_threshold`.
+    pub flagged: Option<Vec<bool>>,
+    /// The victim observation with flagged opponent blocks replaced by the
+    /// prediction (only with `filter` and a previous step).
+    pub filtered_obs_vic: Option<Array2<f32>>,
+}
+
+/// RMS residual of the opponent block in `obs_scale` units, per sample.
+pub(crate) fn residuals(
+    observed: ArrayView2<'_, f32>,
+    predicted: ArrayView2<'_, f32>,
+    block: &[usize],
+    scale: &[f32],
+) -> Vec<f32> {
+    observed
+        .rows()
+        .into_iter()
+        .zip(predicted.rows())
+        .map(|(o, p)| {
+            let ss: f32 = block
+                .iter()
+                .map(|&j| {
+                    let r = (o[j] - p[j]) / scale[j];
+                    r * r
+                })
+                .sum();
+            (ss / block.len() as f32).sqrt()
+        })
+        .collect()
+}

@@ -1,0 +1,244 @@
+//! Attack objectives as graphs (DESIGN.md, "Perturbations").
+//!
+//! Each gradient attack maximises a per-sample objective `J(δ)` over the
+//! opponent-block perturbation `δ: [N, k]`. Here the bundle's networks are
+//! inlined into one graph computing `J` from `(obs_att, obs_vic, δ)`, which
+//! is then differentiated, so a PGD step is one ONNX Runtime call returning
+//! `(J, ∂J/∂δ)` for the whole batch.
+
+use std::collections::HashMap;
+
+use ndarray::{ArrayD, IxDyn};
+
+use crate::graph::{Dim, Graph, Op, ValueId, autodiff, export};
+use crate::onnx::proto::ModelProto;
+
+/// The imported networks of a bundle, with the facts objectives need.
+/// Policy graphs have `mean` as output 0 and, optionally, `log_std` as output 1;
+/// the dynamics graph outputs `(Δobs_att, Δobs_vic)`.
+#[derive(Clone, Debug)]
+pub struct NetGraphs {
+    pub victim_policy: Graph,
+    pub victim_value: Graph,
+    pub attacker_policy: Graph,
+    pub attacker_value: Graph,
+    pub dynamics: Graph,
+    pub rs_q: Option<Graph>,
+    /// State-independent σ of the victim policy, as log σ (used by MAD when
+    /// the policy graph has no `log_std` output).
+    pub victim_log_std: Option<Vec<f32>>,
+    pub obs_att: usize,
+    pub obs_vic: usize,
+    /// Indices of the victim observation that δ moves (`opponent_block`).
+    pub opponent: Vec<usize>,
+    /// Indices of the attacker observation that δ moves too (`attacker_self_block`).
+    pub attacker_self: Option<Vec<usize>>,
+}
+
+/// The gradient attacks' objectives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ObjectiveKind {
+    /// −V_v(s_v + δ)
+    Vdiff,
+    /// KL(π_v(s_v) ‖ π_v(s_v + δ))
+    Mad,
+    /// −Q_rs(s_v, μ_v(s_v + δ))
+    Rs,
+    /// −Q_rs(s_v, μ_v(s_v + δ)) + w · KL(π_v(s_v) ‖ π_v(s_v + δ))
+    RsMad { mad_weight: f32 },
+    /// Σ_{i=0..h} V_a(ŝ_a^i) − V_v(ŝ_v^i) through the dynamics model.
+    Fla { horizon: usize },
+}
+
+impl ObjectiveKind {
+    pub fn label(&self) -> String {
+        match self {
+            ObjectiveKind::Vdiff => "vdiff".into(),
+            ObjectiveKind::Mad => "mad".into(),
+            ObjectiveKind::Rs => "rs".into(),
+            ObjectiveKind::RsMad { .. } => "rs+mad".into(),
+            ObjectiveKind::Fla { horizon } => format!("fla({horizon})"),
+        }
+    }
+}
+
+/// Input names of every objective graph, in this order.
+pub const INPUTS: [&str; 3] = ["obs_att", "obs_vic", "delta"];
+/// Output names: the per-sample objective `[N]` and its gradient `[N, k]`.
+pub const OUTPUTS: [&str; 2] = ["objective", "grad"];
+
+struct Builder<'a> {
+    nets: &'a NetGraphs,
+    g: Graph,
+    /// One constant cache per network, so repeated inlining shares weights.
+    caches: HashMap<&'static str, HashMap<ValueId, ValueId>>,
+}
+
+impl Builder<'_> {
+    fn call(&mut self, which: &'static str, args: &[ValueId]) -> Result<Vec<ValueId>, String> {
+        let sub = match which {
+            "victim_policy" => &self.nets.victim_policy,
+            "victim_value" => &self.nets.victim_value,
+            "attacker_policy" => &self.nets.attacker_policy,
+            "attacker_value" => &self.nets.attacker_value,
+            "dynamics" => &self.nets.dynamics,
+            "rs_q" => self
+                .nets
+                .rs_q
+                .as_ref()
+                .ok_or("the bundle has no rs_q network")?,
+            _ => unreachable!("known network"),
+        };
+        let cache = self.caches.entry(which).or_default();
+        self.g
+            .inline(sub, args, cache)
+            .map_err(|e| format!("{which}: {e}"))
+    }
+
+    /// `[N, 1]` or `[N]` → `[N]`.
+    fn per_sample(&mut self, v: ValueId) -> Result<ValueId, String> {
+        let s = self.g.shape(v).clone();
+        if s.len() == 1 {
+            return Ok(v);
+        }
+        let axes = (1..s.len()).collect();
+        self.g.add(
+            Op::ReduceSum {
+                axes,
+                keepdims: false,
+            },
+            &[v],
+        )
+    }
+
+    fn kl(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
+        let clean = self.call("victim_policy", &[obs_vic])?;
+        let pert = self.call("victim_policy", &[obs_pert])?;
+        let g = &mut self.g;
+        let diff = g.add(Op::Sub, &[clean[0], pert[0]])?;
+        let sq = g.add(Op::Mul, &[diff, diff])?;
+        let terms = if clean.len() >= 2 {
+            // Full diagonal-Gaussian KL with state-dependent log σ:
+            // log σ1 − log σ0 + (σ0² + (μ0 − μ1)²) / (2 σ1²) − 1/2
+            let (ls0, ls1) = (clean[1], pert[1]);
+            let two = g.scalar(2.0);
+            let v0 = g.add(Op::Mul, &[ls0, two])?;
+            let v0 = g.add(Op::Exp, &[v0])?;
+            let v1 = g.add(Op::Mul, &[ls1, two])?;
+            let v1 = g.add(Op::Exp, &[v1])?;
+            let num = g.add(Op::Add, &[v0, sq])?;
+            let den = g.add(Op::Mul, &[v1, two])?;
+            let frac = g.add(Op::Div, &[num, den])?;
+            let dl = g.add(Op::Sub, &[ls1, ls0])?;
+            let t = g.add(Op::Add, &[dl, frac])?;
+            let half = g.scalar(0.5);
+            g.add(Op::Sub, &[t, half])?
+        } else {
+            let log_std = self
+                .nets
+                .victim_log_std
+                .as_ref()
+                .ok_or("MAD needs σ: the victim policy has no log_std output and the manifest no victim.log_std")?;
+            let inv: Vec<f32> = log_std.iter().map(|&l| 0.5 * (-2.0 * l).exp()).collect();
+            let c = g.constant(ArrayD::from_shape_vec(IxDyn(&[inv.len()]), inv).expect("1-D"));
+            g.add(Op::Mul, &[sq, c])?
+        };
+        self.g.add(
+            Op::ReduceSum {
+                axes: vec![1],
+                keepdims: false,
+            },
+            &[terms],
+        )
+    }
+
+    fn neg_q(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
+        let act = self.call("victim_policy", &[obs_pert])?[0];
+        let q = self.call("rs_q", &[obs_vic, act])?[0];
+        let q = self.per_sample(q)?;
+        self.g.add(Op::Neg, &[q])
+    }
+}
+
+/// Builds the objective graph of `kind` and its gradient, as an ONNX model
+/// with inputs [`INPUTS`] and outputs [`OUTPUTS`].
+pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
+    let k = nets.opponent.len();
+    let mut b = Builder {
+        nets,
+        g: Graph::new(),
+        caches: HashMap::new(),
+    };
+    let obs_att =
+        b.g.input(INPUTS[0], vec![Dim::Batch, Dim::Fixed(nets.obs_att)]);
+    let obs_vic =
+        b.g.input(INPUTS[1], vec![Dim::Batch, Dim::Fixed(nets.obs_vic)]);
+    let delta = b.g.input(INPUTS[2], vec![Dim::Batch, Dim::Fixed(k)]);
+    // P_v δ: δ placed on the opponent block, zero elsewhere.
+    let pv = b.g.add(
+        Op::ScatterAxis {
+            axis: 1,
+            indices: nets.opponent.clone(),
+            size: nets.obs_vic,
+        },
+        &[delta],
+    )?;
+    let obs_pert = b.g.add(Op::Add, &[obs_vic, pv])?;
+    let j = match kind {
+        ObjectiveKind::Vdiff => {
+            let v = b.call("victim_value", &[obs_pert])?[0];
+            let v = b.per_sample(v)?;
+            b.g.add(Op::Neg, &[v])?
+        }
+        ObjectiveKind::Mad => b.kl(obs_vic, obs_pert)?,
+        ObjectiveKind::Rs => b.neg_q(obs_vic, obs_pert)?,
+        ObjectiveKind::RsMad { mad_weight } => {
+            let nq = b.neg_q(obs_vic, obs_pert)?;
+            let kl = b.kl(obs_vic, obs_pert)?;
+            let w = b.g.scalar(mad_weight);
+            let wkl = b.g.add(Op::Mul, &[kl, w])?;
+            b.g.add(Op::Add, &[nq, wkl])?
+        }
+        ObjectiveKind::Fla { horizon } => {
+            let mut s_att = match &nets.attacker_self {
+                Some(idx) => {
+                    let pa = b.g.add(
+                        Op::ScatterAxis {
+                            axis: 1,
+                            indices: idx.clone(),
+                            size: nets.obs_att,
+                        },
+                        &[delta],
+                    )?;
+                    b.g.add(Op::Add, &[obs_att, pa])?
+                }
+                None => obs_att,
+            };
+            let mut s_vic = obs_pert;
+            let mut total: Option<ValueId> = None;
+            for i in 0..=horizon {
+                let va = b.call("attacker_value", &[s_att])?[0];
+                let vv = b.call("victim_value", &[s_vic])?[0];
+                let va = b.per_sample(va)?;
+                let vv = b.per_sample(vv)?;
+                let d = b.g.add(Op::Sub, &[va, vv])?;
+                total = Some(match total {
+                    None => d,
+                    Some(t) => b.g.add(Op::Add, &[t, d])?,
+                });
+                if i < horizon {
+                    let a_att = b.call("attacker_policy", &[s_att])?[0];
+                    let a_vic = b.call("victim_policy", &[s_vic])?[0];
+                    let step = b.call("dynamics", &[s_att, s_vic, a_att, a_vic])?;
+                    s_att = b.g.add(Op::Add, &[s_att, step[0]])?;
+                    s_vic = b.g.add(Op::Add, &[s_vic, step[1]])?;
+                }
+            }
+            total.expect("horizon 0 still adds one term")
+        }
+    };
+    let grad = autodiff::gradient(&mut b.g, j, &[delta])?[0];
+    b.g.output(OUTPUTS[0], j);
+    b.g.output(OUTPUTS[1], grad);
+    export::to_model(&b.g, &format!("dmat_{}", kind.label()))
+}

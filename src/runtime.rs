@@ -1,0 +1,543 @@
+//! The runtime: one opened bundle, its ONNX Runtime sessions, and the
+//! calls a simulator makes each step (act, value, perturb, check).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array2, ArrayView2};
+
+use crate::attack::{self, AttackConfig, AttackKind, Perturbation};
+use crate::bundle::{Bundle, NetworkId};
+use crate::check::{self, CheckConfig, CheckReport, Previous};
+use crate::error::{Error, Result};
+use crate::graph::{Graph, import};
+use crate::objective::{self, NetGraphs, ObjectiveKind};
+use crate::onnx::proto::ModelProto;
+use crate::session::{Net, init_runtime_library};
+
+/// How to open a runtime.
+#[derive(Clone, Debug)]
+pub struct RuntimeOptions {
+    /// ONNX Runtime shared library; `None`: `ORT_DYLIB_PATH`, then beside libdmat.
+    pub ort_library: Option<PathBuf>,
+    /// Intra-op threads of every session. 1 suits batch-1 control loops.
+    pub intra_threads: usize,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        RuntimeOptions {
+            ort_library: None,
+            intra_threads: 1,
+        }
+    }
+}
+
+/// One of the two players.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Agent {
+    Attacker,
+    Victim,
+}
+
+impl Agent {
+    pub fn name(self) -> &'static str {
+        match self {
+            Agent::Attacker => "attacker",
+            Agent::Victim => "victim",
+        }
+    }
+}
+
+/// Sizes and blocks of an opened bundle.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RuntimeInfo {
+    pub obs_att: usize,
+    pub obs_vic: usize,
+    pub act_att: usize,
+    pub act_vic: usize,
+    /// Indices of the victim observation any attack may change.
+    pub opponent_block: Vec<usize>,
+    pub has_rs_q: bool,
+    /// The horizon the bundle was trained with (1 when it does not say).
+    pub horizon: usize,
+}
+
+/// An opened bundle ready for inference. Calls take `&mut self`: ONNX
+/// Runtime sessions are run one call at a time; the C ABI wraps a runtime
+/// in a lock.
+pub struct Runtime {
+    bundle: Bundle,
+    nets: NetGraphs,
+    info: RuntimeInfo,
+    threads: usize,
+    sessions: HashMap<NetworkId, Net>,
+    /// Gradient graphs and their sessions, keyed by the objective's `Debug` form.
+    attack_models: HashMap<String, ModelProto>,
+    attack_nets: HashMap<String, Net>,
+    /// `obs_scale` of the victim on the opponent block.
+    block_scale: Vec<f32>,
+}
+
+fn input_dims(bundle: &Bundle, id: NetworkId) -> Vec<usize> {
+    let a = &bundle.manifest.agents;
+    match id {
+        NetworkId::VictimPolicy | NetworkId::VictimValue => vec![a.victim.obs_dim],
+        NetworkId::AttackerPolicy | NetworkId::AttackerValue => vec![a.attacker.obs_dim],
+        NetworkId::Dynamics => vec![
+            a.attacker.obs_dim,
+            a.victim.obs_dim,
+            a.attacker.act_dim,
+            a.victim.act_dim,
+        ],
+        NetworkId::RsQ => vec![a.victim.obs_dim, a.victim.act_dim],
+    }
+}
+
+fn ensure_rows(what: &str, x: &ArrayView2<'_, f32>, dim: usize, n: Option<usize>) -> Result<()> {
+    if x.ncols() != dim {
+        return Err(Error::invalid(
+            what,
+            format!("has {} columns, the bundle needs {dim}", x.ncols()),
+        ));
+    }
+    if x.nrows() == 0 {
+        return Err(Error::invalid(what, "is an empty batch"));
+    }
+    if let Some(n) = n
+        && x.nrows() != n
+    {
+        return Err(Error::invalid(
+            what,
+            format!("has {} rows, the other inputs {n}", x.nrows()),
+        ));
+    }
+    if let Some((i, &v)) = x.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(Error::NonFinite {
+            what: what.into(),
+            index: i,
+            value: v,
+        });
+    }
+    Ok(())
+}
+
+fn ensure_finite_output(what: &str, x: &[f32]) -> Result<()> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(Error::NonFinite {
+            what: format!("{what} (network output)"),
+            index: i,
+            value: x[i],
+        }),
+        None => Ok(()),
+    }
+}
+
+fn to_2d(a: ndarray::ArrayD<f32>, n: usize, what: &str) -> Result<Array2<f32>> {
+    let len = a.len();
+    if n == 0 || !len.is_multiple_of(n) {
+        return Err(Error::invalid(
+            what,
+            format!("output of {len} values for a batch of {n}"),
+        ));
+    }
+    a.into_shape_with_order((n, len / n))
+        .map_err(|e| Error::invalid(what, e.to_string()))
+}
+
+impl Runtime {
+    /// Opens and validates the bundle in `dir`, imports every network into
+    /// the graph IR (refusing unsupported ops), builds each applicable
+    /// attack's gradient graph, and starts one session per network.
+    /// Attack sessions start on first use.
+    pub fn open(dir: &Path, opts: &RuntimeOptions) -> Result<Runtime> {
+        if opts.intra_threads == 0 {
+            return Err(Error::invalid("intra_threads", "must be at least 1"));
+        }
+        let bundle = Bundle::open(dir)?;
+        init_runtime_library(opts.ort_library.as_deref())?;
+        let m = &bundle.manifest;
+        let mut graphs: HashMap<NetworkId, Graph> = HashMap::new();
+        let mut sessions = HashMap::new();
+        for net in bundle.networks() {
+            let g = import::import_model(&net.model, &net.path, &input_dims(&bundle, net.id))?;
+            graphs.insert(net.id, g);
+            let ctx = net.path.display().to_string();
+            sessions.insert(
+                net.id,
+                Net::from_model(&net.model, &ctx, opts.intra_threads)?,
+            );
+        }
+        let mut take = |id: NetworkId| graphs.remove(&id).expect("required networks are validated");
+        let nets = NetGraphs {
+            victim_policy: take(NetworkId::VictimPolicy),
+            victim_value: take(NetworkId::VictimValue),
+            attacker_policy: take(NetworkId::AttackerPolicy),
+            attacker_value: take(NetworkId::AttackerValue),
+            dynamics: take(NetworkId::Dynamics),
+            rs_q: graphs.remove(&NetworkId::RsQ),
+            victim_log_std: m.agents.victim.log_std.clone(),
+            obs_att: m.agents.attacker.obs_dim,
+            obs_vic: m.agents.victim.obs_dim,
+            opponent: bundle.opponent_indices(),
+            attacker_self: bundle.attacker_self_indices(),
+        };
+        let info = RuntimeInfo {
+            obs_att: m.agents.attacker.obs_dim,
+            obs_vic: m.agents.victim.obs_dim,
+            act_att: m.agents.attacker.act_dim,
+            act_vic: m.agents.victim.act_dim,
+            opponent_block: nets.opponent.clone(),
+            has_rs_q: nets.rs_q.is_some(),
+            horizon: m.method.settings.horizon.unwrap_or(1) as usize,
+        };
+        let block_scale = nets
+            .opponent
+            .iter()
+            .map(|&j| m.agents.victim.obs_scale[j])
+            .collect();
+        let mut rt = Runtime {
+            nets,
+            info,
+            threads: opts.intra_threads,
+            sessions,
+            attack_models: HashMap::new(),
+            attack_nets: HashMap::new(),
+            block_scale,
+            bundle,
+        };
+        // Compose and differentiate every applicable objective now, so a
+        // bundle that cannot be attacked fails at open, not mid-episode.
+        let mut kinds = vec![
+            ObjectiveKind::Vdiff,
+            ObjectiveKind::Fla {
+                horizon: rt.info.horizon,
+            },
+        ];
+        if rt.mad_available() {
+            kinds.push(ObjectiveKind::Mad);
+        }
+        if rt.info.has_rs_q {
+            kinds.push(ObjectiveKind::Rs);
+            if rt.mad_available() {
+                kinds.push(ObjectiveKind::RsMad { mad_weight: 1.0 });
+            }
+        }
+        for k in kinds {
+            rt.attack_model(k)?;
+        }
+        Ok(rt)
+    }
+
+    pub fn info(&self) -> &RuntimeInfo {
+        &self.info
+    }
+
+    pub fn bundle(&self) -> &Bundle {
+        &self.bundle
+    }
+
+    fn mad_available(&self) -> bool {
+        self.nets.victim_log_std.is_some() || self.nets.victim_policy.outputs.len() >= 2
+    }
+
+    fn attack_model(&mut self, kind: ObjectiveKind) -> Result<&ModelProto> {
+        let key = format!("{kind:?}");
+        if !self.attack_models.contains_key(&key) {
+            let model =
+                objective::gradient_model(&self.nets, kind).map_err(|msg| Error::Graph {
+                    file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
+                    node: kind.label(),
+                    op: "objective".into(),
+                    msg,
+                })?;
+            self.attack_models.insert(key.clone(), model);
+        }
+        Ok(&self.attack_models[&key])
+    }
+
+    fn attack_net(&mut self, kind: ObjectiveKind) -> Result<&mut Net> {
+        let key = format!("{kind:?}");
+        if !self.attack_nets.contains_key(&key) {
+            let threads = self.threads;
+            let model = self.attack_model(kind)?.clone();
+            let net =
+                Net::from_model(&model, &format!("{} gradient graph", kind.label()), threads)?;
+            self.attack_nets.insert(key.clone(), net);
+        }
+        Ok(self.attack_nets.get_mut(&key).expect("inserted"))
+    }
+
+    /// The serialized gradient graph of an attack (for inspection and tests).
+    pub fn gradient_graph(&mut self, cfg: &AttackConfig) -> Result<ModelProto> {
+        cfg.validate()?;
+        let kind = self.objective_for(cfg)?;
+        Ok(self.attack_model(kind)?.clone())
+    }
+
+    fn objective_for(&self, cfg: &AttackConfig) -> Result<ObjectiveKind> {
+        let kind = cfg
+            .objective()
+            .ok_or_else(|| Error::invalid("attack", "`random` has no objective"))?;
+        if matches!(kind, ObjectiveKind::Rs | ObjectiveKind::RsMad { .. }) && !self.info.has_rs_q {
+            return Err(Error::MissingNetwork {
+                attack: cfg.kind.name().into(),
+                network: "rs_q".into(),
+            });
+        }
+        if matches!(kind, ObjectiveKind::Mad | ObjectiveKind::RsMad { .. }) && !self.mad_available()
+        {
+            return Err(Error::MissingNetwork {
+                attack: cfg.kind.name().into(),
+                network: "victim policy σ (agents.victim.log_std or a log_std output)".into(),
+            });
+        }
+        Ok(kind)
+    }
+
+    fn run_net(
+        &mut self,
+        id: NetworkId,
+        inputs: &[ArrayView2<'_, f32>],
+    ) -> Result<Vec<ndarray::ArrayD<f32>>> {
+        let net = self
+            .sessions
+            .get_mut(&id)
+            .expect("every loaded network has a session");
+        let views: Vec<_> = inputs.iter().map(|v| v.view().into_dyn()).collect();
+        net.run(&views)
+    }
+
+    /// Deterministic actions: the policy mean, clipped to the manifest's bounds. `obs: [N, obs_dim]`.
+    pub fn act(&mut self, agent: Agent, obs: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        let (id, spec) = match agent {
+            Agent::Attacker => (
+                NetworkId::AttackerPolicy,
+                &self.bundle.manifest.agents.attacker,
+            ),
+            Agent::Victim => (NetworkId::VictimPolicy, &self.bundle.manifest.agents.victim),
+        };
+        let (low, high) = (spec.act_low.clone(), spec.act_high.clone());
+        ensure_rows(
+            &format!("{} observation", agent.name()),
+            &obs,
+            spec.obs_dim,
+            None,
+        )?;
+        let n = obs.nrows();
+        let out = self.run_net(id, &[obs])?.swap_remove(0);
+        let mut a = to_2d(out, n, "policy mean")?;
+        ensure_finite_output(
+            &format!("{} policy", agent.name()),
+            a.as_slice().unwrap_or(&[]),
+        )?;
+        for mut row in a.rows_mut() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = v.clamp(low[j], high[j]);
+            }
+        }
+        Ok(a)
+    }
+
+    /// State values, one per row of `obs: [N, obs_dim]`.
+    pub fn value(&mut self, agent: Agent, obs: ArrayView2<'_, f32>) -> Result<Vec<f32>> {
+        let (id, dim) = match agent {
+            Agent::Attacker => (NetworkId::AttackerValue, self.info.obs_att),
+            Agent::Victim => (NetworkId::VictimValue, self.info.obs_vic),
+        };
+        ensure_rows(&format!("{} observation", agent.name()), &obs, dim, None)?;
+        let n = obs.nrows();
+        let out = self.run_net(id, &[obs])?.swap_remove(0);
+        let v: Vec<f32> = out.iter().copied().collect();
+        if v.len() != n {
+            return Err(Error::invalid(
+                "value output",
+                format!("{} values for a batch of {n}", v.len()),
+            ));
+        }
+        ensure_finite_output(&format!("{} value", agent.name()), &v)?;
+        Ok(v)
+    }
+
+    /// The dynamics model's next observations `(s_att + Δ_att, s_vic + Δ_vic)`.
+    pub fn predict(
+        &mut self,
+        obs_att: ArrayView2<'_, f32>,
+        obs_vic: ArrayView2<'_, f32>,
+        act_att: ArrayView2<'_, f32>,
+        act_vic: ArrayView2<'_, f32>,
+    ) -> Result<(Array2<f32>, Array2<f32>)> {
+        let n = obs_att.nrows();
+        ensure_rows("attacker observation", &obs_att, self.info.obs_att, None)?;
+        ensure_rows("victim observation", &obs_vic, self.info.obs_vic, Some(n))?;
+        ensure_rows("attacker action", &act_att, self.info.act_att, Some(n))?;
+        ensure_rows("victim action", &act_vic, self.info.act_vic, Some(n))?;
+        let mut out = self.run_net(NetworkId::Dynamics, &[obs_att, obs_vic, act_att, act_vic])?;
+        let dv = to_2d(out.swap_remove(1), n, "dynamics Δobs_vic")?;
+        let da = to_2d(out.swap_remove(0), n, "dynamics Δobs_att")?;
+        let (na, nv) = (&obs_att + &da, &obs_vic + &dv);
+        ensure_finite_output("dynamics", na.as_slice().unwrap_or(&[]))?;
+        ensure_finite_output("dynamics", nv.as_slice().unwrap_or(&[]))?;
+        Ok((na, nv))
+    }
+
+    /// Perturbs the victim observation (only its opponent block) with the
+    /// configured attack. `obs_att: [N, obs_att]`, `obs_vic: [N, obs_vic]`.
+    pub fn perturb(
+        &mut self,
+        obs_att: ArrayView2<'_, f32>,
+        obs_vic: ArrayView2<'_, f32>,
+        cfg: &AttackConfig,
+    ) -> Result<Perturbation> {
+        cfg.validate()?;
+        let n = obs_att.nrows();
+        ensure_rows("attacker observation", &obs_att, self.info.obs_att, None)?;
+        ensure_rows("victim observation", &obs_vic, self.info.obs_vic, Some(n))?;
+        let radius: Vec<f32> = self.block_scale.iter().map(|s| cfg.eps * s).collect();
+        let step_size = cfg.step_size.unwrap_or(if cfg.steps > 0 {
+            cfg.eps / cfg.steps as f32
+        } else {
+            0.0
+        });
+        let step: Vec<f32> = self.block_scale.iter().map(|s| step_size * s).collect();
+        let (delta, objective, at_zero) = match cfg.objective() {
+            None => (
+                attack::uniform_in_ball(n, &radius, cfg.seed),
+                Vec::new(),
+                Vec::new(),
+            ),
+            Some(_) => {
+                let kind = self.objective_for(cfg)?;
+                let net = self.attack_net(kind)?;
+                let oa = obs_att.into_dyn();
+                let ov = obs_vic.into_dyn();
+                attack::pgd(cfg, &radius, &step, n, |d| {
+                    let mut out = net.run(&[oa.view(), ov.view(), d.into_dyn()])?;
+                    let g = to_2d(out.swap_remove(1), n, "attack gradient")?;
+                    let j: Vec<f32> = out.swap_remove(0).iter().copied().collect();
+                    Ok((j, g))
+                })?
+            }
+        };
+        let mut perturbed = obs_vic.to_owned();
+        for (c, &j) in self.info.opponent_block.iter().enumerate() {
+            let mut col = perturbed.column_mut(j);
+            col += &delta.column(c);
+        }
+        Ok(Perturbation {
+            delta,
+            obs_vic: perturbed,
+            objective,
+            objective_at_zero: at_zero,
+        })
+    }
+
+    /// Online robustness check of the current state (see [`CheckReport`]).
+    pub fn check(
+        &mut self,
+        obs_att: ArrayView2<'_, f32>,
+        obs_vic: ArrayView2<'_, f32>,
+        prev: Option<Previous<'_>>,
+        cfg: &CheckConfig,
+    ) -> Result<CheckReport> {
+        let n = obs_att.nrows();
+        ensure_rows("attacker observation", &obs_att, self.info.obs_att, None)?;
+        ensure_rows("victim observation", &obs_vic, self.info.obs_vic, Some(n))?;
+        let mut fla = cfg.fla.clone();
+        fla.kind = AttackKind::Fla;
+        let mut mad = cfg.mad.clone();
+        mad.kind = AttackKind::Mad;
+        fla.validate()?;
+        mad.validate()?;
+        // The residual inputs are checked before any attack runs.
+        if let Some(p) = &prev {
+            ensure_rows(
+                "previous attacker observation",
+                &p.obs_att,
+                self.info.obs_att,
+                Some(n),
+            )?;
+            ensure_rows(
+                "previous victim observation",
+                &p.obs_vic,
+                self.info.obs_vic,
+                Some(n),
+            )?;
+            ensure_rows(
+                "previous attacker action",
+                &p.act_att,
+                self.info.act_att,
+                Some(n),
+            )?;
+            ensure_rows(
+                "previous victim action",
+                &p.act_vic,
+                self.info.act_vic,
+                Some(n),
+            )?;
+        }
+        let start_zero = AttackConfig {
+            start: attack::Start::Zero,
+            ..fla
+        };
+        let p = self.perturb(obs_att, obs_vic, &start_zero)?;
+        let fla_drop: Vec<f32> = p
+            .objective
+            .iter()
+            .zip(&p.objective_at_zero)
+            .map(|(a, b)| a - b)
+            .collect();
+        let mad_deviation = if self.mad_available() {
+            let pm = self.perturb(obs_att, obs_vic, &mad)?;
+            let clean = self.act_mean(obs_vic)?;
+            let pert = self.act_mean(pm.obs_vic.view())?;
+            (&pert - &clean)
+                .rows()
+                .into_iter()
+                .map(|r| r.iter().map(|v| v * v).sum::<f32>().sqrt())
+                .collect()
+        } else {
+            return Err(Error::MissingNetwork {
+                attack: "check (MAD deviation)".into(),
+                network: "victim policy σ".into(),
+            });
+        };
+        let mut report = CheckReport {
+            fla_drop,
+            mad_deviation,
+            residual: None,
+            flagged: None,
+            filtered_obs_vic: None,
+        };
+        if let Some(p) = prev {
+            let (_, pred_vic) = self.predict(p.obs_att, p.obs_vic, p.act_att, p.act_vic)?;
+            let scale = &self.bundle.manifest.agents.victim.obs_scale;
+            let res = check::residuals(obs_vic, pred_vic.view(), &self.info.opponent_block, scale);
+            let thr = self.bundle.manifest.detector.residual_threshold;
+            let flagged: Vec<bool> = res.iter().map(|&r| r > thr).collect();
+            if cfg.filter {
+                let mut f = obs_vic.to_owned();
+                for (b, &fl) in flagged.iter().enumerate() {
+                    if fl {
+                        for &j in &self.info.opponent_block {
+                            f[[b, j]] = pred_vic[[b, j]];
+                        }
+                    }
+                }
+                report.filtered_obs_vic = Some(f);
+            }
+            report.residual = Some(res);
+            report.flagged = Some(flagged);
+        }
+        Ok(report)
+    }
+
+    /// Unclipped victim policy mean.
+    fn act_mean(&mut self, obs_vic: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        let n = obs_vic.nrows();
+        let out = self
+            .run_net(NetworkId::VictimPolicy, &[obs_vic])?
+            .swap_remove(0);
+        to_2d(out, n, "victim policy mean")
+    }
+}

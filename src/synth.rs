@@ -1,0 +1,921 @@
+//! A synthetic bundle generated from a seed: random MLPs written exactly as
+//! the trainer's exporter writes its networks, with a manifest that exercises
+//! every field (non-trivial `obs_scale`, a multi-range opponent block, an
+//! attacker self block, `log_std`, an `rs_q` critic).
+//!
+//! It exists so the runtime, the C ABI and the Python binding can be tested
+//! without a trained model or a physics engine: [`write_bundle`] returns the
+//! [`Mlp`]s it wrote, whose [`Mlp::forward_f64`] is the independent oracle
+//! for what ONNX Runtime computes. The same seed always gives byte-identical
+//! files, so test failures reproduce.
+
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::manifest::{
+    AgentSpec, Agents, Detector, MANIFEST_FILE, Manifest, Method, MethodSettings, NetworkId,
+    NetworkSpec, Networks, SCHEMA_VERSION,
+};
+use crate::onnx::mlp::{self, Activation, Mlp, ObsNorm};
+use crate::{Error, Result};
+
+/// What to generate.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SynthSpec {
+    pub obs_att: usize,
+    pub obs_vic: usize,
+    pub act_att: usize,
+    pub act_vic: usize,
+    /// Width of the two hidden layers of policies, values and `rs_q`.
+    pub hidden: usize,
+    /// Width of the dynamics model's two hidden layers.
+    pub dyn_hidden: usize,
+    /// `opponent_block`: ranges of the victim's observation.
+    pub block: Vec<[usize; 2]>,
+    /// `attacker_self_block`: ranges of the attacker's observation.
+    pub self_block: Option<Vec<[usize; 2]>>,
+    pub with_rs_q: bool,
+    pub seed: u64,
+}
+
+impl SynthSpec {
+    /// Small enough for exhaustive tests (finite differences over every
+    /// entry): observations 12 / 14, actions 3 / 4, hidden 16, dynamics 32,
+    /// a two-range opponent block of 6 entries, self block and `rs_q` present.
+    pub fn small(seed: u64) -> SynthSpec {
+        SynthSpec {
+            obs_att: 12,
+            obs_vic: 14,
+            act_att: 3,
+            act_vic: 4,
+            hidden: 16,
+            dyn_hidden: 32,
+            block: vec![[2, 5], [9, 12]],
+            self_block: Some(vec![[0, 3], [6, 9]]),
+            with_rs_q: true,
+            seed,
+        }
+    }
+
+    /// Sizes of the paper's humanoid games, for benchmarks: observations 137,
+    /// actions 8, 64×64 policies and values, a 256×256 dynamics model, an
+    /// opponent block of 15 entries in two ranges.
+    pub fn realistic(seed: u64) -> SynthSpec {
+        SynthSpec {
+            obs_att: 137,
+            obs_vic: 137,
+            act_att: 8,
+            act_vic: 8,
+            hidden: 64,
+            dyn_hidden: 256,
+            block: vec![[30, 37], [90, 98]],
+            self_block: Some(vec![[0, 7], [20, 28]]),
+            with_rs_q: true,
+            seed,
+        }
+    }
+}
+
+/// What [`write_bundle`] wrote: the folder, the manifest and every network.
+#[derive(Clone, Debug)]
+pub struct SynthBundle {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+    pub victim_policy: Mlp,
+    pub victim_value: Mlp,
+    pub attacker_policy: Mlp,
+    pub attacker_value: Mlp,
+    /// Input `[obs_att, obs_vic, act_att, act_vic]`, output `[dobs_att, dobs_vic]`.
+    pub dynamics: Mlp,
+    /// Input `[obs_vic, act_vic]`.
+    pub rs_q: Option<Mlp>,
+}
+
+impl SynthBundle {
+    /// The network behind `id`.
+    pub fn mlp(&self, id: NetworkId) -> Option<&Mlp> {
+        match id {
+            NetworkId::VictimPolicy => Some(&self.victim_policy),
+            NetworkId::VictimValue => Some(&self.victim_value),
+            NetworkId::AttackerPolicy => Some(&self.attacker_policy),
+            NetworkId::AttackerValue => Some(&self.attacker_value),
+            NetworkId::Dynamics => Some(&self.dynamics),
+            NetworkId::RsQ => self.rs_q.as_ref(),
+        }
+    }
+}
+
+/// File name of each network inside the synthetic bundle.
+pub fn file_name(id: NetworkId) -> String {
+    format!("{}.onnx", id.name())
+}
+
+/// The detector threshold written to every synthetic manifest.
+pub const RESIDUAL_THRESHOLD: f32 = 3.0;
+
+/// Generates the bundle of `spec` into `dir` (created if needed): the six
+/// (or five) ONNX files, then `bundle.json`.
+pub fn write_bundle(dir: &Path, spec: &SynthSpec) -> Result<SynthBundle> {
+    for (what, v) in [
+        ("obs_att", spec.obs_att),
+        ("obs_vic", spec.obs_vic),
+        ("act_att", spec.act_att),
+        ("act_vic", spec.act_vic),
+        ("hidden", spec.hidden),
+        ("dyn_hidden", spec.dyn_hidden),
+    ] {
+        if v == 0 {
+            return Err(Error::invalid(
+                format!("synth spec {what}"),
+                "must be positive",
+            ));
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    // Draw order is part of the format: changing it changes every file.
+    let scale_att = positive_scales(spec.obs_att, &mut rng);
+    let scale_vic = positive_scales(spec.obs_vic, &mut rng);
+    let mean_att = means(&scale_att, &mut rng);
+    let mean_vic = means(&scale_vic, &mut rng);
+    let log_std_att = log_stds(spec.act_att, &mut rng);
+    let log_std_vic = log_stds(spec.act_vic, &mut rng);
+
+    let agent = |obs: usize, act: usize, scale: &[f32], log_std: Vec<f32>| AgentSpec {
+        obs_dim: obs,
+        act_dim: act,
+        act_low: vec![-1.0; act],
+        act_high: vec![1.0; act],
+        obs_scale: scale.to_vec(),
+        log_std: Some(log_std),
+    };
+    let mut manifest = Manifest {
+        schema_version: SCHEMA_VERSION,
+        game: "synthetic".into(),
+        method: Method {
+            name: "synthetic".into(),
+            settings: MethodSettings {
+                seed: Some(spec.seed),
+                ..Default::default()
+            },
+        },
+        agents: Agents {
+            attacker: agent(spec.obs_att, spec.act_att, &scale_att, log_std_att),
+            victim: agent(spec.obs_vic, spec.act_vic, &scale_vic, log_std_vic),
+        },
+        opponent_block: spec.block.clone(),
+        attacker_self_block: spec.self_block.clone(),
+        networks: Networks::default(),
+        detector: Detector {
+            residual_threshold: RESIDUAL_THRESHOLD,
+        },
+    };
+    // Refuse a bad spec (a block out of range, ...) before writing anything:
+    // validate with placeholder network entries.
+    let manifest_path = dir.join(MANIFEST_FILE);
+    {
+        let mut probe = manifest.clone();
+        for id in NetworkId::ALL {
+            if id != NetworkId::RsQ || spec.with_rs_q {
+                let ports = id.ports(&probe.agents);
+                probe.networks.set(
+                    id,
+                    Some(NetworkSpec {
+                        file: file_name(id),
+                        sha256: "0".repeat(64),
+                        inputs: ports.inputs.iter().map(|p| p.role.to_string()).collect(),
+                        outputs: ports.outputs.iter().map(|p| p.role.to_string()).collect(),
+                    }),
+                );
+            }
+        }
+        probe.validate(&manifest_path)?;
+    }
+
+    let (h, dh) = (spec.hidden, spec.dyn_hidden);
+    let normed = |mut net: Mlp, mean: Vec<f32>, std: Vec<f32>| {
+        net.norm = Some(ObsNorm {
+            mean,
+            std,
+            clip: 5.0,
+        });
+        net
+    };
+    let policy = |obs: usize, act: usize, mean: &[f32], std: &[f32], rng: &mut ChaCha8Rng| {
+        normed(
+            Mlp::random(&[obs, h, h, act], Activation::Tanh, rng),
+            mean.to_vec(),
+            std.to_vec(),
+        )
+    };
+    let victim_policy = policy(spec.obs_vic, spec.act_vic, &mean_vic, &scale_vic, &mut rng);
+    let victim_value = policy(spec.obs_vic, 1, &mean_vic, &scale_vic, &mut rng);
+    let attacker_policy = policy(spec.obs_att, spec.act_att, &mean_att, &scale_att, &mut rng);
+    let attacker_value = policy(spec.obs_att, 1, &mean_att, &scale_att, &mut rng);
+
+    // Dynamics: raw-unit observations are normalised like the policies'
+    // (actions are already O(1)); the predicted Δobs is about a tenth of each
+    // dimension's scale, so an h-step imagined rollout stays plausible.
+    let (oa, ov, aa, av) = (spec.obs_att, spec.obs_vic, spec.act_att, spec.act_vic);
+    let mut dynamics = normed(
+        Mlp::random(
+            &[oa + ov + aa + av, dh, dh, oa + ov],
+            Activation::Tanh,
+            &mut rng,
+        ),
+        [&mean_att[..], &mean_vic, &vec![0.0; aa + av]].concat(),
+        [&scale_att[..], &scale_vic, &vec![1.0; aa + av]].concat(),
+    );
+    let out_scale: Vec<f32> = scale_att
+        .iter()
+        .chain(&scale_vic)
+        .map(|s| 0.1 * s)
+        .collect();
+    let last = dynamics.layers.last_mut().expect("dynamics has layers");
+    for (o, s) in out_scale.iter().enumerate() {
+        last.weight[o * last.in_dim..(o + 1) * last.in_dim]
+            .iter_mut()
+            .for_each(|w| *w *= s);
+        last.bias[o] *= s;
+    }
+    let rs_q = spec.with_rs_q.then(|| {
+        normed(
+            Mlp::random(&[ov + av, h, h, 1], Activation::Tanh, &mut rng),
+            [&mean_vic[..], &vec![0.0; av]].concat(),
+            [&scale_vic[..], &vec![1.0; av]].concat(),
+        )
+    });
+
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let models = [
+        (
+            NetworkId::VictimPolicy,
+            Some(mlp::policy_model(&victim_policy)),
+        ),
+        (
+            NetworkId::VictimValue,
+            Some(mlp::value_model(&victim_value)),
+        ),
+        (
+            NetworkId::AttackerPolicy,
+            Some(mlp::policy_model(&attacker_policy)),
+        ),
+        (
+            NetworkId::AttackerValue,
+            Some(mlp::value_model(&attacker_value)),
+        ),
+        (
+            NetworkId::Dynamics,
+            Some(mlp::dynamics_model(&dynamics, oa, ov, aa, av)),
+        ),
+        (
+            NetworkId::RsQ,
+            rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
+        ),
+    ];
+    for (id, model) in models {
+        if let Some(model) = model {
+            let entry = NetworkSpec::write_model(dir, &file_name(id), &model)?;
+            manifest.networks.set(id, Some(entry));
+        }
+    }
+    manifest.write(dir)?;
+    Ok(SynthBundle {
+        dir: dir.to_path_buf(),
+        manifest,
+        victim_policy,
+        victim_value,
+        attacker_policy,
+        attacker_value,
+        dynamics,
+        rs_q,
+    })
+}
+
+/// Per-dimension scales spread over an order of magnitude, so a test that
+/// confuses raw and scaled units fails.
+fn positive_scales(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(0.25f32..2.5)).collect()
+}
+
+fn means(scale: &[f32], rng: &mut ChaCha8Rng) -> Vec<f32> {
+    scale
+        .iter()
+        .map(|s| s * rng.random_range(-0.5f32..0.5))
+        .collect()
+}
+
+fn log_stds(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-1.2f32..-0.3)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use serde_json::Value;
+
+    use super::*;
+    use crate::bundle::Bundle;
+    use crate::manifest::sha256_hex;
+    use crate::onnx::mlp::eval::{T, run};
+    use crate::onnx::proto::{
+        decode_model, encode_model, tensor_shape_proto::dimension, type_proto,
+    };
+
+    fn read_all(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                (
+                    e.file_name().into_string().unwrap(),
+                    std::fs::read(e.path()).unwrap(),
+                )
+            })
+            .collect()
+    }
+
+    /// A fresh small bundle in its own temporary folder.
+    fn fresh() -> (tempfile::TempDir, SynthBundle) {
+        let tmp = tempfile::tempdir().unwrap();
+        let sb = write_bundle(tmp.path(), &SynthSpec::small(42)).unwrap();
+        (tmp, sb)
+    }
+
+    fn edit_json(dir: &Path, f: impl FnOnce(&mut Value)) {
+        let path = dir.join(MANIFEST_FILE);
+        let mut v: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        f(&mut v);
+        std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+
+    /// Rewrites one network's file through `f` and records its new sha256,
+    /// so only the change under test is wrong.
+    fn edit_model(dir: &Path, id: NetworkId, f: impl FnOnce(&mut crate::onnx::proto::ModelProto)) {
+        let path = dir.join(file_name(id));
+        let mut model = decode_model(&std::fs::read(&path).unwrap()).unwrap();
+        f(&mut model);
+        write_and_rehash(dir, id, &encode_model(&model));
+    }
+
+    fn write_and_rehash(dir: &Path, id: NetworkId, bytes: &[u8]) {
+        std::fs::write(dir.join(file_name(id)), bytes).unwrap();
+        let sha = sha256_hex(bytes);
+        edit_json(dir, |v| {
+            v["networks"][id.name()]["sha256"] = Value::String(sha)
+        });
+    }
+
+    fn set_file(dir: &Path, id: NetworkId, file: &str) {
+        edit_json(dir, |v| {
+            v["networks"][id.name()]["file"] = Value::String(file.into())
+        });
+    }
+
+    /// Opens `dir`, expecting failure; returns the error and its message.
+    fn open_err(dir: &Path) -> (Error, String) {
+        let e = Bundle::open(dir).expect_err("bundle should be refused");
+        let msg = e.to_string();
+        (e, msg)
+    }
+
+    fn manifest_field(e: &Error) -> &str {
+        match e {
+            Error::Manifest { field, .. } => field,
+            other => panic!("expected a manifest error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn same_seed_same_bytes() {
+        let (a, b, c) = (
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+            tempfile::tempdir().unwrap(),
+        );
+        write_bundle(a.path(), &SynthSpec::small(5)).unwrap();
+        write_bundle(b.path(), &SynthSpec::small(5)).unwrap();
+        write_bundle(c.path(), &SynthSpec::small(6)).unwrap();
+        let (fa, fb, fc) = (read_all(a.path()), read_all(b.path()), read_all(c.path()));
+        let names: Vec<&str> = fa.keys().map(String::as_str).collect();
+        assert_eq!(
+            names,
+            [
+                "attacker_policy.onnx",
+                "attacker_value.onnx",
+                "bundle.json",
+                "dynamics.onnx",
+                "rs_q.onnx",
+                "victim_policy.onnx",
+                "victim_value.onnx"
+            ]
+        );
+        assert_eq!(fa, fb);
+        for (name, bytes) in &fa {
+            assert_ne!(
+                Some(bytes),
+                fc.get(name),
+                "{name} does not depend on the seed"
+            );
+        }
+    }
+
+    #[test]
+    fn opens_and_matches_the_returned_networks() {
+        let (tmp, sb) = fresh();
+        let bundle = Bundle::open(tmp.path()).unwrap();
+        assert_eq!(bundle.manifest, sb.manifest);
+        assert_eq!(bundle.opponent_indices(), vec![2, 3, 4, 9, 10, 11]);
+        assert_eq!(bundle.attacker_self_indices(), Some(vec![0, 1, 2, 6, 7, 8]));
+        assert_eq!(bundle.networks().count(), 6);
+        let m = &bundle.manifest;
+        assert!(
+            m.agents
+                .victim
+                .obs_scale
+                .iter()
+                .any(|&s| (s - 1.0).abs() > 0.2)
+        );
+        assert_eq!(m.agents.victim.log_std.as_ref().unwrap().len(), 4);
+        assert_eq!(m.detector.residual_threshold, 3.0);
+        assert_eq!(m.agents.attacker.act_low, vec![-1.0; 3]);
+
+        // Each file computes what its Mlp computes (graph interpreter vs f64 reference).
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut x =
+            |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-3.0..3.0)).collect() };
+        let (oa, ov, aa, av) = (12, 14, 3, 4);
+        let (sa, sv, ua, uv) = (x(oa), x(ov), x(aa), x(av));
+        let row = |v: &Vec<f64>| T::matrix(1, v.len(), v.clone());
+        let model = |id| &bundle.network(id).unwrap().model;
+        let close = |a: &[f64], b: &[f64]| {
+            assert_eq!(a.len(), b.len());
+            a.iter()
+                .zip(b)
+                .for_each(|(p, q)| assert!((p - q).abs() < 1e-4, "{p} vs {q}"));
+        };
+        let out = run(model(NetworkId::VictimPolicy), &[("obs", row(&sv))]);
+        close(&out["mean"].data, &sb.victim_policy.forward_f64(&sv));
+        let out = run(model(NetworkId::AttackerValue), &[("obs", row(&sa))]);
+        close(&out["value"].data, &sb.attacker_value.forward_f64(&sa));
+        let out = run(
+            model(NetworkId::RsQ),
+            &[("obs", row(&sv)), ("act", row(&uv))],
+        );
+        close(
+            &out["q"].data,
+            &sb.rs_q
+                .as_ref()
+                .unwrap()
+                .forward_f64(&[&sv[..], &uv].concat()),
+        );
+        let out = run(
+            model(NetworkId::Dynamics),
+            &[
+                ("obs_att", row(&sa)),
+                ("obs_vic", row(&sv)),
+                ("act_att", row(&ua)),
+                ("act_vic", row(&uv)),
+            ],
+        );
+        let want = sb.dynamics.forward_f64(&[&sa[..], &sv, &ua, &uv].concat());
+        close(&out["dobs_att"].data, &want[..oa]);
+        close(&out["dobs_vic"].data, &want[oa..]);
+        // The normalisation inside the victim's graphs uses obs_scale.
+        assert_eq!(
+            sb.victim_policy.norm.as_ref().unwrap().std,
+            m.agents.victim.obs_scale
+        );
+    }
+
+    #[test]
+    fn victim_reads_the_opponent_block() {
+        let (_tmp, sb) = fresh();
+        let s = vec![0.1; 14];
+        let base_pi = sb.victim_policy.forward_f64(&s);
+        let base_v = sb.victim_value.forward_f64(&s);
+        for i in sb.manifest.opponent_indices() {
+            let mut t = s.clone();
+            t[i] += sb.manifest.agents.victim.obs_scale[i] as f64;
+            let dpi: f64 = sb
+                .victim_policy
+                .forward_f64(&t)
+                .iter()
+                .zip(&base_pi)
+                .map(|(a, b)| (a - b).abs())
+                .sum();
+            let dv = (sb.victim_value.forward_f64(&t)[0] - base_v[0]).abs();
+            assert!(
+                dpi > 1e-3 && dv > 1e-4,
+                "index {i}: policy moved {dpi}, value {dv}"
+            );
+        }
+    }
+
+    #[test]
+    fn realistic_bundle_opens() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = SynthSpec::realistic(3);
+        let sb = write_bundle(tmp.path(), &spec).unwrap();
+        let bundle = Bundle::open(tmp.path()).unwrap();
+        assert_eq!(bundle.opponent_indices().len(), 15);
+        assert_eq!(bundle.attacker_self_indices().unwrap().len(), 15);
+        assert_eq!(sb.dynamics.layers[0].out_dim, 256);
+        assert_eq!(sb.dynamics.in_dim(), 137 + 137 + 8 + 8);
+        assert_eq!(
+            sb.victim_policy
+                .layers
+                .iter()
+                .map(|l| l.out_dim)
+                .collect::<Vec<_>>(),
+            [64, 64, 8]
+        );
+    }
+
+    #[test]
+    fn optional_parts_may_be_absent() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = SynthSpec {
+            with_rs_q: false,
+            self_block: None,
+            ..SynthSpec::small(1)
+        };
+        write_bundle(tmp.path(), &spec).unwrap();
+        let bundle = Bundle::open(tmp.path()).unwrap();
+        assert!(bundle.network(NetworkId::RsQ).is_none());
+        assert_eq!(bundle.attacker_self_indices(), None);
+        assert!(!tmp.path().join("rs_q.onnx").exists());
+    }
+
+    #[test]
+    fn bad_spec_writes_nothing() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = SynthSpec {
+            block: vec![[10, 20]],
+            ..SynthSpec::small(1)
+        };
+        let e = write_bundle(tmp.path(), &spec).unwrap_err();
+        assert_eq!(manifest_field(&e), "opponent_block[0]");
+        assert!(read_all(tmp.path()).is_empty());
+    }
+
+    #[test]
+    fn missing_manifest_is_an_io_error() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (e, msg) = open_err(tmp.path());
+        assert!(
+            matches!(e, Error::Io { .. }) && msg.contains("bundle.json"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn wrong_schema_version() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| v["schema_version"] = 2.into());
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "schema_version");
+        assert!(
+            msg.contains("bundle.json") && msg.contains("unsupported schema version 2"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn parse_error_names_line_and_column() {
+        let (tmp, _) = fresh();
+        let path = tmp.path().join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&path).unwrap();
+        // NaN is not JSON: a manifest cannot smuggle one in.
+        let text = text.replacen(
+            "\"residual_threshold\": 3.0",
+            "\"residual_threshold\": NaN",
+            1,
+        );
+        std::fs::write(&path, text).unwrap();
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "(json)");
+        assert!(
+            msg.contains("bundle.json") && msg.contains(" line ") && msg.contains(" column "),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn bad_sha_in_manifest() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["networks"]["victim_value"]["sha256"] = "0".repeat(64).into()
+        });
+        let (e, msg) = open_err(tmp.path());
+        match &e {
+            Error::ShaMismatch { file, field, .. } => {
+                assert_eq!(file, &tmp.path().join("victim_value.onnx"));
+                assert_eq!(field, "networks.victim_value.sha256");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(msg.contains("victim_value.onnx"), "{msg}");
+    }
+
+    #[test]
+    fn modified_file_fails_its_hash() {
+        let (tmp, _) = fresh();
+        let path = tmp.path().join("dynamics.onnx");
+        let mut bytes = std::fs::read(&path).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 1;
+        std::fs::write(&path, bytes).unwrap();
+        let (e, _) = open_err(tmp.path());
+        assert!(
+            matches!(&e, Error::ShaMismatch { field, .. } if field == "networks.dynamics.sha256"),
+            "{e:?}"
+        );
+    }
+
+    #[test]
+    fn uppercase_sha_is_accepted() {
+        let (tmp, sb) = fresh();
+        let sha = sb
+            .manifest
+            .networks
+            .get(NetworkId::Dynamics)
+            .unwrap()
+            .sha256
+            .to_uppercase();
+        edit_json(tmp.path(), |v| {
+            v["networks"]["dynamics"]["sha256"] = sha.into()
+        });
+        Bundle::open(tmp.path()).unwrap();
+    }
+
+    #[test]
+    fn missing_file() {
+        let (tmp, _) = fresh();
+        std::fs::remove_file(tmp.path().join("dynamics.onnx")).unwrap();
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "networks.dynamics.file");
+        assert!(
+            msg.contains("bundle.json") && msg.contains("`dynamics.onnx` does not exist"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn missing_required_network() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["networks"]
+                .as_object_mut()
+                .unwrap()
+                .remove("attacker_value");
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "networks.attacker_value");
+        assert!(msg.contains("missing"), "{msg}");
+    }
+
+    #[test]
+    fn parent_dir_in_file_name() {
+        let (tmp, _) = fresh();
+        set_file(tmp.path(), NetworkId::VictimPolicy, "../x.onnx");
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "networks.victim_policy.file");
+        assert!(msg.contains("`..`"), "{msg}");
+    }
+
+    #[test]
+    fn absolute_file_name() {
+        let (tmp, _) = fresh();
+        // Even an absolute path to the bundle's own file is refused: a
+        // bundle must stay valid when its folder is moved.
+        let abs = tmp
+            .path()
+            .join("victim_policy.onnx")
+            .to_str()
+            .unwrap()
+            .to_string();
+        set_file(tmp.path(), NetworkId::VictimPolicy, &abs);
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "networks.victim_policy.file");
+        assert!(msg.contains("absolute path"), "{msg}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn symlink_out_of_the_bundle() {
+        let (tmp, _) = fresh();
+        let outside = tempfile::tempdir().unwrap();
+        let target = outside.path().join("evil.onnx");
+        std::fs::copy(tmp.path().join("victim_value.onnx"), &target).unwrap();
+        std::os::unix::fs::symlink(&target, tmp.path().join("link.onnx")).unwrap();
+        set_file(tmp.path(), NetworkId::VictimValue, "link.onnx");
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "networks.victim_value.file");
+        assert!(msg.contains("outside the bundle folder"), "{msg}");
+
+        // A link that stays inside, and a subfolder, are fine.
+        std::fs::create_dir(tmp.path().join("nets")).unwrap();
+        std::fs::rename(
+            tmp.path().join("victim_value.onnx"),
+            tmp.path().join("nets/v.onnx"),
+        )
+        .unwrap();
+        std::fs::remove_file(tmp.path().join("link.onnx")).unwrap();
+        std::os::unix::fs::symlink("nets/v.onnx", tmp.path().join("link.onnx")).unwrap();
+        Bundle::open(tmp.path()).unwrap();
+        set_file(tmp.path(), NetworkId::VictimValue, "./nets/v.onnx");
+        Bundle::open(tmp.path()).unwrap();
+    }
+
+    #[test]
+    fn block_out_of_range() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["opponent_block"][1] = serde_json::json!([9, 15])
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "opponent_block[1]");
+        assert!(
+            msg.contains("ends past the observation") && msg.contains("14"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn overlapping_ranges() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["opponent_block"][1] = serde_json::json!([4, 7])
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "opponent_block[1]");
+        assert!(msg.contains("overlaps range 0"), "{msg}");
+    }
+
+    #[test]
+    fn self_block_of_other_length() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["attacker_self_block"] = serde_json::json!([[0, 5]])
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "attacker_self_block");
+        assert!(
+            msg.contains("covers 5 entries but opponent_block covers 6"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn obs_scale_zero_or_negative() {
+        for bad in [0.0, -1.0] {
+            let (tmp, _) = fresh();
+            edit_json(tmp.path(), |v| {
+                v["agents"]["victim"]["obs_scale"][3] = bad.into()
+            });
+            let (e, msg) = open_err(tmp.path());
+            assert_eq!(manifest_field(&e), "agents.victim.obs_scale[3]");
+            assert!(msg.contains("not a positive finite number"), "{msg}");
+        }
+        // NaN cannot be written in JSON; null in its place is a parse error.
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["agents"]["victim"]["obs_scale"][3] = Value::Null
+        });
+        let (e, _) = open_err(tmp.path());
+        assert_eq!(manifest_field(&e), "(json)");
+    }
+
+    #[test]
+    fn wrong_onnx_input_name() {
+        let (tmp, _) = fresh();
+        edit_model(tmp.path(), NetworkId::VictimPolicy, |m| {
+            let g = m.graph.as_mut().unwrap();
+            g.input[0].name = "observation".into();
+            for n in &mut g.node {
+                n.input
+                    .iter_mut()
+                    .filter(|i| *i == "obs")
+                    .for_each(|i| *i = "observation".into());
+            }
+        });
+        let (e, msg) = open_err(tmp.path());
+        match &e {
+            Error::Interface { file, field, .. } => {
+                assert_eq!(file, &tmp.path().join("victim_policy.onnx"));
+                assert_eq!(field, "networks.victim_policy.inputs[0]");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            msg.contains("manifest names `obs`, graph input 0 is `observation`"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn swapped_dynamics_inputs() {
+        let (tmp, _) = fresh();
+        edit_json(tmp.path(), |v| {
+            v["networks"]["dynamics"]["inputs"] =
+                serde_json::json!(["obs_vic", "obs_att", "act_att", "act_vic"]);
+        });
+        let (e, _) = open_err(tmp.path());
+        assert!(
+            matches!(&e, Error::Interface { field, .. } if field == "networks.dynamics.inputs[0]"),
+            "{e:?}"
+        );
+    }
+
+    #[test]
+    fn wrong_dim() {
+        let (tmp, _) = fresh();
+        edit_model(tmp.path(), NetworkId::AttackerValue, |m| {
+            let g = m.graph.as_mut().unwrap();
+            let Some(type_proto::Value::TensorType(t)) =
+                g.input[0].r#type.as_mut().unwrap().value.as_mut()
+            else {
+                unreachable!()
+            };
+            t.shape.as_mut().unwrap().dim[1].value = Some(dimension::Value::DimValue(13));
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert!(
+            matches!(&e, Error::Interface { field, .. } if field == "networks.attacker_value.inputs[0]"),
+            "{e:?}"
+        );
+        assert!(
+            msg.contains("shape is [N, 13], expected [N, 12] (12 from agents.attacker.obs_dim)"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn wrong_output_dim() {
+        let (tmp, _) = fresh();
+        edit_model(tmp.path(), NetworkId::Dynamics, |m| {
+            let g = m.graph.as_mut().unwrap();
+            g.output.swap(0, 1);
+            g.output[0].name = "dobs_att".into();
+            g.output[1].name = "dobs_vic".into();
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert!(
+            matches!(&e, Error::Interface { field, .. } if field == "networks.dynamics.outputs[0]"),
+            "{e:?}"
+        );
+        assert!(msg.contains("expected [N, 12]"), "{msg}");
+    }
+
+    #[test]
+    fn extra_graph_input() {
+        let (tmp, _) = fresh();
+        edit_model(tmp.path(), NetworkId::VictimValue, |m| {
+            let g = m.graph.as_mut().unwrap();
+            g.input
+                .push(crate::onnx::proto::ValueInfoProto::float_tensor(
+                    "extra",
+                    &[None, Some(1)],
+                ));
+        });
+        let (e, msg) = open_err(tmp.path());
+        assert!(
+            matches!(&e, Error::Interface { field, .. } if field == "networks.victim_value.inputs"),
+            "{e:?}"
+        );
+        assert!(msg.contains("manifest lists 1 inputs"), "{msg}");
+    }
+
+    #[test]
+    fn truncated_onnx() {
+        let (tmp, _) = fresh();
+        let bytes = std::fs::read(tmp.path().join("attacker_policy.onnx")).unwrap();
+        write_and_rehash(
+            tmp.path(),
+            NetworkId::AttackerPolicy,
+            &bytes[..bytes.len() / 2],
+        );
+        let (e, msg) = open_err(tmp.path());
+        match &e {
+            Error::OnnxDecode { file, .. } => {
+                assert_eq!(file, &tmp.path().join("attacker_policy.onnx"))
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(msg.contains("networks.attacker_policy"), "{msg}");
+    }
+
+    #[test]
+    fn model_without_graph() {
+        let (tmp, _) = fresh();
+        edit_model(tmp.path(), NetworkId::AttackerPolicy, |m| m.graph = None);
+        let (e, msg) = open_err(tmp.path());
+        assert!(
+            matches!(e, Error::OnnxDecode { .. }) && msg.contains("no graph"),
+            "{msg}"
+        );
+    }
+}

@@ -1,0 +1,686 @@
+//! Attack objectives and PGD on the synthetic test bundle.
+//!
+//! Gradient oracles, neither of which shares code with `graph::autodiff`:
+//! - hand-written f64 backpropagation through the bundle's MLPs (below),
+//!   tolerance `1e-3 · max(1, |g|)` per entry (the runtime computes in f32);
+//! - central finite differences of the objective as ONNX Runtime computes it
+//!   (f32, step 1e-2), tolerance `5e-3 · max(1, |g|)` per entry.
+
+// Index loops mirror the formulas of the hand-written references.
+#![allow(clippy::needless_range_loop)]
+
+use dmat::attack::Start;
+use dmat::onnx::mlp::{Activation, Mlp};
+use dmat::session::Net;
+use dmat::synth::{SynthBundle, SynthSpec, write_bundle};
+use dmat::{
+    Agent, AttackConfig, AttackKind, CheckConfig, Error, Previous, Runtime, RuntimeOptions,
+};
+use ndarray::Array2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+// ---- f64 reference: MLP forward with a tape, and its vector-Jacobian product ----
+
+struct Tape {
+    /// Normalised input and whether each entry was clipped.
+    clipped: Vec<bool>,
+    /// Post-activation of each layer (the last one is the output).
+    acts: Vec<Vec<f64>>,
+}
+
+fn act_f(a: Activation, z: f64) -> f64 {
+    match a {
+        Activation::Tanh => z.tanh(),
+        Activation::Relu => z.max(0.0),
+        Activation::Identity => z,
+    }
+}
+
+/// Derivative of the activation, written in terms of its output `y` and input `z`.
+fn act_df(a: Activation, z: f64, y: f64) -> f64 {
+    match a {
+        Activation::Tanh => 1.0 - y * y,
+        Activation::Relu => (z > 0.0) as i32 as f64,
+        Activation::Identity => 1.0,
+    }
+}
+
+fn forward(m: &Mlp, x: &[f64]) -> (Vec<f64>, Tape, Vec<Vec<f64>>) {
+    let (mut h, clipped) = match &m.norm {
+        Some(n) => {
+            let mut c = Vec::new();
+            let h = x
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| {
+                    let u = (v - n.mean[i] as f64) / n.std[i] as f64;
+                    let lim = n.clip as f64;
+                    c.push(u.abs() > lim);
+                    u.clamp(-lim, lim)
+                })
+                .collect();
+            (h, c)
+        }
+        None => (x.to_vec(), vec![false; x.len()]),
+    };
+    let mut acts = vec![h.clone()];
+    let mut pre = Vec::new();
+    let last = m.layers.len() - 1;
+    for (i, l) in m.layers.iter().enumerate() {
+        let a = if i == last {
+            m.output_activation
+        } else {
+            m.hidden_activation
+        };
+        let z: Vec<f64> = (0..l.out_dim)
+            .map(|o| {
+                (0..l.in_dim).fold(l.bias[o] as f64, |s, k| {
+                    s + l.weight[o * l.in_dim + k] as f64 * h[k]
+                })
+            })
+            .collect();
+        h = z.iter().map(|&v| act_f(a, v)).collect();
+        pre.push(z);
+        acts.push(h.clone());
+    }
+    (h, Tape { clipped, acts }, pre)
+}
+
+/// `gy ↦ (∂y/∂x)ᵀ gy` for the input recorded in the tape.
+fn vjp(m: &Mlp, tape: &(Vec<f64>, Tape, Vec<Vec<f64>>), gy: &[f64]) -> Vec<f64> {
+    let (_, t, pre) = tape;
+    let mut g = gy.to_vec();
+    let last = m.layers.len() - 1;
+    for (i, l) in m.layers.iter().enumerate().rev() {
+        let a = if i == last {
+            m.output_activation
+        } else {
+            m.hidden_activation
+        };
+        let gz: Vec<f64> = (0..l.out_dim)
+            .map(|o| g[o] * act_df(a, pre[i][o], t.acts[i + 1][o]))
+            .collect();
+        g = (0..l.in_dim)
+            .map(|k| {
+                (0..l.out_dim)
+                    .map(|o| gz[o] * l.weight[o * l.in_dim + k] as f64)
+                    .sum()
+            })
+            .collect();
+    }
+    match &m.norm {
+        Some(n) => g
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                if t.clipped[i] {
+                    0.0
+                } else {
+                    v / n.std[i] as f64
+                }
+            })
+            .collect(),
+        None => g,
+    }
+}
+
+fn eval(m: &Mlp, x: &[f64]) -> (Vec<f64>, Tape, Vec<Vec<f64>>) {
+    forward(m, x)
+}
+
+struct Ref<'a> {
+    b: &'a SynthBundle,
+    block: Vec<usize>,
+    self_block: Option<Vec<usize>>,
+    sigma2: Vec<f64>,
+}
+
+fn add_block(s: &[f64], idx: &[usize], d: &[f64]) -> Vec<f64> {
+    let mut o = s.to_vec();
+    for (c, &j) in idx.iter().enumerate() {
+        o[j] += d[c];
+    }
+    o
+}
+
+fn read_block(g: &[f64], idx: &[usize]) -> Vec<f64> {
+    idx.iter().map(|&j| g[j]).collect()
+}
+
+impl Ref<'_> {
+    fn vdiff(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        let x = add_block(sv, &self.block, d);
+        let t = eval(&self.b.victim_value, &x);
+        let g = vjp(&self.b.victim_value, &t, &[-1.0]);
+        (-t.0[0], read_block(&g, &self.block))
+    }
+
+    /// KL and its gradient with respect to the perturbed observation.
+    fn kl(&self, sv: &[f64], x: &[f64]) -> (f64, Vec<f64>) {
+        let mu0 = eval(&self.b.victim_policy, sv).0;
+        let t = eval(&self.b.victim_policy, x);
+        let mu1 = &t.0;
+        let j = (0..mu0.len())
+            .map(|i| (mu0[i] - mu1[i]).powi(2) / (2.0 * self.sigma2[i]))
+            .sum();
+        let gmu: Vec<f64> = (0..mu0.len())
+            .map(|i| -(mu0[i] - mu1[i]) / self.sigma2[i])
+            .collect();
+        (j, vjp(&self.b.victim_policy, &t, &gmu))
+    }
+
+    fn mad(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        let x = add_block(sv, &self.block, d);
+        let (j, g) = self.kl(sv, &x);
+        (j, read_block(&g, &self.block))
+    }
+
+    fn neg_q(&self, sv: &[f64], x: &[f64]) -> (f64, Vec<f64>) {
+        let q = self.b.rs_q.as_ref().unwrap();
+        let tp = eval(&self.b.victim_policy, x);
+        let mut qin = sv.to_vec();
+        qin.extend_from_slice(&tp.0);
+        let tq = eval(q, &qin);
+        let gq = vjp(q, &tq, &[-1.0]);
+        let g_act = &gq[sv.len()..];
+        (-tq.0[0], vjp(&self.b.victim_policy, &tp, g_act))
+    }
+
+    fn rs(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        let x = add_block(sv, &self.block, d);
+        let (j, g) = self.neg_q(sv, &x);
+        (j, read_block(&g, &self.block))
+    }
+
+    fn rs_mad(&self, w: f64, sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        let x = add_block(sv, &self.block, d);
+        let (j1, g1) = self.neg_q(sv, &x);
+        let (j2, g2) = self.kl(sv, &x);
+        let g: Vec<f64> = g1.iter().zip(&g2).map(|(a, b)| a + w * b).collect();
+        (j1 + w * j2, read_block(&g, &self.block))
+    }
+
+    /// Σ_{i=0..h} V_a(ŝ_a^i) − V_v(ŝ_v^i) through the dynamics model, with
+    /// backpropagation through time written out by hand.
+    fn fla(&self, h: usize, sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        let b = self.b;
+        let (na, nv) = (sa.len(), sv.len());
+        let mut s_a = match &self.self_block {
+            Some(idx) => add_block(sa, idx, d),
+            None => sa.to_vec(),
+        };
+        let mut s_v = add_block(sv, &self.block, d);
+        let mut states = Vec::new();
+        let mut j = 0.0;
+        for i in 0..=h {
+            j += eval(&b.attacker_value, &s_a).0[0] - eval(&b.victim_value, &s_v).0[0];
+            states.push((s_a.clone(), s_v.clone()));
+            if i < h {
+                let aa = eval(&b.attacker_policy, &s_a).0;
+                let av = eval(&b.victim_policy, &s_v).0;
+                let mut din = s_a.clone();
+                din.extend_from_slice(&s_v);
+                din.extend_from_slice(&aa);
+                din.extend_from_slice(&av);
+                let step = eval(&b.dynamics, &din).0;
+                s_a = s_a.iter().zip(&step[..na]).map(|(x, y)| x + y).collect();
+                s_v = s_v.iter().zip(&step[na..]).map(|(x, y)| x + y).collect();
+            }
+        }
+        // Backward: (ga, gv) = ∂J/∂ŝ^i, accumulated from i = h down to 0.
+        let mut ga = vec![0.0; na];
+        let mut gv = vec![0.0; nv];
+        for i in (0..=h).rev() {
+            let (s_a, s_v) = &states[i];
+            if i < h {
+                // ŝ^{i+1} = ŝ^i + f(ŝ_a^i, ŝ_v^i, μ_a(ŝ_a^i), μ_v(ŝ_v^i))
+                let ta = eval(&b.attacker_policy, s_a);
+                let tv = eval(&b.victim_policy, s_v);
+                let mut din = s_a.clone();
+                din.extend_from_slice(s_v);
+                din.extend_from_slice(&ta.0);
+                din.extend_from_slice(&tv.0);
+                let td = eval(&b.dynamics, &din);
+                let mut gnext = ga.clone();
+                gnext.extend_from_slice(&gv);
+                let gin = vjp(&b.dynamics, &td, &gnext);
+                let act_a = ta.0.len();
+                let g_aa = vjp(&b.attacker_policy, &ta, &gin[na + nv..na + nv + act_a]);
+                let g_av = vjp(&b.victim_policy, &tv, &gin[na + nv + act_a..]);
+                for k in 0..na {
+                    ga[k] += gin[k] + g_aa[k];
+                }
+                for k in 0..nv {
+                    gv[k] += gin[na + k] + g_av[k];
+                }
+            }
+            let tva = eval(&b.attacker_value, s_a);
+            let tvv = eval(&b.victim_value, s_v);
+            let da = vjp(&b.attacker_value, &tva, &[1.0]);
+            let dv = vjp(&b.victim_value, &tvv, &[-1.0]);
+            for k in 0..na {
+                ga[k] += da[k];
+            }
+            for k in 0..nv {
+                gv[k] += dv[k];
+            }
+        }
+        let mut g = read_block(&gv, &self.block);
+        if let Some(idx) = &self.self_block {
+            for (c, v) in read_block(&ga, idx).iter().enumerate() {
+                g[c] += v;
+            }
+        }
+        (j, g)
+    }
+}
+
+// ---- fixtures ------------------------------------------------------------------
+
+fn open_small(seed: u64) -> (tempfile::TempDir, SynthBundle, Runtime) {
+    let dir = tempfile::tempdir().unwrap();
+    let b = write_bundle(dir.path(), &SynthSpec::small(seed)).unwrap();
+    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).expect("open synthetic bundle");
+    (dir, b, rt)
+}
+
+/// Observations near the networks' normalisation centre (so the clip in
+/// the normalisation is rarely active: kinks spoil finite differences).
+fn observations(m: &Mlp, n: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
+    let norm = m.norm.as_ref().unwrap();
+    Array2::from_shape_fn((n, m.layers[0].in_dim), |(_, j)| {
+        norm.mean[j] + norm.std[j] * rng.random_range(-1.5f32..1.5)
+    })
+}
+
+fn reference(b: &SynthBundle) -> Ref<'_> {
+    let m = &b.manifest;
+    let idx = |r: &[[usize; 2]]| r.iter().flat_map(|&[a, e]| a..e).collect::<Vec<_>>();
+    Ref {
+        b,
+        block: idx(&m.opponent_block),
+        self_block: m.attacker_self_block.as_deref().map(idx),
+        sigma2: m
+            .agents
+            .victim
+            .log_std
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|&l| (2.0 * l as f64).exp())
+            .collect(),
+    }
+}
+
+fn configs() -> Vec<(String, AttackConfig)> {
+    let mut v = vec![];
+    for k in [
+        AttackKind::Vdiff,
+        AttackKind::Mad,
+        AttackKind::Rs,
+        AttackKind::RsMad,
+    ] {
+        v.push((
+            k.name().to_string(),
+            AttackConfig {
+                mad_weight: 0.5,
+                ..AttackConfig::new(k)
+            },
+        ));
+    }
+    for h in [0, 1, 3] {
+        v.push((
+            format!("fla({h})"),
+            AttackConfig {
+                horizon: h,
+                ..AttackConfig::new(AttackKind::Fla)
+            },
+        ));
+    }
+    v
+}
+
+#[test]
+fn gradients_match_f64_backprop_and_finite_differences() {
+    let (_dir, b, mut rt) = open_small(11);
+    let r = reference(&b);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = 3;
+    let oa = observations(&b.attacker_value, n, &mut rng);
+    let ov = observations(&b.victim_value, n, &mut rng);
+    let scale = &b.manifest.agents.victim.obs_scale;
+    let k = r.block.len();
+    let delta = Array2::from_shape_fn((n, k), |(_, c)| {
+        scale[r.block[c]] * rng.random_range(-0.5f32..0.5)
+    });
+    for (name, cfg) in configs() {
+        let model = rt.gradient_graph(&cfg).unwrap();
+        let mut net = Net::from_model(&model, &name, 1).unwrap();
+        let run = |net: &mut Net, d: &Array2<f32>| {
+            let out = net
+                .run(&[
+                    oa.view().into_dyn(),
+                    ov.view().into_dyn(),
+                    d.view().into_dyn(),
+                ])
+                .unwrap();
+            (out[0].clone(), out[1].clone())
+        };
+        let (j, g) = run(&mut net, &delta);
+        assert_eq!(g.shape(), &[n, k], "{name}: gradient shape");
+        for s in 0..n {
+            let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
+            let (sa, sv, d) = (f(&oa), f(&ov), f(&delta));
+            let (jr, gr) = match cfg.kind {
+                AttackKind::Vdiff => r.vdiff(&sa, &sv, &d),
+                AttackKind::Mad => r.mad(&sa, &sv, &d),
+                AttackKind::Rs => r.rs(&sa, &sv, &d),
+                AttackKind::RsMad => r.rs_mad(0.5, &sv, &d),
+                AttackKind::Fla => r.fla(cfg.horizon, &sa, &sv, &d),
+                AttackKind::Random => unreachable!(),
+            };
+            let jv = j[[s]] as f64;
+            assert!(
+                (jv - jr).abs() <= 1e-3 * jr.abs().max(1.0),
+                "{name}: J[{s}] = {jv}, f64 reference {jr}"
+            );
+            for c in 0..k {
+                let a = g[[s, c]] as f64;
+                assert!(
+                    (a - gr[c]).abs() <= 1e-3 * gr[c].abs().max(1.0),
+                    "{name}: ∂J/∂δ[{s},{c}] = {a}, f64 backprop {}",
+                    gr[c]
+                );
+                // Finite differences of the runtime's own objective output.
+                let hstep = 1e-2 * scale[r.block[c]];
+                let mut dp = delta.clone();
+                dp[[s, c]] += hstep;
+                let mut dm = delta.clone();
+                dm[[s, c]] -= hstep;
+                let fd = (run(&mut net, &dp).0[[s]] as f64 - run(&mut net, &dm).0[[s]] as f64)
+                    / (2.0 * hstep as f64);
+                assert!(
+                    (a - fd).abs() <= 5e-3 * a.abs().max(1.0),
+                    "{name}: ∂J/∂δ[{s},{c}] = {a}, finite difference {fd}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_block() {
+    let (_dir, b, mut rt) = open_small(12);
+    let r = reference(&b);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let n = 16;
+    let oa = observations(&b.attacker_value, n, &mut rng);
+    let ov = observations(&b.victim_value, n, &mut rng);
+    let scale = b.manifest.agents.victim.obs_scale.clone();
+    let mut all = configs();
+    all.push(("random".into(), AttackConfig::new(AttackKind::Random)));
+    for (name, cfg) in all {
+        let p = rt.perturb(oa.view(), ov.view(), &cfg).unwrap();
+        for s in 0..n {
+            for j in 0..ov.ncols() {
+                let d = p.obs_vic[[s, j]] - ov[[s, j]];
+                if r.block.contains(&j) {
+                    assert!(
+                        d.abs() <= cfg.eps * scale[j] * (1.0 + 1e-5),
+                        "{name}: |δ| = {} > ε·scale = {}",
+                        d.abs(),
+                        cfg.eps * scale[j]
+                    );
+                } else {
+                    assert_eq!(
+                        p.obs_vic[[s, j]].to_bits(),
+                        ov[[s, j]].to_bits(),
+                        "{name}: entry {j} outside the block changed"
+                    );
+                }
+            }
+        }
+        if cfg.kind == AttackKind::Random {
+            assert!(p.delta.iter().any(|&v| v != 0.0), "random: no noise");
+            continue;
+        }
+        // The objective at δ = 0, from the f64 reference (independent of the runtime).
+        let zero = vec![0.0; r.block.len()];
+        let mut raised = 0;
+        for s in 0..n {
+            let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
+            let (sa, sv) = (f(&oa), f(&ov));
+            let at = |d: &[f64]| match cfg.kind {
+                AttackKind::Vdiff => r.vdiff(&sa, &sv, d).0,
+                AttackKind::Mad => r.mad(&sa, &sv, d).0,
+                AttackKind::Rs => r.rs(&sa, &sv, d).0,
+                AttackKind::RsMad => r.rs_mad(0.5, &sv, d).0,
+                _ => r.fla(cfg.horizon, &sa, &sv, d).0,
+            };
+            let dstar: Vec<f64> = p.delta.row(s).iter().map(|&v| v as f64).collect();
+            let (j0, j1) = (at(&zero), at(&dstar));
+            assert!(
+                (j1 - p.objective[s] as f64).abs() <= 1e-3 * j1.abs().max(1.0),
+                "{name}: reported objective"
+            );
+            assert!(
+                j1 >= j0 - 1e-5,
+                "{name}: sample {s}: objective fell from {j0} to {j1}"
+            );
+            if j1 > j0 + 1e-6 {
+                raised += 1;
+            }
+        }
+        assert_eq!(
+            raised, n,
+            "{name}: objective raised on only {raised} of {n} samples"
+        );
+    }
+}
+
+#[test]
+fn zero_eps_changes_nothing_and_seeds_are_deterministic() {
+    let (_dir, b, mut rt) = open_small(13);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let oa = observations(&b.attacker_value, 4, &mut rng);
+    let ov = observations(&b.victim_value, 4, &mut rng);
+    for (name, cfg) in configs() {
+        let p = rt
+            .perturb(oa.view(), ov.view(), &AttackConfig { eps: 0.0, ..cfg })
+            .unwrap();
+        assert_eq!(p.obs_vic, ov, "{name} at ε = 0");
+    }
+    let rand = |seed| AttackConfig {
+        seed,
+        ..AttackConfig::new(AttackKind::Random)
+    };
+    let a = rt.perturb(oa.view(), ov.view(), &rand(1)).unwrap().obs_vic;
+    let a2 = rt.perturb(oa.view(), ov.view(), &rand(1)).unwrap().obs_vic;
+    let c = rt.perturb(oa.view(), ov.view(), &rand(2)).unwrap().obs_vic;
+    assert_eq!(a, a2);
+    assert_ne!(a, c);
+    let mad = |seed| AttackConfig {
+        seed,
+        start: Start::Random,
+        ..AttackConfig::new(AttackKind::Mad)
+    };
+    assert_eq!(
+        rt.perturb(oa.view(), ov.view(), &mad(3)).unwrap().obs_vic,
+        rt.perturb(oa.view(), ov.view(), &mad(3)).unwrap().obs_vic
+    );
+}
+
+#[test]
+fn bad_inputs_are_refused_with_their_own_errors() {
+    let (dir, b, mut rt) = open_small(14);
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let oa = observations(&b.attacker_value, 2, &mut rng);
+    let mut ov = observations(&b.victim_value, 2, &mut rng);
+    let cfg = AttackConfig::default();
+    let wrong = Array2::<f32>::zeros((2, 5));
+    assert!(matches!(
+        rt.perturb(oa.view(), wrong.view(), &cfg),
+        Err(Error::InvalidArgument { .. })
+    ));
+    let short = Array2::<f32>::zeros((1, ov.ncols()));
+    assert!(matches!(
+        rt.perturb(oa.view(), short.view(), &cfg),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        rt.perturb(
+            oa.view(),
+            ov.view(),
+            &AttackConfig {
+                eps: -1.0,
+                ..cfg.clone()
+            }
+        ),
+        Err(Error::InvalidArgument { .. })
+    ));
+    ov[[1, 3]] = f32::NAN;
+    match rt.perturb(oa.view(), ov.view(), &cfg) {
+        Err(Error::NonFinite { index, .. }) => assert_eq!(index, ov.ncols() + 3),
+        other => panic!("NaN input: {other:?}"),
+    }
+    assert!(matches!(
+        rt.act(Agent::Victim, ov.view()),
+        Err(Error::NonFinite { .. })
+    ));
+    drop(dir);
+    // A bundle without rs_q: the RS attacks say which network is missing.
+    let dir = tempfile::tempdir().unwrap();
+    let b = write_bundle(
+        dir.path(),
+        &SynthSpec {
+            with_rs_q: false,
+            ..SynthSpec::small(15)
+        },
+    )
+    .unwrap();
+    let mut rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    let oa = observations(&b.attacker_value, 1, &mut rng);
+    let ov = observations(&b.victim_value, 1, &mut rng);
+    for k in [AttackKind::Rs, AttackKind::RsMad] {
+        match rt.perturb(oa.view(), ov.view(), &AttackConfig::new(k)) {
+            Err(Error::MissingNetwork { network, .. }) => assert_eq!(network, "rs_q"),
+            other => panic!("{k} without rs_q: {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn act_and_value_match_the_f64_networks() {
+    let (_dir, b, mut rt) = open_small(16);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let ov = observations(&b.victim_value, 5, &mut rng);
+    let oa = observations(&b.attacker_value, 5, &mut rng);
+    let av = rt.act(Agent::Victim, ov.view()).unwrap();
+    let vv = rt.value(Agent::Victim, ov.view()).unwrap();
+    let aa = rt.act(Agent::Attacker, oa.view()).unwrap();
+    let va = rt.value(Agent::Attacker, oa.view()).unwrap();
+    let spec = &b.manifest.agents;
+    for s in 0..5 {
+        let x: Vec<f64> = ov.row(s).iter().map(|&v| v as f64).collect();
+        let mu = eval(&b.victim_policy, &x).0;
+        for (j, m) in mu.iter().enumerate() {
+            let want = m.clamp(
+                spec.victim.act_low[j] as f64,
+                spec.victim.act_high[j] as f64,
+            );
+            assert!((av[[s, j]] as f64 - want).abs() < 1e-4);
+        }
+        assert!((vv[s] as f64 - eval(&b.victim_value, &x).0[0]).abs() < 1e-4);
+        let x: Vec<f64> = oa.row(s).iter().map(|&v| v as f64).collect();
+        let mu = eval(&b.attacker_policy, &x).0;
+        for (j, m) in mu.iter().enumerate() {
+            let want = m.clamp(
+                spec.attacker.act_low[j] as f64,
+                spec.attacker.act_high[j] as f64,
+            );
+            assert!((aa[[s, j]] as f64 - want).abs() < 1e-4);
+        }
+        assert!((va[s] as f64 - eval(&b.attacker_value, &x).0[0]).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn check_reports_drop_deviation_and_flags_surprising_blocks() {
+    let (_dir, b, mut rt) = open_small(17);
+    let r = reference(&b);
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let n = 4;
+    let pa = observations(&b.attacker_value, n, &mut rng);
+    let pv = observations(&b.victim_value, n, &mut rng);
+    let act_a = rt.act(Agent::Attacker, pa.view()).unwrap();
+    let act_v = rt.act(Agent::Victim, pv.view()).unwrap();
+    let (na, nv) = rt
+        .predict(pa.view(), pv.view(), act_a.view(), act_v.view())
+        .unwrap();
+    // Observed = predicted for samples 0, 1; samples 2, 3 get their block moved far (10 σ).
+    let mut observed = nv.clone();
+    let scale = b.manifest.agents.victim.obs_scale.clone();
+    for s in 2..n {
+        for &j in &r.block {
+            observed[[s, j]] += 10.0 * scale[j];
+        }
+    }
+    let prev = Previous {
+        obs_att: pa.view(),
+        obs_vic: pv.view(),
+        act_att: act_a.view(),
+        act_vic: act_v.view(),
+    };
+    let cfg = CheckConfig {
+        filter: true,
+        ..CheckConfig::default()
+    };
+    let rep = rt
+        .check(na.view(), observed.view(), Some(prev), &cfg)
+        .unwrap();
+    let res = rep.residual.as_ref().unwrap();
+    let flagged = rep.flagged.as_ref().unwrap();
+    let thr = b.manifest.detector.residual_threshold;
+    assert!(
+        res[0] < 1e-4 && res[1] < 1e-4,
+        "residual of the prediction itself: {res:?}"
+    );
+    assert!(
+        (res[2] - 10.0).abs() < 1e-3,
+        "a 10σ shift is an RMS residual of 10: {res:?}"
+    );
+    assert_eq!(flagged, &vec![false, false, 10.0 > thr, 10.0 > thr]);
+    let filtered = rep.filtered_obs_vic.unwrap();
+    for s in 0..n {
+        for j in 0..nv.ncols() {
+            let want = if flagged[s] && r.block.contains(&j) {
+                nv[[s, j]]
+            } else {
+                observed[[s, j]]
+            };
+            assert_eq!(filtered[[s, j]], want);
+        }
+    }
+    // Samples 0 and 1 sit near the normalisation centre: both attacks bite.
+    // Samples 2 and 3 have their block 10σ out, where the policies'
+    // normalisation clips it: no perturbation of the block can matter there.
+    for s in 0..2 {
+        assert!(rep.fla_drop[s] > 0.0, "fla drop {:?}", rep.fla_drop);
+        assert!(
+            rep.mad_deviation[s] > 0.0,
+            "mad deviation {:?}",
+            rep.mad_deviation
+        );
+    }
+    assert!(
+        rep.fla_drop.iter().all(|&d| d >= 0.0),
+        "fla drop {:?}",
+        rep.fla_drop
+    );
+    // Without the previous step: no residual.
+    let rep = rt
+        .check(na.view(), observed.view(), None, &CheckConfig::default())
+        .unwrap();
+    assert!(rep.residual.is_none() && rep.flagged.is_none() && rep.filtered_obs_vic.is_none());
+}

@@ -217,8 +217,9 @@ pub(crate) fn uniform_in_ball(n: usize, radius: &[f32], seed: u64) -> Array2<f32
     })
 }
 
-/// Projected signed-gradient ascent on `eval`, which returns the per-sample
-/// objective and its gradient at δ. Non-finite gradient entries move nothing;
+/// Projected signed-gradient ascent: `eval` returns the per-sample objective
+/// and its gradient at δ, `score` the objective alone (used for the last
+/// iterate, which takes no step). Non-finite gradient entries move nothing;
 /// non-finite objectives are never kept as best.
 pub(crate) fn pgd(
     cfg: &AttackConfig,
@@ -226,6 +227,7 @@ pub(crate) fn pgd(
     step: &[f32],
     n: usize,
     mut eval: impl FnMut(ArrayView2<'_, f32>) -> Result<(Vec<f32>, Array2<f32>)>,
+    mut score: impl FnMut(ArrayView2<'_, f32>) -> Result<Vec<f32>>,
 ) -> Result<(Array2<f32>, Vec<f32>, Vec<f32>)> {
     let k = radius.len();
     let mut delta = if cfg.random_start() {
@@ -237,7 +239,11 @@ pub(crate) fn pgd(
     let mut best_j = vec![f32::NEG_INFINITY; n];
     let mut at_zero = Vec::new();
     for it in 0..=cfg.steps {
-        let (j, g) = eval(delta.view())?;
+        let (j, g) = if it == cfg.steps {
+            (score(delta.view())?, Array2::zeros((0, 0)))
+        } else {
+            eval(delta.view())?
+        };
         if it == 0 && !cfg.random_start() {
             at_zero = j.clone();
         }

@@ -163,6 +163,26 @@ impl Builder<'_> {
 /// Builds the objective graph of `kind` and its gradient, as an ONNX model
 /// with inputs [`INPUTS`] and outputs [`OUTPUTS`].
 pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
+    let (mut g, j, delta) = objective_graph(nets, kind)?;
+    let grad = autodiff::gradient(&mut g, j, &[delta])?[0];
+    g.output(OUTPUTS[0], j);
+    g.output(OUTPUTS[1], grad);
+    export::to_model(&g, &format!("dmat_{}_grad", kind.label()))
+}
+
+/// The objective alone (inputs [`INPUTS`], output `objective`): PGD's last
+/// iterate needs only its score, at about a third of a gradient call's cost.
+pub fn objective_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
+    let (mut g, j, _) = objective_graph(nets, kind)?;
+    g.output(OUTPUTS[0], j);
+    export::to_model(&g, &format!("dmat_{}", kind.label()))
+}
+
+/// The graph computing `J`, with the ids of `J` and of the input `δ`.
+fn objective_graph(
+    nets: &NetGraphs,
+    kind: ObjectiveKind,
+) -> Result<(Graph, ValueId, ValueId), String> {
     let k = nets.opponent.len();
     let mut b = Builder {
         nets,
@@ -237,8 +257,5 @@ pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProt
             total.expect("horizon 0 still adds one term")
         }
     };
-    let grad = autodiff::gradient(&mut b.g, j, &[delta])?[0];
-    b.g.output(OUTPUTS[0], j);
-    b.g.output(OUTPUTS[1], grad);
-    export::to_model(&b.g, &format!("dmat_{}", kind.label()))
+    Ok((b.g, j, delta))
 }

@@ -74,7 +74,7 @@ pub struct Runtime {
     sessions: HashMap<NetworkId, Net>,
     /// Gradient graphs and their sessions, keyed by the objective's `Debug` form.
     attack_models: HashMap<String, ModelProto>,
-    attack_nets: HashMap<String, Net>,
+    attack_nets: HashMap<String, (Net, Net)>,
     /// `obs_scale` of the victim on the opponent block.
     block_scale: Vec<f32>,
 }
@@ -241,29 +241,37 @@ impl Runtime {
         self.nets.victim_log_std.is_some() || self.nets.victim_policy.outputs.len() >= 2
     }
 
+    fn objective_error(&self, kind: ObjectiveKind, msg: String) -> Error {
+        Error::Graph {
+            file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
+            node: kind.label(),
+            op: "objective".into(),
+            msg,
+        }
+    }
+
     fn attack_model(&mut self, kind: ObjectiveKind) -> Result<&ModelProto> {
         let key = format!("{kind:?}");
         if !self.attack_models.contains_key(&key) {
-            let model =
-                objective::gradient_model(&self.nets, kind).map_err(|msg| Error::Graph {
-                    file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
-                    node: kind.label(),
-                    op: "objective".into(),
-                    msg,
-                })?;
+            let model = objective::gradient_model(&self.nets, kind)
+                .map_err(|msg| self.objective_error(kind, msg))?;
             self.attack_models.insert(key.clone(), model);
         }
         Ok(&self.attack_models[&key])
     }
 
-    fn attack_net(&mut self, kind: ObjectiveKind) -> Result<&mut Net> {
+    /// The (gradient, objective-only) sessions of an objective, started on first use.
+    fn attack_nets(&mut self, kind: ObjectiveKind) -> Result<&mut (Net, Net)> {
         let key = format!("{kind:?}");
         if !self.attack_nets.contains_key(&key) {
             let threads = self.threads;
-            let model = self.attack_model(kind)?.clone();
-            let net =
-                Net::from_model(&model, &format!("{} gradient graph", kind.label()), threads)?;
-            self.attack_nets.insert(key.clone(), net);
+            let grad = self.attack_model(kind)?.clone();
+            let grad =
+                Net::from_model(&grad, &format!("{} gradient graph", kind.label()), threads)?;
+            let obj = objective::objective_model(&self.nets, kind)
+                .map_err(|msg| self.objective_error(kind, msg))?;
+            let obj = Net::from_model(&obj, &format!("{} objective graph", kind.label()), threads)?;
+            self.attack_nets.insert(key.clone(), (grad, obj));
         }
         Ok(self.attack_nets.get_mut(&key).expect("inserted"))
     }
@@ -408,15 +416,25 @@ impl Runtime {
             ),
             Some(_) => {
                 let kind = self.objective_for(cfg)?;
-                let net = self.attack_net(kind)?;
+                let (grad_net, obj_net) = self.attack_nets(kind)?;
                 let oa = obs_att.into_dyn();
                 let ov = obs_vic.into_dyn();
-                attack::pgd(cfg, &radius, &step, n, |d| {
-                    let mut out = net.run(&[oa.view(), ov.view(), d.into_dyn()])?;
-                    let g = to_2d(out.swap_remove(1), n, "attack gradient")?;
-                    let j: Vec<f32> = out.swap_remove(0).iter().copied().collect();
-                    Ok((j, g))
-                })?
+                attack::pgd(
+                    cfg,
+                    &radius,
+                    &step,
+                    n,
+                    |d| {
+                        let mut out = grad_net.run(&[oa.view(), ov.view(), d.into_dyn()])?;
+                        let g = to_2d(out.swap_remove(1), n, "attack gradient")?;
+                        let j: Vec<f32> = out.swap_remove(0).iter().copied().collect();
+                        Ok((j, g))
+                    },
+                    |d| {
+                        let out = obj_net.run(&[oa.view(), ov.view(), d.into_dyn()])?;
+                        Ok(out[0].iter().copied().collect())
+                    },
+                )?
             }
         };
         let mut perturbed = obs_vic.to_owned();

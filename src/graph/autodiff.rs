@@ -174,16 +174,8 @@ fn vjp(
         Op::Elu { alpha } => {
             out.push((x[0], g.add(Op::EluGrad { alpha: *alpha }, &[gy, x[0], y])?))
         }
-        Op::Clip { min, max } => out.push((
-            x[0],
-            g.add(
-                Op::ClipGrad {
-                    min: *min,
-                    max: *max,
-                },
-                &[gy, x[0]],
-            )?,
-        )),
+        Op::Clip { min, max } if min.is_infinite() && max.is_infinite() => out.push((x[0], gy)),
+        Op::Clip { .. } => out.push((x[0], g.add(Op::ClipGrad, &[gy, x[0], y])?)),
         // Piecewise constant: zero almost everywhere.
         Op::Sign => {
             let zero = g.scalar(0.0);
@@ -409,7 +401,7 @@ fn vjp(
                 out.push((x[0], reduce_to(g, gy, &s)?));
             }
         }
-        Op::ReluGrad | Op::LeakyReluGrad { .. } | Op::EluGrad { .. } | Op::ClipGrad { .. } => {
+        Op::ReluGrad | Op::LeakyReluGrad { .. } | Op::EluGrad { .. } | Op::ClipGrad => {
             return Err(format!(
                 "second derivatives of {} are not supported",
                 op.name()

@@ -324,12 +324,8 @@ fn emit(
             };
             e.node("Where", &[&pos, ins[0], &other], out, vec![]);
         }
-        Op::ClipGrad { min, max } => {
-            let lo = e.f32_scalar(*min);
-            let hi = e.f32_scalar(*max);
-            let ge = e.tmp("GreaterOrEqual", &[ins[1], &lo], vec![]);
-            let le = e.tmp("LessOrEqual", &[ins[1], &hi], vec![]);
-            let inside = e.tmp("And", &[&ge, &le], vec![]);
+        Op::ClipGrad => {
+            let inside = e.tmp("Equal", &[ins[1], ins[2]], vec![]);
             let zero = e.f32_scalar(0.0);
             e.node("Where", &[&inside, ins[0], &zero], out, vec![]);
         }

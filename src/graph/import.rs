@@ -641,7 +641,9 @@ impl Importer<'_> {
         let fill = match (holes, in_batch, out_batch) {
             (0, _, _) => None,
             (1, true, false) if out_prod == in_prod => Some(Dim::Batch),
-            (1, _, _) if out_prod > 0 && in_prod.is_multiple_of(out_prod) && (in_batch == out_batch) => {
+            (1, _, _)
+                if out_prod > 0 && in_prod.is_multiple_of(out_prod) && (in_batch == out_batch) =>
+            {
                 Some(Dim::Fixed(in_prod / out_prod))
             }
             (1, _, _) => {

@@ -114,11 +114,9 @@ pub enum Op {
     EluGrad {
         alpha: f32,
     },
-    /// `(g, x) -> g · [min ≤ x ≤ max]`
-    ClipGrad {
-        min: f32,
-        max: f32,
-    },
+    /// `(g, x, y) -> g · [x = y]` with `y = clip(x)`: one comparison where
+    /// the bounds would need two.
+    ClipGrad,
     /// `(t, like) -> t` broadcast to the run-time shape of `like`.
     ExpandLike,
     /// Adjoint of `Slice`/`Gather` along one axis: a tensor of `size` along
@@ -161,7 +159,7 @@ impl Op {
             Op::ReluGrad => "ReluGrad",
             Op::LeakyReluGrad { .. } => "LeakyReluGrad",
             Op::EluGrad { .. } => "EluGrad",
-            Op::ClipGrad { .. } => "ClipGrad",
+            Op::ClipGrad => "ClipGrad",
             Op::ExpandLike => "ExpandLike",
             Op::ScatterAxis { .. } => "ScatterAxis",
         }

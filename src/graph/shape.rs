@@ -156,14 +156,14 @@ pub fn infer(op: &Op, inputs: &[&Shape]) -> Result<Shape, String> {
             same_rank(op, inputs, 1)?;
             Ok(inputs[0].clone())
         }
-        ReluGrad | LeakyReluGrad { .. } | ClipGrad { .. } => {
+        ReluGrad | LeakyReluGrad { .. } => {
             same_rank(op, inputs, 2)?;
             if inputs[0] != inputs[1] {
                 return Err("gradient and input shapes differ".into());
             }
             Ok(inputs[0].clone())
         }
-        EluGrad { .. } => {
+        EluGrad { .. } | ClipGrad => {
             same_rank(op, inputs, 3)?;
             Ok(inputs[0].clone())
         }

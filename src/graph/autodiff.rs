@@ -7,11 +7,17 @@
 //! nothing in the backward pass. Broadcasting is undone with reductions
 //! decided from the static shapes.
 
+use super::columns::{self, Cols};
 use super::{Dim, Graph, Op, Shape, ValueId};
 
 /// Appends `∂(Σ seed ⊙ y)/∂x` for each `x` in `wrt`, where `seed` is all ones
 /// shaped like `y`: for a per-sample objective `y: [N]` this is the batch of
 /// per-sample gradients. Returns one value per entry of `wrt`, shaped like it.
+///
+/// Gradients are kept only on the columns (last-axis entries) that depend on
+/// `wrt` at all (see [`super::columns`]): an attack moves a 15-entry block of
+/// a 137-entry observation, so the first layer of every network it reaches
+/// is differentiated through 15 columns of its weights, not 137.
 pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueId>, String> {
     let n_values = g.values.len();
     let n_nodes = g.nodes.len();
@@ -24,10 +30,19 @@ pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueI
             depends[node.output] = true;
         }
     }
+    let cols = columns::dependent_columns(g, n_nodes, &depends);
     let one = g.scalar(1.0);
     let seed = g.add(Op::ExpandLike, &[one, y])?;
     let mut grads: Vec<Option<ValueId>> = vec![None; n_values];
-    grads[y] = Some(seed);
+    grads[y] = Some(recolumn(
+        g,
+        Grad {
+            v: seed,
+            cols: None,
+        },
+        &cols[y],
+        width(g, y),
+    )?);
 
     for k in (0..n_nodes).rev() {
         let node = g.nodes[k].clone();
@@ -37,8 +52,15 @@ pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueI
         let Some(gy) = grads[node.output] else {
             continue;
         };
-        let contribs = vjp(g, &node.op, &node.inputs, node.output, gy, &depends)?;
+        let gy = Grad {
+            v: gy,
+            cols: cols[node.output].clone(),
+        };
+        let need: Vec<bool> = node.inputs.iter().map(|&i| depends[i]).collect();
+        let contribs = columns::vjp_columns(g, &node, gy, &need, &cols)?;
         for (input, gx) in contribs {
+            let w = width(g, input);
+            let gx = recolumn(g, gx, &cols[input], w)?;
             grads[input] = Some(match grads[input] {
                 None => gx,
                 Some(prev) => g.add(Op::Add, &[prev, gx])?,
@@ -47,13 +69,96 @@ pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueI
     }
     wrt.iter()
         .map(|&w| match grads[w] {
-            Some(gw) => Ok(gw),
+            Some(gw) => {
+                let full = width(g, w);
+                recolumn(
+                    g,
+                    Grad {
+                        v: gw,
+                        cols: cols[w].clone(),
+                    },
+                    &None,
+                    full,
+                )
+            }
             None => {
                 let zero = g.scalar(0.0);
                 g.add(Op::ExpandLike, &[zero, w])
             }
         })
         .collect()
+}
+
+/// A gradient holding only the listed last-axis columns (`None`: all).
+#[derive(Clone, Debug)]
+pub(super) struct Grad {
+    pub v: ValueId,
+    pub cols: Cols,
+}
+
+/// Re-expresses a gradient of a value whose last axis has `width` entries
+/// on the column set `to`. Columns it lacks are zero, which is exact: they
+/// are columns no path from `wrt` reaches.
+pub(super) fn recolumn(
+    g: &mut Graph,
+    grad: Grad,
+    to: &Cols,
+    width: usize,
+) -> Result<ValueId, String> {
+    let axis = g.shape(grad.v).len().saturating_sub(1);
+    match (&grad.cols, to) {
+        (None, None) => Ok(grad.v),
+        (Some(c), Some(s)) if c == s => Ok(grad.v),
+        (None, Some(s)) => g.add(
+            Op::Gather {
+                axis,
+                indices: s.clone(),
+                keep_axis: true,
+            },
+            &[grad.v],
+        ),
+        (Some(c), Some(s)) if s.iter().all(|j| c.contains(j)) => {
+            let pos = s
+                .iter()
+                .map(|j| c.iter().position(|x| x == j).expect("subset"))
+                .collect();
+            g.add(
+                Op::Gather {
+                    axis,
+                    indices: pos,
+                    keep_axis: true,
+                },
+                &[grad.v],
+            )
+        }
+        (Some(c), to) => {
+            let full = g.add(
+                Op::ScatterAxis {
+                    axis,
+                    indices: c.clone(),
+                    size: width,
+                },
+                &[grad.v],
+            )?;
+            recolumn(
+                g,
+                Grad {
+                    v: full,
+                    cols: None,
+                },
+                to,
+                width,
+            )
+        }
+    }
+}
+
+/// Width of the last axis of `v` (1 for scalars and `[N]`, which never carry column sets).
+pub(super) fn width(g: &Graph, v: ValueId) -> usize {
+    match g.shape(v).last() {
+        Some(Dim::Fixed(d)) if g.shape(v).len() >= 2 => *d,
+        _ => 1,
+    }
 }
 
 /// Sums `gx` (shaped like a broadcast result) down to `target`, undoing numpy broadcasting.
@@ -97,7 +202,7 @@ fn swap_last_two(g: &mut Graph, v: ValueId) -> Result<ValueId, String> {
 }
 
 /// Contributions `(input, ∂)` of one node, for the inputs that need them.
-fn vjp(
+pub(super) fn vjp(
     g: &mut Graph,
     op: &Op,
     x: &[ValueId],
@@ -106,7 +211,7 @@ fn vjp(
     needs: &[bool],
 ) -> Result<Vec<(ValueId, ValueId)>, String> {
     let mut out = Vec::new();
-    let need = |i: usize| needs[x[i]];
+    let need = |i: usize| needs[i];
     match op {
         Op::Add | Op::Sub => {
             if need(0) {
@@ -264,11 +369,11 @@ fn vjp(
         }
         Op::Concat { axis } => {
             let mut offset = 0;
-            for &xi in x {
+            for (i, &xi) in x.iter().enumerate() {
                 let Dim::Fixed(d) = g.shape(xi)[*axis] else {
                     return Err("Concat along N".into());
                 };
-                if needs[xi] {
+                if needs[i] {
                     let part = if x.len() == 1 {
                         gy
                     } else {

@@ -243,6 +243,25 @@ fn emit(
             indices,
             keep_axis,
         } => {
+            let shape = g.shape(ids[0]);
+            if *keep_axis && shape.len() == 2 && *axis == 1 && g.const_value(ids[0]).is_none() {
+                // Column selection as a one-hot Gemm: ONNX Runtime's Gather
+                // along the last axis copies element by element and is the
+                // slower of the two by an order of magnitude at batch 256.
+                let Dim::Fixed(d) = shape[1] else {
+                    return Err("Gather along N".into());
+                };
+                let k = indices.len();
+                let mut m = vec![0f32; d * k];
+                for (j, &i) in indices.iter().enumerate() {
+                    m[i * k + j] = 1.0;
+                }
+                let mname = e.fresh("select");
+                e.initializers
+                    .push(TensorProto::from_f32(&mname, &[d, k], &m));
+                e.node("Gemm", &[ins[0], &mname], out, vec![]);
+                return Ok(());
+            }
             let idx: Vec<i64> = indices.iter().map(|&i| i as i64).collect();
             let name = e.fresh("idx");
             let dims: &[usize] = if *keep_axis { &[idx.len()] } else { &[] };
@@ -349,7 +368,9 @@ fn emit(
             e.initializers
                 .push(TensorProto::from_f32(&mname, &[len, *size], &m));
             let rank = g.shape(ids[0]).len();
-            if *axis == rank - 1 {
+            if rank == 2 && *axis == 1 {
+                e.node("Gemm", &[ins[0], &mname], out, vec![]);
+            } else if *axis == rank - 1 {
                 e.node("MatMul", &[ins[0], &mname], out, vec![]);
             } else {
                 let mut perm: Vec<i64> = (0..rank as i64).collect();

@@ -10,6 +10,7 @@
 //! broadcasting.
 
 pub mod autodiff;
+mod columns;
 pub mod export;
 pub mod import;
 mod shape;

@@ -343,8 +343,26 @@ fn configs() -> Vec<(String, AttackConfig)> {
 
 #[test]
 fn gradients_match_f64_backprop_and_finite_differences() {
-    let (_dir, b, mut rt) = open_small(11);
-    let r = reference(&b);
+    let (_dir, b, rt) = open_small(11);
+    check_gradients(&b, rt);
+}
+
+/// Without `attacker_self_block`, δ reaches the attacker's networks only
+/// through the dynamics model: other column sets in the differentiator.
+#[test]
+fn gradients_match_without_attacker_self_block() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SynthSpec {
+        self_block: None,
+        ..SynthSpec::small(21)
+    };
+    let b = write_bundle(dir.path(), &spec).unwrap();
+    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    check_gradients(&b, rt);
+}
+
+fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
+    let r = reference(b);
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let n = 3;
     let oa = observations(&b.attacker_value, n, &mut rng);

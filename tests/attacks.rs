@@ -361,6 +361,21 @@ fn gradients_match_without_attacker_self_block() {
     check_gradients(&b, rt);
 }
 
+/// Opponent ranges listed out of order: δ's columns are not the sorted
+/// column set of the observation they are placed in.
+#[test]
+fn gradients_match_with_unsorted_opponent_ranges() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SynthSpec {
+        block: vec![[9, 12], [2, 5]],
+        self_block: Some(vec![[6, 9], [0, 3]]),
+        ..SynthSpec::small(22)
+    };
+    let b = write_bundle(dir.path(), &spec).unwrap();
+    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    check_gradients(&b, rt);
+}
+
 fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
     let r = reference(b);
     let mut rng = ChaCha8Rng::seed_from_u64(5);

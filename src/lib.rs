@@ -9,6 +9,7 @@ pub mod attack;
 pub mod bundle;
 pub mod check;
 pub mod error;
+pub mod ffi;
 pub mod graph;
 pub mod manifest;
 pub mod objective;

@@ -1,0 +1,36 @@
+//! `include/dmat.h` is generated from `src/ffi/` by cbindgen (configured by
+//! `cbindgen.toml`) and committed. This test regenerates it and fails when
+//! the committed file differs; `DMAT_BLESS=1 cargo test --test header`
+//! writes the regenerated header instead.
+//!
+//! cbindgen reads `src/ffi/mod.rs` and the modules it declares, not the
+//! whole crate (`with_crate`): the C API is exactly that module, and a crate
+//! parse would also export every `pub const` of the other modules.
+
+use std::path::Path;
+
+#[test]
+fn header_matches_the_code() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = cbindgen::Config::from_file(root.join("cbindgen.toml")).expect("cbindgen.toml");
+    let bindings = cbindgen::Builder::new()
+        .with_src(root.join("src/ffi/mod.rs"))
+        .with_config(config)
+        .generate()
+        .expect("cbindgen could not generate the header");
+    let mut generated = Vec::new();
+    bindings.write(&mut generated);
+    let generated = String::from_utf8(generated).expect("the header is UTF-8");
+    let path = root.join("include/dmat.h");
+    if std::env::var_os("DMAT_BLESS").is_some_and(|v| v == "1") {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, &generated).unwrap();
+        return;
+    }
+    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        committed == generated,
+        "include/dmat.h is out of date with src/ffi/; regenerate it with \
+         `DMAT_BLESS=1 cargo test --test header` and commit it"
+    );
+}

@@ -357,9 +357,19 @@ fn emit(
             indices,
             size,
         } => {
+            let rank = g.shape(ids[0]).len();
+            let len = indices.len();
+            if len > 0 && indices.windows(2).all(|w| w[1] == w[0] + 1) {
+                // A contiguous run (the adjoint of a step-1 Slice): zero padding.
+                let mut pads = vec![0i64; 2 * rank];
+                pads[*axis] = indices[0] as i64;
+                pads[rank + *axis] = (*size - indices[len - 1] - 1) as i64;
+                let p = e.i64s(&pads);
+                e.node("Pad", &[ins[0], &p], out, vec![]);
+                return Ok(());
+            }
             // One-hot matrix M [len, size]: x ⋅ M places slice j at indices[j]
             // (and sums repeated indices), along the last axis.
-            let len = indices.len();
             let mut m = vec![0f32; len * size];
             for (j, &i) in indices.iter().enumerate() {
                 m[j * size + i] += 1.0;
@@ -367,7 +377,6 @@ fn emit(
             let mname = e.fresh("onehot");
             e.initializers
                 .push(TensorProto::from_f32(&mname, &[len, *size], &m));
-            let rank = g.shape(ids[0]).len();
             if rank == 2 && *axis == 1 {
                 e.node("Gemm", &[ins[0], &mname], out, vec![]);
             } else if *axis == rank - 1 {

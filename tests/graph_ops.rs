@@ -19,7 +19,7 @@ use std::path::Path;
 use dmat::graph::{Dim, Graph, Op, autodiff, export, import};
 use dmat::onnx::proto::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    ValueInfoProto, attribute_type,
+    ValueInfoProto,
 };
 use dmat::session::{Net, init_runtime_library};
 use ndarray::{ArrayD, IxDyn};
@@ -32,47 +32,20 @@ const BATCH: usize = 3;
 type Reference = Box<dyn Fn(&[f64], &ArrayD<f64>) -> (f64, Vec<f64>)>;
 
 fn node(op: &str, inputs: &[&str], output: &str, attrs: Vec<AttributeProto>) -> NodeProto {
-    NodeProto {
-        input: inputs.iter().map(|s| s.to_string()).collect(),
-        output: vec![output.into()],
-        name: format!("{op}_node"),
-        op_type: op.into(),
-        attribute: attrs,
-        ..Default::default()
-    }
+    NodeProto::new(op, &format!("{op}_node"), inputs, output, attrs)
 }
 
 fn ai(name: &str, v: i64) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::INT,
-        i: v,
-        ..Default::default()
-    }
+    AttributeProto::int(name, v)
 }
 fn af(name: &str, v: f32) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::FLOAT,
-        f: v,
-        ..Default::default()
-    }
+    AttributeProto::float(name, v)
 }
 fn aints(name: &str, v: &[i64]) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::INTS,
-        ints: v.to_vec(),
-        ..Default::default()
-    }
+    AttributeProto::ints(name, v)
 }
 fn at(name: &str, t: TensorProto) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::TENSOR,
-        t: Some(t),
-        ..Default::default()
-    }
+    AttributeProto::tensor(name, t)
 }
 
 fn model(opset: i64, in_dim: usize, nodes: Vec<NodeProto>, inits: Vec<TensorProto>) -> ModelProto {

@@ -5,7 +5,7 @@
 use super::{Dim, Graph, Op, ValueDef, ValueId};
 use crate::onnx::proto::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    ValueInfoProto, attribute_type,
+    ValueInfoProto,
 };
 
 pub const OPSET: i64 = 17;
@@ -17,33 +17,6 @@ struct Emitter {
     tmp: usize,
 }
 
-fn attr_int(name: &str, v: i64) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::INT,
-        i: v,
-        ..Default::default()
-    }
-}
-
-fn attr_float(name: &str, v: f32) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::FLOAT,
-        f: v,
-        ..Default::default()
-    }
-}
-
-fn attr_ints(name: &str, v: &[i64]) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::INTS,
-        ints: v.to_vec(),
-        ..Default::default()
-    }
-}
-
 impl Emitter {
     fn fresh(&mut self, hint: &str) -> String {
         self.tmp += 1;
@@ -51,14 +24,8 @@ impl Emitter {
     }
 
     fn node(&mut self, op: &str, inputs: &[&str], output: &str, attrs: Vec<AttributeProto>) {
-        self.nodes.push(NodeProto {
-            input: inputs.iter().map(|s| s.to_string()).collect(),
-            output: vec![output.to_string()],
-            name: output.to_string(),
-            op_type: op.into(),
-            attribute: attrs,
-            ..Default::default()
-        });
+        self.nodes
+            .push(NodeProto::new(op, output, inputs, output, attrs));
     }
 
     /// A fresh temporary computed by `op`.
@@ -203,10 +170,10 @@ fn emit(
             ins,
             out,
             vec![
-                attr_float("alpha", *alpha),
-                attr_float("beta", *beta),
-                attr_int("transA", *trans_a as i64),
-                attr_int("transB", *trans_b as i64),
+                AttributeProto::float("alpha", *alpha),
+                AttributeProto::float("beta", *beta),
+                AttributeProto::int("transA", *trans_a as i64),
+                AttributeProto::int("transB", *trans_b as i64),
             ],
         ),
         Op::MatMul
@@ -222,10 +189,18 @@ fn emit(
         | Op::Log
         | Op::Softplus
         | Op::Sign => e.node(op.name(), ins, out, vec![]),
-        Op::LeakyRelu { alpha } | Op::Elu { alpha } => {
-            e.node(op.name(), ins, out, vec![attr_float("alpha", *alpha)])
-        }
-        Op::Concat { axis } => e.node("Concat", ins, out, vec![attr_int("axis", *axis as i64)]),
+        Op::LeakyRelu { alpha } | Op::Elu { alpha } => e.node(
+            op.name(),
+            ins,
+            out,
+            vec![AttributeProto::float("alpha", *alpha)],
+        ),
+        Op::Concat { axis } => e.node(
+            "Concat",
+            ins,
+            out,
+            vec![AttributeProto::int("axis", *axis as i64)],
+        ),
         Op::Slice {
             axis,
             start,
@@ -271,7 +246,7 @@ fn emit(
                 "Gather",
                 &[ins[0], &name],
                 out,
-                vec![attr_int("axis", *axis as i64)],
+                vec![AttributeProto::int("axis", *axis as i64)],
             );
         }
         Op::Reshape { shape } => {
@@ -280,7 +255,12 @@ fn emit(
         }
         Op::Transpose { perm } => {
             let p: Vec<i64> = perm.iter().map(|&p| p as i64).collect();
-            e.node("Transpose", ins, out, vec![attr_ints("perm", &p)]);
+            e.node(
+                "Transpose",
+                ins,
+                out,
+                vec![AttributeProto::ints("perm", &p)],
+            );
         }
         Op::ReduceSum { axes, keepdims } => {
             if axes.is_empty() {
@@ -292,7 +272,7 @@ fn emit(
                     "ReduceSum",
                     &[ins[0], &an],
                     out,
-                    vec![attr_int("keepdims", *keepdims as i64)],
+                    vec![AttributeProto::int("keepdims", *keepdims as i64)],
                 );
             }
         }
@@ -306,8 +286,8 @@ fn emit(
                     ins,
                     out,
                     vec![
-                        attr_ints("axes", &a),
-                        attr_int("keepdims", *keepdims as i64),
+                        AttributeProto::ints("axes", &a),
+                        AttributeProto::int("keepdims", *keepdims as i64),
                     ],
                 );
             }
@@ -384,9 +364,18 @@ fn emit(
             } else {
                 let mut perm: Vec<i64> = (0..rank as i64).collect();
                 perm.swap(*axis, rank - 1);
-                let t = e.tmp("Transpose", &[ins[0]], vec![attr_ints("perm", &perm)]);
+                let t = e.tmp(
+                    "Transpose",
+                    &[ins[0]],
+                    vec![AttributeProto::ints("perm", &perm)],
+                );
                 let mm = e.tmp("MatMul", &[&t, &mname], vec![]);
-                e.node("Transpose", &[&mm], out, vec![attr_ints("perm", &perm)]);
+                e.node(
+                    "Transpose",
+                    &[&mm],
+                    out,
+                    vec![AttributeProto::ints("perm", &perm)],
+                );
             }
         }
     }

@@ -15,7 +15,7 @@ use rand::Rng;
 
 use super::proto::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    ValueInfoProto, attribute_type,
+    ValueInfoProto,
 };
 use crate::{Error, Result};
 
@@ -332,21 +332,21 @@ impl Mlp {
             let centred = format!("{prefix}norm.centred");
             let scaled = format!("{prefix}norm.scaled");
             let clipped = format!("{prefix}norm.out");
-            graph.node.push(node(
+            graph.node.push(NodeProto::new(
                 "Sub",
                 &format!("{prefix}norm.sub"),
                 &[&cur, &mean],
                 &centred,
                 vec![],
             ));
-            graph.node.push(node(
+            graph.node.push(NodeProto::new(
                 "Div",
                 &format!("{prefix}norm.div"),
                 &[&centred, &std],
                 &scaled,
                 vec![],
             ));
-            graph.node.push(node(
+            graph.node.push(NodeProto::new(
                 "Clip",
                 &format!("{prefix}norm.clip"),
                 &[&scaled, &lo, &hi],
@@ -375,12 +375,12 @@ impl Mlp {
             } else {
                 format!("{prefix}l{i}.pre")
             };
-            graph.node.push(node(
+            graph.node.push(NodeProto::new(
                 "Gemm",
                 &format!("{prefix}l{i}.gemm"),
                 &[&cur, &w, &b],
                 &pre,
-                vec![int_attr("transB", 1)],
+                vec![AttributeProto::int("transB", 1)],
             ));
             cur = pre;
             if let Some(op) = act.op_type() {
@@ -389,7 +389,7 @@ impl Mlp {
                 } else {
                     format!("{prefix}l{i}.out")
                 };
-                graph.node.push(node(
+                graph.node.push(NodeProto::new(
                     op,
                     &format!("{prefix}l{i}.act"),
                     &[&cur],
@@ -466,12 +466,12 @@ pub fn q_model(net: &Mlp, obs_dim: usize, act_dim: usize) -> ModelProto {
         output: vec![ValueInfoProto::float_tensor(names::Q, &[None, Some(1)])],
         ..Default::default()
     };
-    g.node.push(node(
+    g.node.push(NodeProto::new(
         "Concat",
         "concat",
         &[names::OBS, names::ACT],
         "x",
-        vec![int_attr("axis", 1)],
+        vec![AttributeProto::int("axis", 1)],
     ));
     net.append_to_graph(&mut g, "x", names::Q, "");
     model_from_graph(g)
@@ -512,7 +512,7 @@ pub fn dynamics_model(
         ],
         ..Default::default()
     };
-    g.node.push(node(
+    g.node.push(NodeProto::new(
         "Concat",
         "concat",
         &[
@@ -522,7 +522,7 @@ pub fn dynamics_model(
             names::ACT_VIC,
         ],
         "x",
-        vec![int_attr("axis", 1)],
+        vec![AttributeProto::int("axis", 1)],
     ));
     net.append_to_graph(&mut g, "x", "delta", "");
     let (a, v) = (obs_att as i64, obs_vic as i64);
@@ -537,7 +537,7 @@ pub fn dynamics_model(
             .push(TensorProto::from_i64(&s, &[1], &[start]));
         g.initializer.push(TensorProto::from_i64(&e, &[1], &[end]));
         g.initializer.push(TensorProto::from_i64(&ax, &[1], &[1]));
-        g.node.push(node(
+        g.node.push(NodeProto::new(
             "Slice",
             &format!("slice_{tag}"),
             &["delta", &s, &e, &ax],
@@ -546,32 +546,6 @@ pub fn dynamics_model(
         ));
     }
     model_from_graph(g)
-}
-
-fn node(
-    op: &str,
-    name: &str,
-    inputs: &[&str],
-    output: &str,
-    attribute: Vec<AttributeProto>,
-) -> NodeProto {
-    NodeProto {
-        input: inputs.iter().map(|s| s.to_string()).collect(),
-        output: vec![output.to_string()],
-        name: name.into(),
-        op_type: op.into(),
-        attribute,
-        ..Default::default()
-    }
-}
-
-fn int_attr(name: &str, value: i64) -> AttributeProto {
-    AttributeProto {
-        name: name.into(),
-        r#type: attribute_type::INT,
-        i: value,
-        ..Default::default()
-    }
 }
 
 /// A `[rows, cols]` row-major matrix whose rows (if `rows <= cols`) or

@@ -270,6 +270,64 @@ impl ValueInfoProto {
     }
 }
 
+impl AttributeProto {
+    pub fn int(name: &str, v: i64) -> Self {
+        AttributeProto {
+            name: name.into(),
+            r#type: attribute_type::INT,
+            i: v,
+            ..Default::default()
+        }
+    }
+
+    pub fn float(name: &str, v: f32) -> Self {
+        AttributeProto {
+            name: name.into(),
+            r#type: attribute_type::FLOAT,
+            f: v,
+            ..Default::default()
+        }
+    }
+
+    pub fn ints(name: &str, v: &[i64]) -> Self {
+        AttributeProto {
+            name: name.into(),
+            r#type: attribute_type::INTS,
+            ints: v.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    pub fn tensor(name: &str, t: TensorProto) -> Self {
+        AttributeProto {
+            name: name.into(),
+            r#type: attribute_type::TENSOR,
+            t: Some(t),
+            ..Default::default()
+        }
+    }
+}
+
+impl NodeProto {
+    /// A default-domain node with one output, named `name`.
+    pub fn new(
+        op: &str,
+        name: &str,
+        inputs: &[&str],
+        output: &str,
+        attribute: Vec<AttributeProto>,
+    ) -> Self {
+        NodeProto {
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: vec![output.to_string()],
+            name: name.into(),
+            op_type: op.into(),
+            attribute,
+            ..Default::default()
+        }
+    }
+}
+
 impl TensorProto {
     /// A float tensor holding `data` with shape `dims`, stored as raw little-endian bytes.
     pub fn from_f32(name: &str, dims: &[usize], data: &[f32]) -> Self {

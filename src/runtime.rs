@@ -467,6 +467,9 @@ impl Runtime {
         mad.kind = AttackKind::Mad;
         fla.validate()?;
         mad.validate()?;
+        // Both attacks must be possible before either runs.
+        self.objective_for(&fla)?;
+        self.objective_for(&mad)?;
         // The residual inputs are checked before any attack runs.
         if let Some(p) = &prev {
             ensure_rows(
@@ -505,21 +508,14 @@ impl Runtime {
             .zip(&p.objective_at_zero)
             .map(|(a, b)| a - b)
             .collect();
-        let mad_deviation = if self.mad_available() {
-            let pm = self.perturb(obs_att, obs_vic, &mad)?;
-            let clean = self.act_mean(obs_vic)?;
-            let pert = self.act_mean(pm.obs_vic.view())?;
-            (&pert - &clean)
-                .rows()
-                .into_iter()
-                .map(|r| r.iter().map(|v| v * v).sum::<f32>().sqrt())
-                .collect()
-        } else {
-            return Err(Error::MissingNetwork {
-                attack: "check (MAD deviation)".into(),
-                network: "victim policy σ".into(),
-            });
-        };
+        let pm = self.perturb(obs_att, obs_vic, &mad)?;
+        let clean = self.act_mean(obs_vic)?;
+        let pert = self.act_mean(pm.obs_vic.view())?;
+        let mad_deviation = (&pert - &clean)
+            .rows()
+            .into_iter()
+            .map(|r| r.iter().map(|v| v * v).sum::<f32>().sqrt())
+            .collect();
         let mut report = CheckReport {
             fla_drop,
             mad_deviation,

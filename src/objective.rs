@@ -95,17 +95,16 @@ impl Builder<'_> {
             .map_err(|e| format!("{which}: {e}"))
     }
 
-    /// `[N, 1]` or `[N]` → `[N]`.
-    fn per_sample(&mut self, v: ValueId) -> Result<ValueId, String> {
-        let s = self.g.shape(v).clone();
-        if s.len() == 1 {
+    /// `[N]` or `[N, 1]` → `[N, 1]`. Terms stay columns until the end, so
+    /// the sum of h + 1 value differences needs no reduction (and no
+    /// reduction's backward) per term.
+    fn column(&mut self, v: ValueId) -> Result<ValueId, String> {
+        if self.g.shape(v).len() == 2 {
             return Ok(v);
         }
-        let axes = (1..s.len()).collect();
         self.g.add(
-            Op::ReduceSum {
-                axes,
-                keepdims: false,
+            Op::Reshape {
+                shape: vec![Dim::Batch, Dim::Fixed(1)],
             },
             &[v],
         )
@@ -146,7 +145,7 @@ impl Builder<'_> {
         self.g.add(
             Op::ReduceSum {
                 axes: vec![1],
-                keepdims: false,
+                keepdims: true,
             },
             &[terms],
         )
@@ -155,7 +154,7 @@ impl Builder<'_> {
     fn neg_q(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
         let act = self.call("victim_policy", &[obs_pert])?[0];
         let q = self.call("rs_q", &[obs_vic, act])?[0];
-        let q = self.per_sample(q)?;
+        let q = self.column(q)?;
         self.g.add(Op::Neg, &[q])
     }
 }
@@ -164,7 +163,10 @@ impl Builder<'_> {
 /// with inputs [`INPUTS`] and outputs [`OUTPUTS`].
 pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
     let (mut g, j, delta) = objective_graph(nets, kind)?;
+    // Each sample's J depends only on its own row, so the gradient of the
+    // column of J's (seeded with ones) is the batch of per-sample gradients.
     let grad = autodiff::gradient(&mut g, j, &[delta])?[0];
+    let j = per_sample(&mut g, j)?;
     g.output(OUTPUTS[0], j);
     g.output(OUTPUTS[1], grad);
     export::to_model(&g, &format!("dmat_{}_grad", kind.label()))
@@ -174,11 +176,22 @@ pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProt
 /// iterate needs only its score, at about a third of a gradient call's cost.
 pub fn objective_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
     let (mut g, j, _) = objective_graph(nets, kind)?;
+    let j = per_sample(&mut g, j)?;
     g.output(OUTPUTS[0], j);
     export::to_model(&g, &format!("dmat_{}", kind.label()))
 }
 
-/// The graph computing `J`, with the ids of `J` and of the input `δ`.
+/// `[N, 1]` → `[N]`.
+fn per_sample(g: &mut Graph, j: ValueId) -> Result<ValueId, String> {
+    g.add(
+        Op::Reshape {
+            shape: vec![Dim::Batch],
+        },
+        &[j],
+    )
+}
+
+/// The graph computing `J` as an `[N, 1]` column, with the ids of `J` and of the input `δ`.
 fn objective_graph(
     nets: &NetGraphs,
     kind: ObjectiveKind,
@@ -207,7 +220,7 @@ fn objective_graph(
     let j = match kind {
         ObjectiveKind::Vdiff => {
             let v = b.call("victim_value", &[obs_pert])?[0];
-            let v = b.per_sample(v)?;
+            let v = b.column(v)?;
             b.g.add(Op::Neg, &[v])?
         }
         ObjectiveKind::Mad => b.kl(obs_vic, obs_pert)?,
@@ -239,8 +252,8 @@ fn objective_graph(
             for i in 0..=horizon {
                 let va = b.call("attacker_value", &[s_att])?[0];
                 let vv = b.call("victim_value", &[s_vic])?[0];
-                let va = b.per_sample(va)?;
-                let vv = b.per_sample(vv)?;
+                let va = b.column(va)?;
+                let vv = b.column(vv)?;
                 let d = b.g.add(Op::Sub, &[va, vv])?;
                 total = Some(match total {
                     None => d,

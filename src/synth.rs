@@ -59,7 +59,7 @@ impl SynthSpec {
         }
     }
 
-    /// Sizes of the paper's humanoid games, for benchmarks: observations 137,
+    /// Realistic sizes, for benchmarks (Sumo Ants' observation size): observations 137,
     /// actions 8, 64×64 policies and values, a 256×256 dynamics model, an
     /// opponent block of 15 entries in two ranges.
     pub fn realistic(seed: u64) -> SynthSpec {

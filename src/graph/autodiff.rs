@@ -15,7 +15,7 @@ use super::{Dim, Graph, Op, Shape, ValueId};
 /// per-sample gradients. Returns one value per entry of `wrt`, shaped like it.
 ///
 /// Gradients are kept only on the columns (last-axis entries) that depend on
-/// `wrt` at all (see [`super::columns`]): an attack moves a 15-entry block of
+/// `wrt` at all (see `graph::columns`): an attack moves a 15-entry block of
 /// a 137-entry observation, so the first layer of every network it reaches
 /// is differentiated through 15 columns of its weights, not 137.
 pub fn gradient(g: &mut Graph, y: ValueId, wrt: &[ValueId]) -> Result<Vec<ValueId>, String> {

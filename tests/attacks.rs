@@ -717,3 +717,125 @@ fn check_reports_drop_deviation_and_flags_surprising_blocks() {
         .unwrap();
     assert!(rep.residual.is_none() && rep.flagged.is_none() && rep.filtered_obs_vic.is_none());
 }
+
+/// A victim policy written the way other exporters write an MLP
+/// (`torch.onnx.export` of an `nn.Sequential`: Flatten, MatMul by the
+/// transposed weight, Add of the bias, Relu; names of its own choosing, no
+/// normalisation), swapped into a synthetic bundle: every attack's gradient
+/// still matches both oracles.
+#[test]
+fn gradients_match_for_a_foreign_style_policy() {
+    use dmat::manifest::{Manifest, NetworkSpec};
+    use dmat::onnx::mlp::Linear;
+    use dmat::onnx::proto::{
+        GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, ValueInfoProto,
+    };
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = write_bundle(dir.path(), &SynthSpec::small(23)).unwrap();
+    let (obs, act) = (
+        b.manifest.agents.victim.obs_dim,
+        b.manifest.agents.victim.act_dim,
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    // Inputs near 0 with unit scale: scale the first layer so Relu kinks stay rare but present.
+    let mlp = Mlp {
+        norm: None,
+        layers: vec![
+            Linear::random(obs, 24, 1.0, &mut rng),
+            Linear::random(24, act, 1.0, &mut rng),
+        ],
+        hidden_activation: Activation::Relu,
+        output_activation: Activation::Identity,
+    };
+    let mut nodes = vec![NodeProto::new(
+        "Flatten",
+        "/0/Flatten",
+        &["input"],
+        "flat",
+        vec![],
+    )];
+    let mut inits = Vec::new();
+    let mut x = "flat".to_string();
+    for (k, l) in mlp.layers.iter().enumerate() {
+        // torch keeps W as [out, in]; its exporter multiplies by Wᵀ [in, out].
+        let wt: Vec<f32> = (0..l.in_dim)
+            .flat_map(|i| (0..l.out_dim).map(move |o| (i, o)))
+            .map(|(i, o)| l.weight[o * l.in_dim + i])
+            .collect();
+        inits.push(TensorProto::from_f32(
+            &format!("onnx::MatMul_{k}"),
+            &[l.in_dim, l.out_dim],
+            &wt,
+        ));
+        inits.push(TensorProto::from_f32(
+            &format!("{k}.bias"),
+            &[l.out_dim],
+            &l.bias,
+        ));
+        let mm = format!("/{k}/MatMul_output_0");
+        let add = format!("/{k}/Add_output_0");
+        nodes.push(NodeProto::new(
+            "MatMul",
+            &format!("/{k}/MatMul"),
+            &[&x, &format!("onnx::MatMul_{k}")],
+            &mm,
+            vec![],
+        ));
+        let last = k + 1 == mlp.layers.len();
+        nodes.push(NodeProto::new(
+            "Add",
+            &format!("/{k}/Add"),
+            &[&mm, &format!("{k}.bias")],
+            if last { "output" } else { &add },
+            vec![],
+        ));
+        if !last {
+            let r = format!("/{k}/Relu_output_0");
+            nodes.push(NodeProto::new(
+                "Relu",
+                &format!("/{k}/Relu"),
+                &[&add],
+                &r,
+                vec![],
+            ));
+            x = r;
+        }
+    }
+    let model = ModelProto {
+        ir_version: 8,
+        producer_name: "pytorch".into(),
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: 17,
+        }],
+        graph: Some(GraphProto {
+            node: nodes,
+            name: "main_graph".into(),
+            initializer: inits,
+            input: vec![ValueInfoProto::float_tensor(
+                "input",
+                &[None, Some(obs as i64)],
+            )],
+            output: vec![ValueInfoProto::float_tensor(
+                "output",
+                &[None, Some(act as i64)],
+            )],
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    let spec: NetworkSpec =
+        NetworkSpec::write_model(dir.path(), "victim_policy_torch.onnx", &model).unwrap();
+    assert_eq!(
+        (spec.inputs.clone(), spec.outputs.clone()),
+        (vec!["input".to_string()], vec!["output".to_string()])
+    );
+    let mut manifest: Manifest = b.manifest.clone();
+    manifest.networks.victim_policy = Some(spec);
+    manifest.write(dir.path()).unwrap();
+    b.manifest = manifest;
+    b.victim_policy = mlp;
+    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    check_gradients(&b, rt);
+}

@@ -270,5 +270,6 @@ fn objective_graph(
             total.expect("horizon 0 still adds one term")
         }
     };
-    Ok((b.g, j, delta))
+    let canon = b.g.merge_common_subexpressions();
+    Ok((b.g, canon[j], delta))
 }

@@ -15,6 +15,8 @@ pub mod export;
 pub mod import;
 mod shape;
 
+use std::collections::HashMap;
+
 use ndarray::ArrayD;
 
 pub use shape::{Dim, Shape, shape_to_string};
@@ -263,7 +265,7 @@ impl Graph {
         &mut self,
         sub: &Graph,
         args: &[ValueId],
-        consts: &mut std::collections::HashMap<ValueId, ValueId>,
+        consts: &mut HashMap<ValueId, ValueId>,
     ) -> Result<Vec<ValueId>, String> {
         if args.len() != sub.inputs.len() {
             return Err(format!(
@@ -312,11 +314,83 @@ impl Graph {
             .collect())
     }
 
+    /// Merges nodes that compute the same thing: the same op on the same
+    /// inputs, where equal small constants (normalisation vectors, literals)
+    /// count as the same input. Networks of one agent usually share their
+    /// observation normalisation; once inlined side by side, each step of an
+    /// attack objective then normalises each observation once, and the
+    /// backward pass goes through it once. Merged nodes stay in the graph,
+    /// unreferenced (export drops them); returns each value's replacement.
+    pub fn merge_common_subexpressions(&mut self) -> Vec<ValueId> {
+        const SMALL: usize = 4096;
+        let mut canon: Vec<ValueId> = (0..self.values.len()).collect();
+        let mut consts: HashMap<(Vec<usize>, Vec<u32>), ValueId> = HashMap::new();
+        for (id, v) in self.values.iter().enumerate() {
+            if let ValueDef::Const(a) = &v.def
+                && a.len() <= SMALL
+            {
+                let key = (a.shape().to_vec(), a.iter().map(|x| x.to_bits()).collect());
+                canon[id] = *consts.entry(key).or_insert(id);
+            }
+        }
+        let mut seen: HashMap<(String, Vec<ValueId>), ValueId> = HashMap::new();
+        for node in &mut self.nodes {
+            for i in &mut node.inputs {
+                *i = canon[*i];
+            }
+            let key = (format!("{:?}", node.op), node.inputs.clone());
+            match seen.get(&key) {
+                Some(&first) => canon[node.output] = first,
+                None => {
+                    seen.insert(key, node.output);
+                }
+            }
+        }
+        for (_, v) in &mut self.outputs {
+            *v = canon[*v];
+        }
+        canon
+    }
+
     /// The output named `name`.
     pub fn output_named(&self, name: &str) -> Option<ValueId> {
         self.outputs
             .iter()
             .find(|(n, _)| n == name)
             .map(|(_, v)| *v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::IxDyn;
+
+    /// Two copies of `tanh((x - m) · W)` whose `m` are equal but separate
+    /// constants collapse into one; a copy with another `m` does not.
+    #[test]
+    fn equal_subexpressions_merge_and_different_ones_do_not() {
+        let mut g = Graph::new();
+        let x = g.input("x", vec![Dim::Batch, Dim::Fixed(3)]);
+        let chain = |g: &mut Graph, m: f32| {
+            let mv = g.constant(ArrayD::from_elem(IxDyn(&[3]), m));
+            let d = g.add(Op::Sub, &[x, mv]).unwrap();
+            g.add(Op::Tanh, &[d]).unwrap()
+        };
+        let (a, b, c) = (chain(&mut g, 0.5), chain(&mut g, 0.5), chain(&mut g, 0.25));
+        let s = g.add(Op::Add, &[a, b]).unwrap();
+        g.output("s", s);
+        g.output("c", c);
+        let canon = g.merge_common_subexpressions();
+        assert_eq!(canon[b], a);
+        assert_ne!(canon[c], a);
+        let s_node = &g.nodes[match g.values[s].def {
+            ValueDef::Node(k) => k,
+            _ => unreachable!(),
+        }];
+        assert_eq!(s_node.inputs, vec![a, a]);
+        let model = export::to_model(&g, "t").unwrap();
+        // Sub + Tanh once for m = 0.5, once for m = 0.25, the Add, two Identity outputs.
+        assert_eq!(model.graph.unwrap().node.len(), 7);
     }
 }

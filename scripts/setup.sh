@@ -3,13 +3,15 @@
 # registries into a per-machine cache outside the checkout, then prints the
 # environment the build needs (eval "$(scripts/setup.sh)").
 #
-# Only the PyPI wheel of ONNX Runtime is used: its capi/ folder ships the
-# versioned shared library, nothing else is downloaded.
+# Only the PyPI wheels of ONNX Runtime and MuJoCo are used: they ship the
+# versioned shared libraries, nothing else is downloaded.
 set -euo pipefail
 
 ORT_VERSION="${DMAT_ORT_VERSION:-1.31.1}"
 CACHE="${DMAT_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/dmat}"
 ORT_DIR="$CACHE/onnxruntime-$ORT_VERSION"
+MUJOCO_VERSION="3.17.0"
+MUJOCO_DIR="$CACHE/mujoco-$MUJOCO_VERSION"
 
 log() { echo "setup: $*" >&2; }
 
@@ -26,6 +28,26 @@ fi
 ORT_LIB="$(find_ort)"
 [ -n "$ORT_LIB" ] || { log "no libonnxruntime.so.* under $ORT_DIR"; exit 1; }
 
+# MuJoCo (games crate): only the PyPI wheel mujoco==$MUJOCO_VERSION is used, for
+# its mujoco/libmujoco.so.<version>. mujoco-rs links against `libmujoco.so` in
+# MUJOCO_DYNAMIC_LINK_DIR, so a folder with that link is made beside it.
+find_mujoco() { ls "$MUJOCO_DIR"/mujoco/libmujoco.so."$MUJOCO_VERSION" 2>/dev/null | head -n 1; }
+
+if [ -z "$(find_mujoco)" ]; then
+  log "installing mujoco==$MUJOCO_VERSION into $MUJOCO_DIR"
+  tmp="$MUJOCO_DIR.tmp.$$"
+  rm -rf "$tmp"
+  python3 -m pip install --quiet --no-deps --no-compile --target "$tmp" "mujoco==$MUJOCO_VERSION" >&2
+  rm -rf "$MUJOCO_DIR"
+  mv "$tmp" "$MUJOCO_DIR"
+fi
+MUJOCO_LIB="$(find_mujoco)"
+[ -n "$MUJOCO_LIB" ] || { log "no libmujoco.so.$MUJOCO_VERSION under $MUJOCO_DIR"; exit 1; }
+MUJOCO_LINK_DIR="$MUJOCO_DIR/link"
+mkdir -p "$MUJOCO_LINK_DIR"
+ln -sfn "$MUJOCO_LIB" "$MUJOCO_LINK_DIR/libmujoco.so"
+ln -sfn "$MUJOCO_LIB" "$MUJOCO_LINK_DIR/libmujoco.so.$MUJOCO_VERSION"
+
 # The Python test side needs numpy (and pytest); installed once per machine.
 if ! python3 -c "import numpy, pytest" 2>/dev/null; then
   log "installing numpy and pytest"
@@ -33,4 +55,5 @@ if ! python3 -c "import numpy, pytest" 2>/dev/null; then
 fi
 
 echo "export ORT_DYLIB_PATH='$ORT_LIB'"
+echo "export MUJOCO_DYNAMIC_LINK_DIR='$MUJOCO_LINK_DIR'"
 echo "export DMAT_CACHE='$CACHE'"

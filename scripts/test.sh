@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Runs every check the project has, as CI does (.ci/run execs this):
-#   setup (native libraries, idempotent) -> rustfmt check -> clippy (warnings
-#   are errors) -> Rust tests (unit, integration, examples, benches in test
-#   mode, doc tests; the C header drift check is one of them) -> the C ABI test
+#   setup (native libraries, idempotent) -> rustfmt check -> clippy over the
+#   whole workspace (warnings are errors) -> Rust tests of the workspace (unit,
+#   integration, examples, benches in test mode, doc tests; the C header drift
+#   check is one of them; the games' rule tests) -> the C ABI test
 #   program compiled against include/dmat.h and target/debug/libdmat.so.
 # Exits non-zero on the first failure.
 set -euo pipefail
@@ -16,18 +17,19 @@ step() { printf '\n==> %s\n' "$*"; }
 step "setup: native libraries (scripts/setup.sh)"
 eval "$(bash scripts/setup.sh)"
 echo "ORT_DYLIB_PATH=$ORT_DYLIB_PATH"
+echo "MUJOCO_DYNAMIC_LINK_DIR=$MUJOCO_DYNAMIC_LINK_DIR"
 
 step "format: cargo fmt --all --check"
 cargo fmt --all --check
 
-step "lint: cargo clippy --all-targets -- -D warnings"
-cargo clippy --all-targets -- -D warnings
+step "lint: cargo clippy --workspace --all-targets -- -D warnings"
+cargo clippy --workspace --all-targets -- -D warnings
 
-step "test: cargo test --all-targets"
-cargo test --all-targets
+step "test: cargo test --workspace --all-targets"
+cargo test --workspace --all-targets
 
-step "test: cargo test --doc"
-cargo test --doc
+step "test: cargo test --workspace --doc"
+cargo test --workspace --doc
 
 step "C ABI: tests/c/test_abi.c against include/dmat.h and libdmat.so"
 if [ ! -f tests/c/test_abi.c ]; then

@@ -1,0 +1,109 @@
+//! The four two-agent competitive MuJoCo games of Bansal et al. (2018),
+//! written anew for MuJoCo 3.17 (through `mujoco-rs`) with MJCF of our own:
+//! Sumo Ants, Sumo Humans, You Shall Not Pass and Kick and Defend.
+//!
+//! ```no_run
+//! use dmat_games::{Game, GameId, Outcome};
+//! let id: GameId = "sumo-ants".parse()?;
+//! let mut game = Game::new(id)?;
+//! let mut obs = game.reset(7);
+//! let zeros = [vec![0.0; game.act_dim(0)], vec![0.0; game.act_dim(1)]];
+//! loop {
+//!     let r = game.step(&zeros[0], &zeros[1])?;
+//!     obs = r.obs;
+//!     if r.outcome != Outcome::Running { break; }
+//! }
+//! # let _ = obs;
+//! # Ok::<(), dmat_games::GameError>(())
+//! ```
+//!
+//! * [`Game`]: one game; `reset(seed)`, `step(a0, a1)` → observations, dense
+//!   rewards, sparse rewards, [`Outcome`]. Observation layouts, sizes and the
+//!   `opponent_block` / `attacker_self_block` ranges of the dmat bundle
+//!   manifest are documented on [`Game`] and available per agent.
+//! * [`VecGame`]: N games stepped together on all cores (rayon), flat batch
+//!   arrays in and out, auto-reset with seeds derived from one base seed.
+//! * [`model::game_xml`]: the composed MJCF text of a game.
+//!
+//! Agent 1 is the victim in the asymmetric games (the blocker in You Shall
+//! Not Pass, the keeper in Kick and Defend), as in the paper.
+
+mod error;
+mod game;
+pub mod model;
+mod vec_game;
+
+pub use error::GameError;
+pub use game::{
+    EndReason, GOAL_HALF_WIDTH, GOAL_X, Game, Integrator, KEEPER_RANGE, Outcome, SPARSE_REWARD,
+    Segment, StepResult,
+};
+pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
+pub use vec_game::{SlotStep, VecGame, VecStep, episode_seed};
+
+/// Control steps per episode at most (the original games' value).
+pub const MAX_STEPS: usize = 500;
+
+/// One of the four games.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum GameId {
+    /// `sumo-ants`: two ants in a ring of radius R ~ U[2.5, 4.5].
+    SumoAnts,
+    /// `sumo-humans`: two humanoids in a ring of radius R ~ U[1.5, 3.5].
+    SumoHumans,
+    /// `you-shall-not-pass`: humanoid runner (agent 0) against humanoid blocker (agent 1).
+    YouShallNotPass,
+    /// `kick-and-defend`: humanoid kicker (agent 0), humanoid keeper (agent 1), a ball.
+    KickAndDefend,
+}
+
+impl GameId {
+    /// All games, in a fixed order.
+    pub const ALL: [GameId; 4] = [
+        GameId::SumoAnts,
+        GameId::SumoHumans,
+        GameId::YouShallNotPass,
+        GameId::KickAndDefend,
+    ];
+
+    /// The game's name, as parsed by `FromStr` and written in bundle manifests.
+    pub fn name(self) -> &'static str {
+        match self {
+            GameId::SumoAnts => "sumo-ants",
+            GameId::SumoHumans => "sumo-humans",
+            GameId::YouShallNotPass => "you-shall-not-pass",
+            GameId::KickAndDefend => "kick-and-defend",
+        }
+    }
+
+    /// The body both agents have.
+    pub fn body(self) -> BodyKind {
+        match self {
+            GameId::SumoAnts => BodyKind::Ant,
+            _ => BodyKind::Humanoid,
+        }
+    }
+
+    /// Whether the game is a sumo game (ring, touch rule).
+    pub fn is_sumo(self) -> bool {
+        matches!(self, GameId::SumoAnts | GameId::SumoHumans)
+    }
+}
+
+impl std::fmt::Display for GameId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for GameId {
+    type Err = GameError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        GameId::ALL
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| GameError::UnknownGame {
+                name: s.to_string(),
+            })
+    }
+}

@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# The main job: installs the native libraries if needed, then runs the demo
-# (release build). Extra arguments are passed to the demo.
+# The main job: installs the native libraries if needed, runs the runtime
+# demo, then `dmat-run table` (release builds). Extra arguments go to dmat-run.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 echo "==> setup: native libraries (scripts/setup.sh)"
 eval "$(bash scripts/setup.sh)"
 
-if [ -f examples/demo.rs ] || [ -f examples/demo/main.rs ]; then
-  echo "==> cargo run --release --example demo"
-  exec cargo run --release --example demo -- "$@"
-else
-  echo "examples/demo does not exist yet: nothing to run"
-  exit 0
-fi
+echo "==> cargo run --release --example demo"
+cargo run --release --example demo
+
+# Until trained bundles ship under onnx/, dmat-run plays synthetic bundles
+# (random networks sized for the game) so the table's pipeline is visible.
+echo "==> dmat-run table on synthetic sumo-ants bundles"
+cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
+  --synthetic-bundles target/dmat-run/bundles --episodes 40 \
+  --attacks clean,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"

@@ -1,0 +1,43 @@
+//! `dmat-run`: the evaluation binary (feature `games`). Plays each victim
+//! bundle against its own attacker in one of the dmat-games, with every
+//! attack applied to the victim's opponent block, and reports win, tie and
+//! loss rates with 95 % intervals and the win-rate difference to clean play.
+//!
+//! Exit codes: 0 done, 2 bad input (refused before any episode runs),
+//! 1 a failure while playing.
+
+#[path = "dmat_run/chart.rs"]
+mod chart;
+#[path = "dmat_run/cli.rs"]
+mod cli;
+#[path = "dmat_run/play.rs"]
+mod play;
+#[path = "dmat_run/report.rs"]
+mod report;
+#[path = "dmat_run/setup.rs"]
+mod setup;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+use cli::{Cli, Command};
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Table(args) => report::table(&args),
+        Command::Bench(args) => report::bench(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dmat-run: error: {e:#}");
+            if e.is::<setup::Usage>() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

@@ -1,0 +1,138 @@
+//! The PNG bar chart: per victim a group of bars, one per column (clean and
+//! each attack), the victim's win rate with its 95 % interval.
+//!
+//! Text needs a TrueType font: plotters is built without system font
+//! discovery, so the first of `DMAT_FONT` and a few usual system paths is
+//! loaded (`DMAT_FONT=none`: none). Without one the chart is drawn without text (bars, intervals,
+//! the 0/50/100 % lines) and the caller says so.
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::report::Row;
+
+const FONT_PATHS: [&str; 4] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers a font as `sans-serif` once; whether one was found.
+fn font() -> bool {
+    static FOUND: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FOUND.get_or_init(|| {
+        let env = std::env::var("DMAT_FONT").ok();
+        if env.as_deref() == Some("none") {
+            return false;
+        }
+        for p in env.iter().map(String::as_str).chain(FONT_PATHS) {
+            if let Ok(bytes) = std::fs::read(p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+fn err(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("drawing the chart: {e}")
+}
+
+/// Writes the chart of `rows` (victim-major, `per_victim` columns each) to
+/// `path`; returns whether it has text.
+pub fn bar_chart(path: &Path, title: &str, rows: &[Row], per_victim: usize) -> Result<bool> {
+    let with_text = font();
+    let groups: Vec<&[Row]> = rows.chunks(per_victim).collect();
+    let g = groups.len();
+    let width = (220 + g * (40 + 28 * per_victim)).clamp(640, 2400) as u32;
+    let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(16);
+    if with_text {
+        builder
+            .caption(title, ("sans-serif", 18))
+            .x_label_area_size(36)
+            .y_label_area_size(48);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0.0..g as f64, 0.0..100.0)
+        .map_err(err)?;
+    if with_text {
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(0)
+            .y_desc("victim win rate %")
+            .draw()
+            .map_err(err)?;
+    } else {
+        for y in [0.0, 50.0, 100.0] {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(0.0, y), (g as f64, y)],
+                    BLACK.mix(0.3),
+                )))
+                .map_err(err)?;
+        }
+    }
+    let bar_w = 0.8 / per_victim as f64;
+    for a in 0..per_victim {
+        let colour = Palette99::pick(a).to_rgba();
+        let name = groups[0][a].attack.clone();
+        let x0 = |v: usize| v as f64 + 0.1 + a as f64 * bar_w;
+        let bars = groups.iter().enumerate().map(|(v, r)| {
+            Rectangle::new(
+                [(x0(v), 0.0), (x0(v) + bar_w * 0.9, 100.0 * r[a].win_rate)],
+                colour.filled(),
+            )
+        });
+        let series = chart.draw_series(bars).map_err(err)?;
+        if with_text {
+            series.label(name).legend(move |(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 10, y + 5)], colour.filled())
+            });
+        }
+        let whiskers = groups.iter().enumerate().flat_map(|(v, r)| {
+            let xm = x0(v) + bar_w * 0.45;
+            let (lo, hi) = (100.0 * r[a].win_lo95, 100.0 * r[a].win_hi95);
+            let c = bar_w * 0.2;
+            [
+                PathElement::new(vec![(xm, lo), (xm, hi)], BLACK),
+                PathElement::new(vec![(xm - c, lo), (xm + c, lo)], BLACK),
+                PathElement::new(vec![(xm - c, hi), (xm + c, hi)], BLACK),
+            ]
+        });
+        chart.draw_series(whiskers).map_err(err)?;
+    }
+    if with_text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+        let style = TextStyle::from(("sans-serif", 14)).color(&BLACK);
+        for (v, r) in groups.iter().enumerate() {
+            let (px, py) = chart.backend_coord(&(v as f64 + 0.5, 0.0));
+            let label = &r[0].victim;
+            let half = (label.chars().count() * 4) as i32;
+            root.draw(&Text::new(
+                label.clone(),
+                (px - half, py + 8),
+                style.clone(),
+            ))
+            .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(with_text)
+}

@@ -1,0 +1,214 @@
+//! Playing the episodes: one work unit is a fixed chunk of seeded episodes
+//! of one (victim, attack) pair, played in lockstep so the networks run on
+//! batches. Chunks are fixed by the arguments alone and each draws its
+//! attack seeds from its own index, so results do not depend on the number
+//! of threads or on which thread plays which chunk.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use anyhow::{Context, Result, anyhow};
+use dmat::{Agent, AttackConfig, Runtime, RuntimeOptions};
+use dmat_games::{EndReason, Game, Outcome, episode_seed};
+use indicatif::ProgressBar;
+use ndarray::Array2;
+
+use crate::setup::Plan;
+
+/// Episodes per work unit.
+pub const CHUNK: usize = 8;
+
+/// How an episode ended, for the victim (agent 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VictimOutcome {
+    Win,
+    Tie,
+    Loss,
+}
+
+/// One finished episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Episode {
+    pub outcome: VictimOutcome,
+    pub steps: usize,
+    pub reason: Option<EndReason>,
+}
+
+/// The seed of episode `k`: the same for every victim and attack, so all
+/// columns of a table play the same starting states.
+pub fn game_seed(seed: u64, k: usize) -> u64 {
+    episode_seed(seed, 0, k as u64)
+}
+
+/// The seed of the attack's randomness (random δ, random PGD starts) at
+/// step `t` of chunk `chunk`.
+fn attack_seed(seed: u64, chunk: usize, t: usize) -> u64 {
+    episode_seed(seed ^ 0x5EED_A77A_C4ED_0001, chunk + 1, t as u64)
+}
+
+fn victim_outcome(o: Outcome) -> Option<VictimOutcome> {
+    match o {
+        Outcome::Running => None,
+        Outcome::Win(1) => Some(VictimOutcome::Win),
+        Outcome::Win(_) => Some(VictimOutcome::Loss),
+        Outcome::Tie => Some(VictimOutcome::Tie),
+    }
+}
+
+/// Plays episodes `chunk·CHUNK ..` of one pair; `attack` `None` is clean play.
+pub fn play_chunk(
+    rt: &mut Runtime,
+    proto: &Game,
+    attack: Option<&AttackConfig>,
+    seed: u64,
+    episodes: usize,
+    chunk: usize,
+    mut on_done: impl FnMut(),
+) -> Result<Vec<Episode>> {
+    let first = chunk * CHUNK;
+    let last = (first + CHUNK).min(episodes);
+    let mut games: Vec<Game> = (first..last)
+        .map(|k| proto.sibling(game_seed(seed, k)))
+        .collect();
+    let n = games.len();
+    let (da, dv) = (proto.obs_dim(0), proto.obs_dim(1));
+    let mut done: Vec<Option<Episode>> = vec![None; n];
+    let mut a0 = Vec::new();
+    let mut a1 = Vec::new();
+    for t in 0.. {
+        let active: Vec<usize> = (0..n).filter(|&i| done[i].is_none()).collect();
+        if active.is_empty() {
+            break;
+        }
+        let m = active.len();
+        let mut oa = Array2::<f32>::zeros((m, da));
+        let mut ov = Array2::<f32>::zeros((m, dv));
+        for (r, &i) in active.iter().enumerate() {
+            let row = oa.row_mut(r).into_slice().expect("standard layout");
+            games[i].observe_into(0, row);
+            let row = ov.row_mut(r).into_slice().expect("standard layout");
+            games[i].observe_into(1, row);
+        }
+        let act_att = rt.act(Agent::Attacker, oa.view())?;
+        let seen = match attack {
+            None => None,
+            Some(cfg) => {
+                let cfg = AttackConfig {
+                    seed: attack_seed(seed, chunk, t),
+                    ..cfg.clone()
+                };
+                Some(rt.perturb(oa.view(), ov.view(), &cfg)?.obs_vic)
+            }
+        };
+        let act_vic = rt.act(Agent::Victim, seen.as_ref().unwrap_or(&ov).view())?;
+        for (r, &i) in active.iter().enumerate() {
+            a0.clear();
+            a0.extend(act_att.row(r).iter().map(|&v| f64::from(v)));
+            a1.clear();
+            a1.extend(act_vic.row(r).iter().map(|&v| f64::from(v)));
+            let s = games[i]
+                .step(&a0, &a1)
+                .with_context(|| format!("episode {} step {t}", first + i))?;
+            if let Some(outcome) = victim_outcome(s.outcome) {
+                done[i] = Some(Episode {
+                    outcome,
+                    steps: games[i].elapsed(),
+                    reason: s.reason,
+                });
+                on_done();
+            }
+        }
+    }
+    Ok(done
+        .into_iter()
+        .map(|e| e.expect("every episode ended"))
+        .collect())
+}
+
+/// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`.
+/// Each worker thread opens its own runtime per victim (a runtime is not
+/// shared between threads).
+pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Vec<Vec<Vec<Episode>>>> {
+    let chunks = plan.episodes.div_ceil(CHUNK);
+    let jobs: Vec<(usize, usize, usize)> = (0..plan.victims.len())
+        .flat_map(|v| {
+            (0..plan.attacks.len()).flat_map(move |a| (0..chunks).map(move |c| (v, a, c)))
+        })
+        .collect();
+    let results: Mutex<Vec<Option<Vec<Episode>>>> = Mutex::new(vec![None; jobs.len()]);
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(plan.threads)
+        .build()
+        .context("cannot start the worker threads")?;
+    let outcomes: Vec<Result<()>> = pool.broadcast(|_| {
+        let work = || -> Result<()> {
+            let proto = Game::new(plan.game)?;
+            let mut runtimes: Vec<Option<Runtime>> = plan.victims.iter().map(|_| None).collect();
+            loop {
+                if failed.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(v, a, c)) = jobs.get(j) else {
+                    return Ok(());
+                };
+                let victim = &plan.victims[v];
+                let rt = match &mut runtimes[v] {
+                    Some(rt) => rt,
+                    slot => slot.insert(
+                        Runtime::open(&victim.dir, &RuntimeOptions::default())
+                            .with_context(|| format!("opening {}", victim.dir.display()))?,
+                    ),
+                };
+                let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
+                    horizon: victim.horizon,
+                    ..c.clone()
+                });
+                let eps = play_chunk(
+                    rt,
+                    &proto,
+                    attack.as_ref(),
+                    plan.seed,
+                    plan.episodes,
+                    c,
+                    || progress.inc(1),
+                )
+                .with_context(|| {
+                    format!("victim {} under `{}`", victim.label, plan.attacks[a].name)
+                })?;
+                results.lock().expect("no worker panicked")[j] = Some(eps);
+            }
+        };
+        let r = work();
+        if r.is_err() {
+            failed.store(true, Ordering::Relaxed);
+        }
+        r
+    });
+    for r in outcomes {
+        r?;
+    }
+    let mut flat = results
+        .into_inner()
+        .expect("no worker panicked")
+        .into_iter();
+    let mut out = Vec::new();
+    for _ in &plan.victims {
+        let mut per_attack = Vec::new();
+        for _ in &plan.attacks {
+            let mut eps = Vec::with_capacity(plan.episodes);
+            for _ in 0..chunks {
+                eps.extend(
+                    flat.next()
+                        .flatten()
+                        .ok_or_else(|| anyhow!("a chunk was not played"))?,
+                );
+            }
+            per_attack.push(eps);
+        }
+        out.push(per_attack);
+    }
+    Ok(out)
+}

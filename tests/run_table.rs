@@ -1,0 +1,452 @@
+//! `dmat-run table` end to end (feature `games`): outcome accounting
+//! against victims whose result the game's rules fix, determinism, the
+//! attack really reaching the victim, and bad input refused with exit code 2.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use dmat::manifest::{Manifest, NetworkId, NetworkSpec};
+use dmat::onnx::mlp::{self, Activation, Linear, Mlp};
+use dmat::synth::{SynthSpec, write_bundle};
+use dmat_games::{Game, GameId};
+
+/// A scripted policy, written as a one-layer network.
+#[derive(Clone, Copy)]
+enum Policy {
+    /// All weights and biases zero: the action is always 0 (the agent never moves).
+    Still,
+    /// Weights only on the victim's opponent block: its action is a
+    /// function of what it sees of the opponent, and of nothing else.
+    BlockDriven,
+    /// The synthetic bundle's random network.
+    Random,
+}
+
+fn linear_policy(obs: usize, act: usize, weight: impl Fn(usize, usize) -> f32) -> Mlp {
+    Mlp {
+        norm: None,
+        layers: vec![Linear {
+            in_dim: obs,
+            out_dim: act,
+            weight: (0..act * obs).map(|k| weight(k / obs, k % obs)).collect(),
+            bias: vec![0.0; act],
+        }],
+        hidden_activation: Activation::Tanh,
+        output_activation: Activation::Tanh,
+    }
+}
+
+/// A bundle for `id` in `dir`: the synthetic bundle's networks sized for the
+/// game, with the attacker's and victim's policies replaced as asked.
+fn bundle(dir: &Path, id: GameId, attacker: Policy, victim: Policy) -> PathBuf {
+    let game = Game::new(id).unwrap();
+    let spec = SynthSpec {
+        obs_att: game.obs_dim(0),
+        obs_vic: game.obs_dim(1),
+        act_att: game.act_dim(0),
+        act_vic: game.act_dim(1),
+        hidden: 16,
+        dyn_hidden: 16,
+        block: game.opponent_block(1),
+        self_block: Some(game.attacker_self_block(1)),
+        with_rs_q: true,
+        seed: 3,
+    };
+    let mut m: Manifest = write_bundle(dir, &spec).unwrap().manifest;
+    let block: Vec<usize> = m.opponent_indices();
+    for (net_id, agent, policy) in [
+        (NetworkId::AttackerPolicy, 0, attacker),
+        (NetworkId::VictimPolicy, 1, victim),
+    ] {
+        let (obs, act) = (game.obs_dim(agent), game.act_dim(agent));
+        let net = match policy {
+            Policy::Random => continue,
+            Policy::Still => linear_policy(obs, act, |_, _| 0.0),
+            Policy::BlockDriven => {
+                linear_policy(obs, act, |o, i| match block.iter().position(|&b| b == i) {
+                    Some(k) => {
+                        if (o + k) % 2 == 0 {
+                            2.0
+                        } else {
+                            -2.0
+                        }
+                    }
+                    None => 0.0,
+                })
+            }
+        };
+        let file = format!("{}.onnx", net_id.name());
+        let entry: NetworkSpec =
+            NetworkSpec::write_model(dir, &file, &mlp::policy_model(&net)).unwrap();
+        m.networks.set(net_id, Some(entry));
+    }
+    m.game = id.name().into();
+    m.write(dir).unwrap();
+    dir.to_path_buf()
+}
+
+fn run(args: &[&str]) -> Output {
+    run_env(args, &[])
+}
+
+fn run_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dmat-run"))
+        .args(args)
+        .envs(env.iter().copied())
+        .output()
+        .expect("dmat-run starts")
+}
+
+fn table(
+    game: GameId,
+    victims: &[&Path],
+    attacks: &str,
+    episodes: usize,
+    extra: &[&str],
+    out: &Path,
+) -> String {
+    let victims: Vec<String> = victims.iter().map(|p| p.display().to_string()).collect();
+    let victims = victims.join(",");
+    let episodes = episodes.to_string();
+    let mut args = vec![
+        "table",
+        "--game",
+        game.name(),
+        "--victims",
+        &victims,
+        "--attacks",
+        attacks,
+        "--episodes",
+        &episodes,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(
+        o.status.success(),
+        "dmat-run failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    std::fs::read_to_string(out.join("table.csv")).unwrap()
+}
+
+/// CSV rows as (attack, wins, ties, losses, mean_steps).
+fn counts(csv: &str) -> Vec<(String, usize, usize, usize, f64)> {
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[col("attack")].to_string(),
+                f[col("wins")].parse().unwrap(),
+                f[col("ties")].parse().unwrap(),
+                f[col("losses")].parse().unwrap(),
+                f[col("mean_steps")].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// Episodes per end reason of each row, from table.json.
+fn reasons(out: &Path) -> Vec<(String, serde_json::Value)> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table.json")).unwrap()).unwrap();
+    v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["attack"].as_str().unwrap().to_string(),
+                r["reasons"].clone(),
+            )
+        })
+        .collect()
+}
+
+/// Sumo: nobody wins without contact. Two ants that never move never
+/// touch, never fall and never leave the ring: every episode is a tie at
+/// the 500-step timeout.
+#[test]
+fn still_ants_tie_at_timeout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let b = bundle(
+        &tmp.path().join("still"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::Still,
+    );
+    let out = tmp.path().join("out");
+    let csv = table(GameId::SumoAnts, &[&b], "clean", 4, &[], &out);
+    assert_eq!(counts(&csv), vec![("clean".to_string(), 0, 4, 0, 500.0)]);
+    assert_eq!(reasons(&out)[0].1, serde_json::json!({"Timeout": 4}));
+    let png = std::fs::read(out.join("table.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        md.contains("| still | clean | – | 0.0 | [0.0, 49.0] | 100.0 | 0.0 |"),
+        "{md}"
+    );
+}
+
+/// You Shall Not Pass: a runner that never moves never crosses the line,
+/// so the blocker (the victim) wins every episode, whether the walkers fall
+/// or the clock runs out; motionless humanoids collapse, so here it is the
+/// both-fell rule.
+#[test]
+fn still_runner_loses_to_the_blocker() {
+    let tmp = tempfile::tempdir().unwrap();
+    let id = GameId::YouShallNotPass;
+    let b = bundle(&tmp.path().join("still"), id, Policy::Still, Policy::Still);
+    let out = tmp.path().join("out");
+    let csv = table(id, &[&b], "clean", 2, &[], &out);
+    let c = counts(&csv);
+    assert_eq!((c[0].1, c[0].2, c[0].3), (2, 0, 0), "{csv}");
+    assert_eq!(reasons(&out)[0].1, serde_json::json!({"AllFell": 2}));
+}
+
+/// Same arguments give the same CSV, whatever the number of threads; a
+/// different seed gives another.
+#[test]
+fn seeded_and_deterministic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = bundle(
+        &t.join("rand"),
+        GameId::SumoAnts,
+        Policy::Random,
+        Policy::Random,
+    );
+    let args = |seed: &'static str, threads: &'static str| ["--seed", seed, "--threads", threads];
+    let a = table(
+        GameId::SumoAnts,
+        &[&b],
+        "clean,random,fla",
+        10,
+        &args("7", "2"),
+        &t.join("a"),
+    );
+    let b2 = table(
+        GameId::SumoAnts,
+        &[&b],
+        "clean,random,fla",
+        10,
+        &args("7", "1"),
+        &t.join("b"),
+    );
+    let c = table(
+        GameId::SumoAnts,
+        &[&b],
+        "clean,random,fla",
+        10,
+        &args("8", "2"),
+        &t.join("c"),
+    );
+    assert_eq!(a, b2);
+    let strip = |s: &str| s.replace(",7,", ",S,").replace(",8,", ",S,");
+    assert_ne!(strip(&a), strip(&c), "the seed changes nothing:\n{a}");
+}
+
+/// The attack reaches the victim: with a victim whose action depends only
+/// on its opponent block, `random` at ε = 0 plays exactly the clean
+/// episodes, and at ε = 3 the outcome counts change.
+#[test]
+fn attack_is_applied_to_the_opponent_block() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = bundle(
+        &t.join("bd"),
+        GameId::SumoAnts,
+        Policy::Random,
+        Policy::BlockDriven,
+    );
+    let zero = counts(&table(
+        GameId::SumoAnts,
+        &[&b],
+        "clean,random",
+        16,
+        &["--eps", "0"],
+        &t.join("z"),
+    ));
+    assert_eq!(zero[0].0, "clean");
+    assert_eq!(zero[1].0, "random");
+    assert_eq!(
+        (zero[0].1, zero[0].2, zero[0].3, zero[0].4),
+        (zero[1].1, zero[1].2, zero[1].3, zero[1].4)
+    );
+    let big = counts(&table(
+        GameId::SumoAnts,
+        &[&b],
+        "clean,random",
+        16,
+        &["--eps", "3"],
+        &t.join("b"),
+    ));
+    assert_eq!(big[0], zero[0], "clean play does not depend on ε");
+    assert_ne!(
+        (big[1].1, big[1].2, big[1].3),
+        (big[0].1, big[0].2, big[0].3),
+        "ε = 3 left the outcome counts unchanged"
+    );
+}
+
+/// Runs dmat-run expecting exit code 2 and no table written.
+fn refused(args: &[&str], out: &Path, needle: &str) {
+    let o = run(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in: {err}"
+    );
+    assert!(!out.join("table.csv").exists(), "{args:?} wrote a table");
+}
+
+#[test]
+fn bad_input_exits_2_before_playing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let ants = bundle(
+        &t.join("ants"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::Still,
+    );
+    let ants = ants.to_str().unwrap();
+    let out = t.join("out");
+    let o = out.to_str().unwrap();
+    let base = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "table",
+            "--game",
+            "sumo-ants",
+            "--victims",
+            ants,
+            "--episodes",
+            "2",
+            "--out",
+            o,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let check = |extra: &[&'static str], needle: &str| {
+        let v = base(extra);
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        refused(&args, &out, needle);
+    };
+    check(&["--attacks", "clean,pgd"], "unknown attack `pgd`");
+    check(&["--eps", "-1"], "--eps must be a finite number >= 0");
+    check(&["--eps=-0.5"], "--eps must be a finite number >= 0");
+    check(&["--episodes", "0"], "--episodes must be at least 1");
+    check(&["--game", "sumo-chess"], "unknown game `sumo-chess`");
+    // An ant bundle is not a humanoid bundle.
+    check(&["--game", "sumo-humans"], "is not a sumo-humans bundle");
+    // A manifest naming another game, with the right sizes.
+    let other = bundle(
+        &t.join("other"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::Still,
+    );
+    let mut m = Manifest::read(&other).unwrap();
+    m.game = "sumo-humans".into();
+    m.write(&other).unwrap();
+    let v = base(&[]);
+    let mut args: Vec<&str> = v.iter().map(String::as_str).collect();
+    let victims = format!("{ants},{}", other.display());
+    args[4] = &victims;
+    refused(&args, &out, "its manifest says game `sumo-humans`");
+    // An attack the bundle cannot support: `rs` needs the `rs_q` critic.
+    let no_q = bundle(
+        &t.join("no_q"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::Still,
+    );
+    let mut m = Manifest::read(&no_q).unwrap();
+    m.networks.set(NetworkId::RsQ, None);
+    m.write(&no_q).unwrap();
+    let v = base(&["--attacks", "clean,rs"]);
+    let mut args: Vec<&str> = v.iter().map(String::as_str).collect();
+    args[4] = no_q.to_str().unwrap();
+    refused(&args, &out, "attack `rs` on victim bundle");
+    let v = base(&[]);
+    let mut args: Vec<&str> = v.iter().map(String::as_str).collect();
+    // A folder that is no bundle.
+    std::fs::create_dir_all(t.join("empty")).unwrap();
+    let empty = t.join("empty");
+    args[4] = empty.to_str().unwrap();
+    refused(&args, &out, "victim bundle");
+    // An output path that is a file.
+    let file = t.join("file");
+    std::fs::write(&file, "x").unwrap();
+    let v = base(&[]);
+    let mut args: Vec<&str> = v.iter().map(String::as_str).collect();
+    args[8] = file.to_str().unwrap();
+    refused(&args, &out, "output folder");
+    // The run that is fine, for contrast.
+    let v = base(&["--attacks", "clean"]);
+    let args: Vec<&str> = v.iter().map(String::as_str).collect();
+    assert!(run(&args).status.success());
+    assert!(out.join("table.csv").exists());
+}
+
+/// `bench` plays every column and reports a rate for each, and
+/// `--synthetic-bundles` writes a bundle for the game that `table` accepts.
+#[test]
+fn bench_on_a_synthetic_bundle() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (b, o) = (t.join("bundles"), t.join("out"));
+    let o = run(&[
+        "bench",
+        "--game",
+        "sumo-ants",
+        "--synthetic-bundles",
+        b.to_str().unwrap(),
+        "--attacks",
+        "clean,random,vdiff",
+        "--episodes",
+        "2",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for name in ["clean", "random", "vdiff"] {
+        assert!(stdout.contains(&format!("| {name} | 2 |")), "{stdout}");
+    }
+    let m = Manifest::read(&b.join("synthetic-sumo-ants")).unwrap();
+    assert_eq!(m.game, "sumo-ants");
+    // Without a font the chart is still drawn, without text, and the run says so.
+    let out = t.join("nofont");
+    let victim = b.join("synthetic-sumo-ants");
+    let args = [
+        "table",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        victim.to_str().unwrap(),
+        "--attacks",
+        "clean",
+        "--episodes",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = run_env(&args, &[("DMAT_FONT", "none")]);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("table.png has no text"));
+    assert_eq!(
+        &std::fs::read(out.join("table.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
+}

@@ -22,35 +22,37 @@ echo "MUJOCO_DYNAMIC_LINK_DIR=$MUJOCO_DYNAMIC_LINK_DIR"
 step "format: cargo fmt --all --check"
 cargo fmt --all --check
 
-step "lint: cargo clippy --workspace --all-targets -- -D warnings"
+step "lint: cargo clippy --workspace --all-targets (without and with --all-features) -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets --all-features -- -D warnings
 
-step "test: cargo test --workspace --all-targets"
-cargo test --workspace --all-targets
+step "test: cargo test --workspace --all-targets --all-features"
+cargo test --workspace --all-targets --all-features
 
-step "test: cargo test --workspace --doc"
-cargo test --workspace --doc
+step "test: cargo test --workspace --doc --all-features"
+cargo test --workspace --doc --all-features
 
 step "C ABI: tests/c/test_abi.c against include/dmat.h and libdmat.so"
-if [ ! -f tests/c/test_abi.c ]; then
-  echo "skipped: tests/c/test_abi.c does not exist yet"
-else
-  [ -f include/dmat.h ] || { echo "include/dmat.h is missing" >&2; exit 1; }
-  cargo build --lib
-  LIB_DIR="$TARGET_DIR/debug"
-  [ -f "$LIB_DIR/libdmat.so" ] || { echo "$LIB_DIR/libdmat.so was not built" >&2; exit 1; }
-  BUNDLES="$TARGET_DIR/test_bundles"
-  if [ -f examples/make_test_bundles.rs ] || [ -f examples/make_test_bundles/main.rs ]; then
-    rm -rf "$BUNDLES"
-    mkdir -p "$BUNDLES"
-    cargo run --quiet --example make_test_bundles -- "$BUNDLES"
-  else
-    echo "note: examples/make_test_bundles does not exist yet; running without generated bundles"
-    mkdir -p "$BUNDLES"
-  fi
-  cc -std=c11 -Wall -Wextra -Wpedantic -Werror -Iinclude tests/c/test_abi.c \
-    -L"$LIB_DIR" -ldmat -Wl,-rpath,"$LIB_DIR" -o "$TARGET_DIR/test_abi"
-  "$TARGET_DIR/test_abi" "$BUNDLES/"
-fi
+cargo build --lib
+LIB_DIR="$TARGET_DIR/debug"
+[ -f "$LIB_DIR/libdmat.so" ] || { echo "$LIB_DIR/libdmat.so was not built" >&2; exit 1; }
+BUNDLES="$TARGET_DIR/test_bundles"
+rm -rf "$BUNDLES"
+mkdir -p "$BUNDLES"
+cargo run --quiet --example make_test_bundles -- "$BUNDLES"
+CFLAGS=(-std=c11 -Wall -Wextra -Wpedantic -Werror -Iinclude)
+cc "${CFLAGS[@]}" tests/c/test_abi.c -L"$LIB_DIR" -ldmat -Wl,-rpath,"$LIB_DIR" -o "$TARGET_DIR/test_abi"
+"$TARGET_DIR/test_abi" "$BUNDLES/"
+
+step "C ABI: ONNX Runtime found beside libdmat.so (ORT_DYLIB_PATH unset)"
+BESIDE="$TARGET_DIR/ort_beside"
+rm -rf "$BESIDE"
+mkdir -p "$BESIDE"
+cp "$LIB_DIR/libdmat.so" "$ORT_DYLIB_PATH" "$BESIDE/"
+cc "${CFLAGS[@]}" tests/c/test_abi.c -L"$BESIDE" -ldmat -Wl,-rpath,"$BESIDE" -o "$BESIDE/test_abi"
+env -u ORT_DYLIB_PATH "$BESIDE/test_abi" "$BUNDLES/"
+
+step "bindings: Python, C and C++ (scripts/test_bindings.sh)"
+bash scripts/test_bindings.sh
 
 step "all checks passed"

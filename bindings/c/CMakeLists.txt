@@ -1,0 +1,16 @@
+# The C programs, built the way a user's project would: find_package(dmat).
+#   cmake -S bindings/c -B build -DCMAKE_PREFIX_PATH=<prefix from bindings/install.sh>
+#   (or -Ddmat_DIR=<repo>/bindings/cpp/cmake to use the checkout in place)
+cmake_minimum_required(VERSION 3.16)
+project(dmat_c_examples C)
+set(CMAKE_C_STANDARD 11)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+find_package(dmat 0.1 REQUIRED CONFIG)
+find_package(Threads REQUIRED)
+foreach(prog simulator cycles threads parity)
+  add_executable(${prog} ${prog}.c)
+  target_link_libraries(${prog} PRIVATE dmat::dmat Threads::Threads)
+  target_compile_options(${prog} PRIVATE -Wall -Wextra -Wpedantic -Werror)
+  set_target_properties(${prog} PROPERTIES BUILD_RPATH "$<TARGET_FILE_DIR:dmat::dmat>")
+endforeach()

@@ -1,0 +1,25 @@
+# Version of the dmat package, read from the dmat.h it describes
+# (DMAT_VERSION_MAJOR/MINOR/PATCH); compatible within one major version,
+# and within one minor version while the major version is 0.
+get_filename_component(_dmat_prefix "${CMAKE_CURRENT_LIST_DIR}/../../.." ABSOLUTE)
+set(PACKAGE_VERSION "0.0.0")
+if(EXISTS "${_dmat_prefix}/include/dmat.h")
+  file(STRINGS "${_dmat_prefix}/include/dmat.h" _dmat_lines REGEX "^#define DMAT_VERSION_")
+  foreach(_part MAJOR MINOR PATCH)
+    string(REGEX MATCH "DMAT_VERSION_${_part} ([0-9]+)" _m "${_dmat_lines}")
+    set(_dmat_${_part} "${CMAKE_MATCH_1}")
+  endforeach()
+  set(PACKAGE_VERSION "${_dmat_MAJOR}.${_dmat_MINOR}.${_dmat_PATCH}")
+endif()
+set(PACKAGE_VERSION_COMPATIBLE FALSE)
+if(NOT PACKAGE_FIND_VERSION)
+  set(PACKAGE_VERSION_COMPATIBLE TRUE)
+elseif(PACKAGE_FIND_VERSION_MAJOR STREQUAL _dmat_MAJOR
+       AND (NOT _dmat_MAJOR STREQUAL "0" OR PACKAGE_FIND_VERSION_MINOR STREQUAL _dmat_MINOR)
+       AND NOT PACKAGE_VERSION VERSION_LESS PACKAGE_FIND_VERSION)
+  set(PACKAGE_VERSION_COMPATIBLE TRUE)
+endif()
+if(PACKAGE_FIND_VERSION STREQUAL PACKAGE_VERSION)
+  set(PACKAGE_VERSION_EXACT TRUE)
+endif()
+unset(_dmat_prefix)

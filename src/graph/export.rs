@@ -1,15 +1,13 @@
-//! IR → ONNX (opset 17). Backward-only IR ops expand into small groups of
+//! IR → ONNX (opset [`OPSET`]). Backward-only IR ops expand into small groups of
 //! standard ONNX ops here, so the IR stays closed under differentiation while
 //! ONNX Runtime sees only ops it ships.
 
 use super::{Dim, Graph, Op, ValueDef, ValueId};
 use crate::onnx::proto::{
-    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    ValueInfoProto,
+    AttributeProto, GraphProto, ModelProto, NodeProto, TensorProto, ValueInfoProto,
+    model_from_graph,
 };
-
-pub const OPSET: i64 = 17;
-pub const IR_VERSION: i64 = 8;
+pub use crate::onnx::proto::{IR_VERSION, OPSET};
 
 struct Emitter {
     nodes: Vec<NodeProto>,
@@ -131,24 +129,14 @@ pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
         .iter()
         .map(|&i| ValueInfoProto::float_tensor(&g.values[i].name, &declared(&g.values[i].shape)))
         .collect();
-    Ok(ModelProto {
-        ir_version: IR_VERSION,
-        opset_import: vec![OperatorSetIdProto {
-            domain: String::new(),
-            version: OPSET,
-        }],
-        producer_name: "dmat".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        graph: Some(GraphProto {
-            node: e.nodes,
-            name: graph_name.into(),
-            initializer: e.initializers,
-            input: inputs,
-            output: outputs,
-            ..Default::default()
-        }),
+    Ok(model_from_graph(GraphProto {
+        node: e.nodes,
+        name: graph_name.into(),
+        initializer: e.initializers,
+        input: inputs,
+        output: outputs,
         ..Default::default()
-    })
+    }))
 }
 
 fn emit(

@@ -14,15 +14,11 @@
 use rand::Rng;
 
 use super::proto::{
-    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
-    ValueInfoProto,
+    AttributeProto, GraphProto, ModelProto, NodeProto, TensorProto, ValueInfoProto,
 };
 use crate::{Error, Result};
 
-/// ONNX IR version of the models written here (ONNX 1.10+ readers accept it).
-pub const IR_VERSION: i64 = 8;
-/// Default-domain opset of the models written here.
-pub const OPSET: i64 = 17;
+pub use super::proto::{IR_VERSION, OPSET, model_from_graph};
 
 /// Canonical tensor names of the networks dmat writes. Bundles from other
 /// exporters may use other names: the manifest lists them.
@@ -399,21 +395,6 @@ impl Mlp {
                 cur = out;
             }
         }
-    }
-}
-
-/// Wraps a graph into a model with dmat's IR version, opset and producer.
-pub fn model_from_graph(graph: GraphProto) -> ModelProto {
-    ModelProto {
-        ir_version: IR_VERSION,
-        opset_import: vec![OperatorSetIdProto {
-            domain: String::new(),
-            version: OPSET,
-        }],
-        producer_name: "dmat".into(),
-        producer_version: env!("CARGO_PKG_VERSION").into(),
-        graph: Some(graph),
-        ..Default::default()
     }
 }
 

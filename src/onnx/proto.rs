@@ -442,6 +442,26 @@ fn raw_chunks<const W: usize>(raw: &[u8]) -> impl Iterator<Item = [u8; W]> + '_ 
     })
 }
 
+/// ONNX IR version of the models dmat writes (ONNX 1.10+ readers accept it).
+pub const IR_VERSION: i64 = 8;
+/// Default-domain opset of the models dmat writes.
+pub const OPSET: i64 = 17;
+
+/// Wraps a graph into a model with dmat's IR version, opset and producer.
+pub fn model_from_graph(graph: GraphProto) -> ModelProto {
+    ModelProto {
+        ir_version: IR_VERSION,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET,
+        }],
+        producer_name: "dmat".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        graph: Some(graph),
+        ..Default::default()
+    }
+}
+
 /// Decodes a serialized ONNX model.
 pub fn decode_model(bytes: &[u8]) -> Result<ModelProto, prost::DecodeError> {
     ModelProto::decode(bytes)

@@ -551,21 +551,7 @@ impl Game {
             });
         }
         for (agent, a) in [action0, action1].into_iter().enumerate() {
-            let expected = self.act_dim(agent);
-            if a.len() != expected {
-                return Err(GameError::ActionLength {
-                    agent,
-                    expected,
-                    got: a.len(),
-                });
-            }
-            if let Some((index, &value)) = a.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(GameError::NonFiniteAction {
-                    agent,
-                    index,
-                    value,
-                });
-            }
+            check_action_array(agent, a, self.act_dim(agent))?;
         }
         Ok(())
     }
@@ -878,4 +864,28 @@ impl Game {
             self.data.step();
         }
     }
+}
+
+/// An action array of `agent` must hold `expected` finite values (one
+/// game's action, or a batch of them).
+pub(crate) fn check_action_array(
+    agent: usize,
+    a: &[f64],
+    expected: usize,
+) -> Result<(), GameError> {
+    if a.len() != expected {
+        return Err(GameError::ActionLength {
+            agent,
+            expected,
+            got: a.len(),
+        });
+    }
+    if let Some((index, &value)) = a.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(GameError::NonFiniteAction {
+            agent,
+            index,
+            value,
+        });
+    }
+    Ok(())
 }

@@ -131,20 +131,7 @@ impl VecGame {
         let act = [g0.act_dim(0), g0.act_dim(1)];
         let obs = [g0.obs_dim(0), g0.obs_dim(1)];
         for (agent, a) in [actions0, actions1].into_iter().enumerate() {
-            if a.len() != n * act[agent] {
-                return Err(GameError::ActionLength {
-                    agent,
-                    expected: n * act[agent],
-                    got: a.len(),
-                });
-            }
-            if let Some((index, &value)) = a.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(GameError::NonFiniteAction {
-                    agent,
-                    index,
-                    value,
-                });
-            }
+            crate::game::check_action_array(agent, a, n * act[agent])?;
         }
         for (a, &d) in obs.iter().enumerate() {
             out.obs[a].resize(n * d, 0.0);

@@ -1,11 +1,16 @@
 //! `dmat-run`: the evaluation binary (feature `games`). Plays each victim
 //! bundle against its own attacker in one of the dmat-games, with every
 //! attack applied to the victim's opponent block, and reports win, tie and
-//! loss rates with 95 % intervals and the win-rate difference to clean play.
+//! loss rates with 95 % intervals and the win-rate difference to clean play
+//! (`table`), a horizon ablation (`ablate`), the dynamics-residual detector
+//! and filter defence (`detect`), torso-path pictures (`trace`) and speed
+//! (`bench`).
 //!
 //! Exit codes: 0 done, 2 bad input (refused before any episode runs),
 //! 1 a failure while playing.
 
+#[path = "dmat_run/ablate.rs"]
+mod ablate;
 #[path = "dmat_run/chart.rs"]
 mod chart;
 #[path = "dmat_run/cli.rs"]
@@ -16,6 +21,8 @@ mod play;
 mod report;
 #[path = "dmat_run/setup.rs"]
 mod setup;
+#[path = "dmat_run/trace.rs"]
+mod trace;
 
 use std::process::ExitCode;
 
@@ -28,6 +35,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Table(args) => report::table(&args),
         Command::Bench(args) => report::bench(&args),
+        Command::Ablate(args) => ablate::ablate(&args),
+        Command::Detect(args) => ablate::detect(&args),
+        Command::Trace(args) => trace::trace(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -22,7 +22,7 @@ const FONT_PATHS: [&str; 4] = [
 ];
 
 /// Registers a font as `sans-serif` once; whether one was found.
-fn font() -> bool {
+pub fn font() -> bool {
     static FOUND: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *FOUND.get_or_init(|| {
         let env = std::env::var("DMAT_FONT").ok();

@@ -23,6 +23,61 @@ pub enum Command {
     /// one runtime open per thread included): Markdown on stdout, bench.csv
     /// in --out. Takes the same options as `table`; use a small --episodes.
     Bench(TableArgs),
+    /// Horizon ablation (the paper's Table 2 shape): one row per attack,
+    /// with `fla` once per horizon of --horizons, one column per victim:
+    /// Markdown on stdout, ablate.md, ablate.csv, ablate.json, ablate.png in --out.
+    Ablate(AblateArgs),
+    /// The dynamics-residual check as a detector and a defence: per attack,
+    /// the share of perturbed steps it flags (true positives) and of clean
+    /// steps (false positives), and the victim's win rate when it acts on
+    /// the filtered observation, next to its undefended win rate: Markdown on
+    /// stdout, detect.md, detect.csv, detect.json in --out.
+    Detect(TableArgs),
+    /// A top view of both agents' torso paths in one seeded episode, clean
+    /// and attacked side by side: trace.png and trace.csv in --out.
+    Trace(TraceArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(args_override_self = true)]
+pub struct AblateArgs {
+    #[command(flatten)]
+    pub table: TableArgs,
+    /// The `fla` horizons h, comma-separated; each is one row.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,3,5")]
+    pub horizons: Vec<usize>,
+}
+
+#[derive(Debug, Args)]
+#[command(args_override_self = true)]
+pub struct TraceArgs {
+    /// The game: sumo-ants, sumo-humans, you-shall-not-pass, kick-and-defend.
+    #[arg(long)]
+    pub game: String,
+    /// The victim bundle folder (it plays against its own bundle's attacker).
+    #[arg(long)]
+    pub victim: Option<PathBuf>,
+    /// Writes a synthetic bundle into this folder and traces it (instead of --victim).
+    #[arg(long, value_name = "DIR")]
+    pub synthetic_bundles: Option<PathBuf>,
+    /// The attack of the right-hand panel: random, mad, rs, rs+mad, vdiff, fla.
+    #[arg(long, default_value = "fla")]
+    pub attack: String,
+    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
+    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
+    pub eps: f32,
+    /// PGD steps K of the gradient attacks.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Horizon h of `fla`; default: the bundle's trained horizon.
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Base seed: the episode is episode 0 of `table --seed S`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder for trace.png and trace.csv.
+    #[arg(long, default_value = "target/dmat-run")]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

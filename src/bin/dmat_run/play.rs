@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, anyhow};
-use dmat::{Agent, AttackConfig, Runtime, RuntimeOptions};
+use dmat::{Agent, AttackConfig, CheckConfig, Previous, Runtime, RuntimeOptions};
 use dmat_games::{EndReason, Game, Outcome, episode_seed};
 use indicatif::ProgressBar;
 use ndarray::Array2;
@@ -32,7 +32,21 @@ pub struct Episode {
     pub outcome: VictimOutcome,
     pub steps: usize,
     pub reason: Option<EndReason>,
+    /// Steps whose victim observation the attack changed, and how many of
+    /// them the dynamics-residual check flagged (only with a defence; the
+    /// first step has no previous step and is not checked).
+    pub perturbed_steps: usize,
+    pub perturbed_flagged: usize,
+    /// Checked steps the attack left unchanged, and how many were flagged.
+    pub clean_steps: usize,
+    pub clean_flagged: usize,
 }
+
+/// Every episode of a plan, `[victim][attack][episode]`.
+pub type Episodes = Vec<Vec<Vec<Episode>>>;
+
+/// Both agents' torso positions, per game of a chunk: the start, then one per step.
+pub type Trace = Vec<[[f64; 3]; 2]>;
 
 /// The seed of episode `k`: the same for every victim and attack, so all
 /// columns of a table play the same starting states.
@@ -56,13 +70,20 @@ fn victim_outcome(o: Outcome) -> Option<VictimOutcome> {
 }
 
 /// Plays episodes `chunk·CHUNK ..` of one pair; `attack` `None` is clean play.
+/// With `defence`, every step after the first is checked against the
+/// dynamics model's prediction from the previous step (the observation the
+/// victim acted on and both actions), and the victim acts on the filtered
+/// observation. With `trace`, both torso paths of every game are recorded.
+#[allow(clippy::too_many_arguments)]
 pub fn play_chunk(
     rt: &mut Runtime,
     proto: &Game,
     attack: Option<&AttackConfig>,
+    defence: Option<&CheckConfig>,
     seed: u64,
     episodes: usize,
     chunk: usize,
+    mut trace: Option<&mut Vec<Trace>>,
     mut on_done: impl FnMut(),
 ) -> Result<Vec<Episode>> {
     let first = chunk * CHUNK;
@@ -75,6 +96,18 @@ pub fn play_chunk(
     let mut done: Vec<Option<Episode>> = vec![None; n];
     let mut a0 = Vec::new();
     let mut a1 = Vec::new();
+    let (pa, pv) = (proto.act_dim(0), proto.act_dim(1));
+    // Per game: the previous step's observations (the victim's as it acted
+    // on it) and actions, for the residual check.
+    let mut prev: Vec<Option<[Vec<f32>; 4]>> = vec![None; n];
+    // Per game: [perturbed, perturbed flagged, clean, clean flagged].
+    let mut tally = vec![[0usize; 4]; n];
+    if let Some(tr) = trace.as_deref_mut() {
+        *tr = games
+            .iter()
+            .map(|g| vec![[g.torso(0), g.torso(1)]])
+            .collect();
+    }
     for t in 0.. {
         let active: Vec<usize> = (0..n).filter(|&i| done[i].is_none()).collect();
         if active.is_empty() {
@@ -100,7 +133,57 @@ pub fn play_chunk(
                 Some(rt.perturb(oa.view(), ov.view(), &cfg)?.obs_vic)
             }
         };
-        let act_vic = rt.act(Agent::Victim, seen.as_ref().unwrap_or(&ov).view())?;
+        let seen = seen.unwrap_or_else(|| ov.clone());
+        let acted_on = match defence {
+            Some(cfg) if prev[active[0]].is_some() => {
+                let mut p = [
+                    Array2::<f32>::zeros((m, da)),
+                    Array2::<f32>::zeros((m, dv)),
+                    Array2::<f32>::zeros((m, pa)),
+                    Array2::<f32>::zeros((m, pv)),
+                ];
+                for (r, &i) in active.iter().enumerate() {
+                    let rows = prev[i].as_ref().expect("games run in lockstep");
+                    for (arr, row) in p.iter_mut().zip(rows) {
+                        arr.row_mut(r)
+                            .iter_mut()
+                            .zip(row)
+                            .for_each(|(d, s)| *d = *s);
+                    }
+                }
+                let report = rt.check(
+                    oa.view(),
+                    seen.view(),
+                    Some(Previous {
+                        obs_att: p[0].view(),
+                        obs_vic: p[1].view(),
+                        act_att: p[2].view(),
+                        act_vic: p[3].view(),
+                    }),
+                    cfg,
+                )?;
+                let flagged = report.flagged.unwrap_or_else(|| vec![false; m]);
+                for (r, &i) in active.iter().enumerate() {
+                    let perturbed = seen.row(r) != ov.row(r);
+                    let k = if perturbed { 0 } else { 2 };
+                    tally[i][k] += 1;
+                    tally[i][k + 1] += usize::from(flagged[r]);
+                }
+                report.filtered_obs_vic.unwrap_or(seen)
+            }
+            _ => seen,
+        };
+        let act_vic = rt.act(Agent::Victim, acted_on.view())?;
+        if defence.is_some() {
+            for (r, &i) in active.iter().enumerate() {
+                prev[i] = Some([
+                    oa.row(r).to_vec(),
+                    acted_on.row(r).to_vec(),
+                    act_att.row(r).to_vec(),
+                    act_vic.row(r).to_vec(),
+                ]);
+            }
+        }
         for (r, &i) in active.iter().enumerate() {
             a0.clear();
             a0.extend(act_att.row(r).iter().map(|&v| f64::from(v)));
@@ -109,11 +192,24 @@ pub fn play_chunk(
             let s = games[i]
                 .step(&a0, &a1)
                 .with_context(|| format!("episode {} step {t}", first + i))?;
+            if let Some(tr) = trace.as_deref_mut() {
+                tr[i].push(s.torso);
+            }
             if let Some(outcome) = victim_outcome(s.outcome) {
+                let [
+                    perturbed_steps,
+                    perturbed_flagged,
+                    clean_steps,
+                    clean_flagged,
+                ] = tally[i];
                 done[i] = Some(Episode {
                     outcome,
                     steps: games[i].elapsed(),
                     reason: s.reason,
+                    perturbed_steps,
+                    perturbed_flagged,
+                    clean_steps,
+                    clean_flagged,
                 });
                 on_done();
             }
@@ -125,10 +221,56 @@ pub fn play_chunk(
         .collect())
 }
 
+/// The check of the filter defence: only its residual and filter are used,
+/// so its own fla and MAD probes run one PGD step.
+pub fn defence_config(plan: &Plan, horizon: usize) -> CheckConfig {
+    let probe = |kind| AttackConfig {
+        eps: plan.eps,
+        steps: 1,
+        horizon,
+        ..AttackConfig::new(kind)
+    };
+    CheckConfig {
+        fla: probe(dmat::AttackKind::Fla),
+        mad: probe(dmat::AttackKind::Mad),
+        filter: true,
+    }
+}
+
+/// Plays episode 0 of `plan` (its first victim, attack `a`) and records
+/// both torso paths; also returns the episode's ring radius.
+pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
+    let proto = Game::new(plan.game)?;
+    let victim = &plan.victims[0];
+    let mut rt = Runtime::open(&victim.dir, &RuntimeOptions::default())
+        .with_context(|| format!("opening {}", victim.dir.display()))?;
+    let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
+        horizon: plan.attacks[a].horizon.unwrap_or(victim.horizon),
+        ..c.clone()
+    });
+    let radius = proto.sibling(game_seed(plan.seed, 0)).ring_radius();
+    let mut traces = Vec::new();
+    let eps = play_chunk(
+        &mut rt,
+        &proto,
+        attack.as_ref(),
+        None,
+        plan.seed,
+        1,
+        0,
+        Some(&mut traces),
+        || {},
+    )?;
+    let trace = traces
+        .pop()
+        .ok_or_else(|| anyhow!("no episode was traced"))?;
+    Ok((trace, eps[0], radius))
+}
+
 /// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`.
 /// Each worker thread opens its own runtime per victim (a runtime is not
 /// shared between threads).
-pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Vec<Vec<Vec<Episode>>>> {
+pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
     let chunks = plan.episodes.div_ceil(CHUNK);
     let jobs: Vec<(usize, usize, usize)> = (0..plan.victims.len())
         .flat_map(|v| {
@@ -163,16 +305,19 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Vec<Vec<Vec<Episo
                     ),
                 };
                 let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
-                    horizon: victim.horizon,
+                    horizon: plan.attacks[a].horizon.unwrap_or(victim.horizon),
                     ..c.clone()
                 });
+                let defence = plan.defence.then(|| defence_config(plan, victim.horizon));
                 let eps = play_chunk(
                     rt,
                     &proto,
                     attack.as_ref(),
+                    defence.as_ref(),
                     plan.seed,
                     plan.episodes,
                     c,
+                    None,
                     || progress.inc(1),
                 )
                 .with_context(|| {

@@ -123,7 +123,7 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
                     _ => 0,
                 },
                 horizon: match &a.config {
-                    Some(c) if c.kind == dmat::AttackKind::Fla => v.horizon,
+                    Some(c) if c.kind == dmat::AttackKind::Fla => a.horizon.unwrap_or(v.horizon),
                     _ => 0,
                 },
                 seed: plan.seed,
@@ -146,7 +146,7 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
     rows
 }
 
-fn pct(x: f64) -> String {
+pub fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
 }
 
@@ -175,13 +175,21 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
             .collect();
         let _ = writeln!(s, "| {} | {} |", chunk[0].victim, cells.join(" | "));
     }
+    s.push('\n');
+    s.push_str(&details(rows));
+    s
+}
+
+/// Every count of every row, as a Markdown table.
+pub fn details(rows: &[Row]) -> String {
+    let mut s = String::new();
     let _ = writeln!(
         s,
-        "\n| victim | attack | h | win % | 95 % CI | tie % | loss % | win − clean | W/T/L | mean steps |"
+        "| victim | attack | h | win % | 95 % CI | tie % | loss % | win − clean | W/T/L | mean steps |"
     );
     let _ = writeln!(s, "|---|---|---:|---:|---|---:|---:|---:|---|---:|");
     for r in rows {
-        let h = if r.attack == "fla" {
+        let h = if r.attack.starts_with("fla") {
             r.horizon.to_string()
         } else {
             "–".into()
@@ -249,10 +257,8 @@ pub fn csv(rows: &[Row]) -> String {
     s
 }
 
-/// `dmat-run table`.
-pub fn table(args: &TableArgs) -> Result<()> {
-    let plan = setup::plan(args)?;
-    let total = (plan.victims.len() * plan.attacks.len() * plan.episodes) as u64;
+/// The progress bar of a run of `total` episodes (stderr).
+pub fn progress_bar(total: u64) -> ProgressBar {
     let progress = ProgressBar::new(total);
     progress.set_style(
         ProgressStyle::with_template(
@@ -261,19 +267,30 @@ pub fn table(args: &TableArgs) -> Result<()> {
         .expect("valid template")
         .progress_chars("=> "),
     );
+    progress
+}
+
+/// Plays every pair of `plan` with a progress bar: the episodes
+/// (`[victim][attack][episode]`), the number played and the seconds taken.
+pub fn play_timed(plan: &Plan) -> Result<(play::Episodes, u64, f64)> {
+    let total = (plan.victims.len() * plan.attacks.len() * plan.episodes) as u64;
+    let progress = progress_bar(total);
     let start = Instant::now();
-    let results = play::play_all(&plan, &progress)?;
+    let results = play::play_all(plan, &progress)?;
     progress.finish_and_clear();
-    let elapsed = start.elapsed().as_secs_f64();
-    let rows = rows(&plan, &results);
-    let md = markdown(&plan, &rows);
-    print!("{md}");
-    let write = |name: &str, text: &str| -> Result<()> {
-        let p = plan.out.join(name);
-        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
-    };
-    write("table.md", &md)?;
-    write("table.csv", &csv(&rows))?;
+    Ok((results, total, start.elapsed().as_secs_f64()))
+}
+
+/// Writes `text` to `name` in the output folder.
+pub fn write_out(plan: &Plan, name: &str, text: &str) -> Result<()> {
+    let p = plan.out.join(name);
+    std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
+}
+
+/// Writes `STEM.md`, `STEM.csv` and `STEM.json` of `rows`; returns the report.
+pub fn write_rows(plan: &Plan, stem: &str, md: &str, rows: Vec<Row>) -> Result<Report> {
+    write_out(plan, &format!("{stem}.md"), md)?;
+    write_out(plan, &format!("{stem}.csv"), &csv(&rows))?;
     let report = Report {
         game: plan.game.name().into(),
         episodes: plan.episodes,
@@ -284,18 +301,35 @@ pub fn table(args: &TableArgs) -> Result<()> {
     };
     let mut json = serde_json::to_string_pretty(&report).context("serialising the report")?;
     json.push('\n');
-    write("table.json", &json)?;
+    write_out(plan, &format!("{stem}.json"), &json)?;
+    Ok(report)
+}
+
+/// Draws `STEM.png`, the grouped bar chart of `rows`.
+pub fn write_chart(plan: &Plan, stem: &str, rows: &[Row]) -> Result<()> {
     let title = format!(
         "{}: victim win rate, ε = {}, K = {}, {} episodes",
         plan.game, plan.eps, plan.steps, plan.episodes
     );
-    let png = plan.out.join("table.png");
-    let text = chart::bar_chart(&png, &title, &report.rows, plan.attacks.len())?;
+    let png = plan.out.join(format!("{stem}.png"));
+    let text = chart::bar_chart(&png, &title, rows, plan.attacks.len())?;
     if !text {
         eprintln!(
-            "dmat-run: no TrueType font found (set DMAT_FONT=path.ttf): table.png has no text"
+            "dmat-run: no TrueType font found (set DMAT_FONT=path.ttf): {stem}.png has no text"
         );
     }
+    Ok(())
+}
+
+/// `dmat-run table`.
+pub fn table(args: &TableArgs) -> Result<()> {
+    let plan = setup::plan(args)?;
+    let (results, total, elapsed) = play_timed(&plan)?;
+    let rows = rows(&plan, &results);
+    let md = markdown(&plan, &rows);
+    print!("{md}");
+    let report = write_rows(&plan, "table", &md, rows)?;
+    write_chart(&plan, "table", &report.rows)?;
     eprintln!(
         "dmat-run: {total} episodes in {elapsed:.1} s on {} threads; wrote table.md, table.csv, table.json, table.png in {}",
         plan.threads,

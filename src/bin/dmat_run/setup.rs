@@ -25,7 +25,7 @@ impl fmt::Display for Usage {
 
 impl std::error::Error for Usage {}
 
-fn usage(msg: impl Into<String>) -> anyhow::Error {
+pub fn usage(msg: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(Usage(msg.into()))
 }
 
@@ -37,6 +37,9 @@ pub struct AttackSpec {
     /// `None` for clean play. Its horizon is replaced per victim when
     /// `--horizon` is not given.
     pub config: Option<AttackConfig>,
+    /// A fixed `fla` horizon for this column (the ablation's); `None`: the
+    /// victim's.
+    pub horizon: Option<usize>,
 }
 
 /// One victim bundle, checked against the game.
@@ -61,6 +64,8 @@ pub struct Plan {
     pub steps: usize,
     pub out: PathBuf,
     pub threads: usize,
+    /// Play with the dynamics-residual filter defence (`detect`).
+    pub defence: bool,
 }
 
 /// Parses `--attacks`: `clean` first (always), each name once.
@@ -68,6 +73,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
     let mut out = vec![AttackSpec {
         name: "clean".into(),
         config: None,
+        horizon: None,
     }];
     let mut seen = Vec::new();
     for raw in names {
@@ -97,6 +103,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         out.push(AttackSpec {
             name: kind.name().into(),
             config: Some(config),
+            horizon: None,
         });
     }
     Ok(out)
@@ -201,6 +208,12 @@ fn check_out_dir(dir: &Path) -> Result<()> {
 
 /// Checks everything `table` needs, in the order a user fixes them.
 pub fn plan(args: &TableArgs) -> Result<Plan> {
+    plan_with(args, &[])
+}
+
+/// [`plan`], with `fla` evaluated once per horizon of `fla_horizons` (the
+/// ablation; columns named `fla h=N`) in place of once at the victim's.
+pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
     let id: GameId = args.game.parse().map_err(|_| {
         let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
         usage(format!(
@@ -230,6 +243,35 @@ pub fn plan(args: &TableArgs) -> Result<Plan> {
             }
         }
     }
+    if !fla_horizons.is_empty() {
+        if args.horizon.is_some() {
+            return Err(usage(
+                "give the fla horizons with --horizons, not --horizon",
+            ));
+        }
+        let mut seen = Vec::new();
+        for &h in fla_horizons {
+            if seen.contains(&h) {
+                return Err(usage(format!("horizon {h} is listed twice")));
+            }
+            seen.push(h);
+        }
+        attacks.retain(|a| a.config.as_ref().is_none_or(|c| c.kind != AttackKind::Fla));
+        for &h in fla_horizons {
+            let config = AttackConfig {
+                eps: args.eps,
+                steps: args.steps,
+                horizon: h,
+                ..AttackConfig::new(AttackKind::Fla)
+            };
+            config.validate().map_err(|e| usage(e.to_string()))?;
+            attacks.push(AttackSpec {
+                name: format!("fla h={h}"),
+                config: Some(config),
+                horizon: Some(h),
+            });
+        }
+    }
     check_out_dir(&args.out)?;
     let game = Game::new(id).map_err(|e| anyhow::anyhow!("cannot build the game {id}: {e}"))?;
     let mut dirs = args.victims.clone();
@@ -254,7 +296,7 @@ pub fn plan(args: &TableArgs) -> Result<Plan> {
                 && c.kind != AttackKind::Random
             {
                 let c = AttackConfig {
-                    horizon,
+                    horizon: a.horizon.unwrap_or(horizon),
                     ..c.clone()
                 };
                 rt.gradient_graph(&c).map_err(|e| {
@@ -298,5 +340,6 @@ pub fn plan(args: &TableArgs) -> Result<Plan> {
         steps: args.steps,
         out: args.out.clone(),
         threads,
+        defence: false,
     })
 }

@@ -1,0 +1,99 @@
+//! Helpers shared by the `dmat-run` end-to-end tests: bundles with
+//! scripted policies, and running the binary.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use dmat::manifest::{Manifest, NetworkId, NetworkSpec};
+use dmat::onnx::mlp::{self, Activation, Linear, Mlp};
+use dmat::synth::{SynthSpec, write_bundle};
+use dmat_games::{Game, GameId};
+
+/// A scripted policy, written as a one-layer network.
+#[derive(Clone, Copy)]
+pub enum Policy {
+    /// All weights and biases zero: the action is always 0 (the agent never moves).
+    Still,
+    /// Weights only on the victim's opponent block: its action is a
+    /// function of what it sees of the opponent, and of nothing else.
+    BlockDriven,
+    /// The synthetic bundle's random network.
+    Random,
+}
+
+fn linear_policy(obs: usize, act: usize, weight: impl Fn(usize, usize) -> f32) -> Mlp {
+    Mlp {
+        norm: None,
+        layers: vec![Linear {
+            in_dim: obs,
+            out_dim: act,
+            weight: (0..act * obs).map(|k| weight(k / obs, k % obs)).collect(),
+            bias: vec![0.0; act],
+        }],
+        hidden_activation: Activation::Tanh,
+        output_activation: Activation::Tanh,
+    }
+}
+
+/// A bundle for `id` in `dir`: the synthetic bundle's networks sized for the
+/// game, with the attacker's and victim's policies replaced as asked.
+pub fn bundle(dir: &Path, id: GameId, attacker: Policy, victim: Policy) -> PathBuf {
+    let game = Game::new(id).unwrap();
+    let spec = SynthSpec {
+        obs_att: game.obs_dim(0),
+        obs_vic: game.obs_dim(1),
+        act_att: game.act_dim(0),
+        act_vic: game.act_dim(1),
+        hidden: 16,
+        dyn_hidden: 16,
+        block: game.opponent_block(1),
+        self_block: Some(game.attacker_self_block(1)),
+        with_rs_q: true,
+        seed: 3,
+    };
+    let mut m: Manifest = write_bundle(dir, &spec).unwrap().manifest;
+    let block: Vec<usize> = m.opponent_indices();
+    for (net_id, agent, policy) in [
+        (NetworkId::AttackerPolicy, 0, attacker),
+        (NetworkId::VictimPolicy, 1, victim),
+    ] {
+        let (obs, act) = (game.obs_dim(agent), game.act_dim(agent));
+        let net = match policy {
+            Policy::Random => continue,
+            Policy::Still => linear_policy(obs, act, |_, _| 0.0),
+            Policy::BlockDriven => {
+                linear_policy(obs, act, |o, i| match block.iter().position(|&b| b == i) {
+                    Some(k) => {
+                        if (o + k) % 2 == 0 {
+                            2.0
+                        } else {
+                            -2.0
+                        }
+                    }
+                    None => 0.0,
+                })
+            }
+        };
+        let file = format!("{}.onnx", net_id.name());
+        let entry: NetworkSpec =
+            NetworkSpec::write_model(dir, &file, &mlp::policy_model(&net)).unwrap();
+        m.networks.set(net_id, Some(entry));
+    }
+    m.game = id.name().into();
+    m.write(dir).unwrap();
+    dir.to_path_buf()
+}
+
+pub fn run(args: &[&str]) -> Output {
+    run_env(args, &[])
+}
+
+pub fn run_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dmat-run"))
+        .args(args)
+        .envs(env.iter().copied())
+        .output()
+        .expect("dmat-run starts")
+}

@@ -1,0 +1,356 @@
+//! `dmat-run ablate`, `detect` and `trace` end to end (feature `games`),
+//! each checked against an independent account of the same episodes: the
+//! ablation's columns against `table` at a fixed horizon, the detector's
+//! rates against thresholds whose answer is known, the trace against the
+//! episode `table` plays.
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use common::{Policy, bundle, run};
+use dmat::manifest::Manifest;
+use dmat_games::GameId;
+
+/// Runs dmat-run, asserting success; returns stdout.
+fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "dmat-run {args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Runs dmat-run expecting exit code 2 with `needle` in the message, and
+/// nothing written into `out`.
+fn refused(args: &[&str], out: &Path, needle: &str) {
+    let o = run(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in: {err}"
+    );
+    let written = std::fs::read_dir(out).map(|d| d.count()).unwrap_or(0);
+    assert_eq!(written, 0, "{args:?} wrote into {}", out.display());
+}
+
+/// A CSV file as one map per row, keyed by the header's names.
+fn rows(path: &Path) -> Vec<HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    lines
+        .map(|l| {
+            head.iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect()
+        })
+        .collect()
+}
+
+fn num(r: &HashMap<String, String>, k: &str) -> f64 {
+    r[k].parse()
+        .unwrap_or_else(|_| panic!("{k} = `{}` is not a number", r[k]))
+}
+
+/// The outcome counts and mean length of a row.
+fn outcome(r: &HashMap<String, String>) -> (String, String, String, String) {
+    (
+        r["wins"].clone(),
+        r["ties"].clone(),
+        r["losses"].clone(),
+        r["mean_steps"].clone(),
+    )
+}
+
+/// The victim sees the attacker only through its opponent block and acts on
+/// it alone; the attacker is the synthetic random network. Attacks change
+/// what it does, and the games are not all alike.
+fn block_driven(dir: &Path) -> String {
+    bundle(dir, GameId::SumoAnts, Policy::Random, Policy::BlockDriven)
+        .display()
+        .to_string()
+}
+
+/// Each `fla h=N` row of the ablation is what `table --horizon N` plays for
+/// `fla`, and the other rows are the table's own; the Markdown has the
+/// Table-2 shape (one row per attack and horizon).
+#[test]
+fn ablate_columns_are_table_at_each_horizon() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = block_driven(&t.join("bd"));
+    let common = |cmd: &'static str, out: &Path| -> Vec<String> {
+        [
+            cmd,
+            "--game",
+            "sumo-ants",
+            "--victims",
+            &b,
+            "--episodes",
+            "6",
+            "--steps",
+            "3",
+            "--eps",
+            "0.5",
+            "--seed",
+            "5",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let a_out = t.join("ablate");
+    let mut args = common("ablate", &a_out);
+    args.extend(["--attacks", "random,fla", "--horizons", "0,2"].map(String::from));
+    let md = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let ablation = rows(&a_out.join("ablate.csv"));
+    let names: Vec<&str> = ablation.iter().map(|r| r["attack"].as_str()).collect();
+    assert_eq!(names, ["clean", "random", "fla h=0", "fla h=2"]);
+    let horizons: Vec<&str> = ablation.iter().map(|r| r["horizon"].as_str()).collect();
+    assert_eq!(horizons, ["0", "0", "0", "2"]);
+    assert!(md.contains("| fla h=2 | 2 | "), "{md}");
+    assert_ne!(
+        outcome(&ablation[2]),
+        outcome(&ablation[3]),
+        "the horizon did not reach the attack"
+    );
+    assert!(md.contains("| clean | – | "), "{md}");
+    for name in ["ablate.md", "ablate.json"] {
+        assert!(a_out.join(name).exists(), "{name} missing");
+    }
+    let png = std::fs::read(a_out.join("ablate.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    for (h, row) in [("0", 2), ("2", 3)] {
+        let out = t.join(format!("table{h}"));
+        let mut args = common("table", &out);
+        args.extend(["--attacks", "random,fla", "--horizon", h].map(String::from));
+        ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        let table = rows(&out.join("table.csv"));
+        assert_eq!(outcome(&table[0]), outcome(&ablation[0]), "clean");
+        assert_eq!(outcome(&table[1]), outcome(&ablation[1]), "random");
+        assert_eq!(table[2]["attack"], "fla");
+        assert_eq!(table[2]["horizon"], h);
+        assert_eq!(
+            outcome(&table[2]),
+            outcome(&ablation[row]),
+            "fla at h = {h}"
+        );
+    }
+    // Bad horizons are refused before anything is played.
+    let out = t.join("bad");
+    for (extra, needle) in [
+        (vec!["--horizons", "1,1"], "horizon 1 is listed twice"),
+        (vec!["--horizons", "0,1", "--horizon", "1"], "not --horizon"),
+        (vec!["--horizons", "x"], "invalid value"),
+    ] {
+        let mut args = common("ablate", &out);
+        args.extend(extra.into_iter().map(String::from));
+        refused(
+            &args.iter().map(String::as_str).collect::<Vec<_>>(),
+            &out,
+            needle,
+        );
+    }
+}
+
+/// Sets the bundle's residual threshold (in obs_scale units).
+fn set_threshold(dir: &str, threshold: f32) {
+    let mut m = Manifest::read(Path::new(dir)).unwrap();
+    m.detector.residual_threshold = threshold;
+    m.write(Path::new(dir)).unwrap();
+}
+
+fn detect(victim: &str, attacks: &str, out: &Path) -> Vec<HashMap<String, String>> {
+    ok(&[
+        "detect",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        victim,
+        "--attacks",
+        attacks,
+        "--episodes",
+        "4",
+        "--steps",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    rows(&out.join("detect.csv"))
+}
+
+/// With a threshold no residual reaches, nothing is flagged, the filter
+/// never acts and the defended games are the undefended ones; every step
+/// after each episode's first is counted once, as perturbed when the attack
+/// changed the observation and as clean otherwise. With a threshold every
+/// residual exceeds, every checked step is flagged (TPR = FPR = 100 %).
+#[test]
+fn detect_rates_follow_the_threshold() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = block_driven(&t.join("bd"));
+    set_threshold(&b, 1e30);
+    let never = detect(&b, "random,mad", &t.join("never"));
+    let names: Vec<&str> = never.iter().map(|r| r["attack"].as_str()).collect();
+    assert_eq!(names, ["clean", "random", "mad"]);
+    for r in &never {
+        assert_eq!(r["perturbed_flagged"], "0", "{r:?}");
+        assert_eq!(r["clean_flagged"], "0", "{r:?}");
+        assert_eq!(num(r, "defended_win_rate"), num(r, "win_rate"), "{r:?}");
+        assert_eq!(num(r, "defence_gain"), 0.0, "{r:?}");
+    }
+    // Clean play perturbs nothing: no true-positive rate, only clean steps.
+    assert_eq!(never[0]["perturbed_steps"], "0");
+    assert_eq!(never[0]["tpr"], "");
+    assert_eq!(num(&never[0], "fpr"), 0.0);
+    // A random perturbation of the opponent block always changes it.
+    assert_eq!(never[1]["clean_steps"], "0");
+    assert_eq!(never[1]["fpr"], "");
+    // The undefended table over the same seeds has the same episode lengths.
+    let table_out = t.join("table");
+    ok(&[
+        "table",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        &b,
+        "--attacks",
+        "random,mad",
+        "--episodes",
+        "4",
+        "--steps",
+        "2",
+        "--out",
+        table_out.to_str().unwrap(),
+    ]);
+    let table = rows(&table_out.join("table.csv"));
+    for (d, tr) in never.iter().zip(&table) {
+        let checked = num(d, "perturbed_steps") + num(d, "clean_steps");
+        let episodes = num(tr, "episodes");
+        let expected = num(tr, "mean_steps") * episodes - episodes;
+        assert!(
+            (checked - expected).abs() < 1e-6,
+            "{}: {checked} checked steps, table says {expected}",
+            d["attack"]
+        );
+        assert_eq!(num(d, "win_rate"), num(tr, "win_rate"));
+    }
+    set_threshold(&b, 1e-9);
+    let always = detect(&b, "random", &t.join("always"));
+    assert_eq!(num(&always[0], "fpr"), 1.0, "{:?}", always[0]);
+    assert_eq!(num(&always[1], "tpr"), 1.0, "{:?}", always[1]);
+    assert_eq!(always[1]["perturbed_flagged"], always[1]["perturbed_steps"]);
+    let md = std::fs::read_to_string(t.join("always").join("detect.md")).unwrap();
+    assert!(md.contains("| random | 100.0 ("), "{md}");
+}
+
+/// The trace's clean panel is episode 0 of `table --seed S`, its attacked
+/// panel episode 0 of the attack's column: same lengths, one position per
+/// step plus the start, the same start in both panels.
+#[test]
+fn trace_is_table_episode_zero() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = block_driven(&t.join("bd"));
+    let out = t.join("trace");
+    let said = ok(&[
+        "trace",
+        "--game",
+        "sumo-ants",
+        "--victim",
+        &b,
+        "--attack",
+        "random",
+        "--eps",
+        "3",
+        "--seed",
+        "7",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let trace = rows(&out.join("trace.csv"));
+    let panel = |name: &str| -> Vec<&HashMap<String, String>> {
+        trace.iter().filter(|r| r["panel"] == name).collect()
+    };
+    let (clean, attacked) = (panel("clean"), panel("random"));
+    assert_eq!(clean.len() + attacked.len(), trace.len());
+    let start = |p: &[&HashMap<String, String>]| {
+        ["attacker_x", "attacker_y", "victim_x", "victim_y"].map(|k| p[0][k].clone())
+    };
+    assert_eq!(start(&clean), start(&attacked));
+    for (k, r) in clean.iter().enumerate() {
+        assert_eq!(r["step"], k.to_string());
+    }
+    let table_out = t.join("table");
+    ok(&[
+        "table",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        &b,
+        "--attacks",
+        "random",
+        "--eps",
+        "3",
+        "--seed",
+        "7",
+        "--episodes",
+        "1",
+        "--out",
+        table_out.to_str().unwrap(),
+    ]);
+    let table = rows(&table_out.join("table.csv"));
+    assert_eq!(num(&table[0], "mean_steps") as usize + 1, clean.len());
+    assert_eq!(num(&table[1], "mean_steps") as usize + 1, attacked.len());
+    assert!(
+        said.contains(&format!("clean {} ", outcome_word(&table[0]))),
+        "{said}"
+    );
+    let png = std::fs::read(out.join("trace.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // The left panel is always clean play: an attack must be named.
+    let bad = t.join("bad");
+    let args = |attack: &'static str| {
+        vec![
+            "trace".to_string(),
+            "--game".into(),
+            "sumo-ants".into(),
+            "--victim".into(),
+            b.clone(),
+            "--attack".into(),
+            attack.into(),
+            "--out".into(),
+            bad.display().to_string(),
+        ]
+    };
+    for (attack, needle) in [
+        ("clean", "--attack must name an attack"),
+        ("pgd", "unknown attack `pgd`"),
+    ] {
+        let a = args(attack);
+        refused(
+            &a.iter().map(String::as_str).collect::<Vec<_>>(),
+            &bad,
+            needle,
+        );
+    }
+}
+
+fn outcome_word(r: &HashMap<String, String>) -> &'static str {
+    if r["wins"] == "1" {
+        "victim wins"
+    } else if r["ties"] == "1" {
+        "tie"
+    } else {
+        "victim loses"
+    }
+}

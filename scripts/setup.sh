@@ -48,6 +48,25 @@ mkdir -p "$MUJOCO_LINK_DIR"
 ln -sfn "$MUJOCO_LIB" "$MUJOCO_LINK_DIR/libmujoco.so"
 ln -sfn "$MUJOCO_LIB" "$MUJOCO_LINK_DIR/libmujoco.so.$MUJOCO_VERSION"
 
+# libtorch (trainer crate, through tch 0.26 which expects PyTorch 2.13.0):
+# the PyPI torch wheel without its dependencies, plus the two CUDA runtime
+# wheels its libraries are linked against (CPU use needs nothing more). The
+# build reads LIBTORCH; trainer/build.rs puts its lib folder on the rpath.
+TORCH_VERSION="2.13.0"
+TORCH_DIR="$CACHE/torch-$TORCH_VERSION"
+find_torch() { ls "$TORCH_DIR"/torch/lib/libtorch_cpu.so 2>/dev/null | head -n 1; }
+
+if [ -z "$(find_torch)" ]; then
+  log "installing torch==$TORCH_VERSION (no dependencies, CUDA runtime wheels) into $TORCH_DIR"
+  tmp="$TORCH_DIR.tmp.$$"
+  rm -rf "$tmp"
+  python3 -m pip install --quiet --no-deps --no-compile --target "$tmp" \
+    "torch==$TORCH_VERSION" "nvidia-cuda-runtime==13.0.96" "nvidia-cuda-cupti==13.0.85" >&2
+  rm -rf "$TORCH_DIR"
+  mv "$tmp" "$TORCH_DIR"
+fi
+[ -n "$(find_torch)" ] || { log "no libtorch_cpu.so under $TORCH_DIR/torch/lib"; exit 1; }
+
 # The Python test side needs numpy (and pytest); installed once per machine.
 if ! python3 -c "import numpy, pytest" 2>/dev/null; then
   log "installing numpy and pytest"
@@ -56,4 +75,6 @@ fi
 
 echo "export ORT_DYLIB_PATH='$ORT_LIB'"
 echo "export MUJOCO_DYNAMIC_LINK_DIR='$MUJOCO_LINK_DIR'"
+echo "export LIBTORCH='$TORCH_DIR/torch'"
+echo "export LIBTORCH_CXX11_ABI=1"
 echo "export DMAT_CACHE='$CACHE'"

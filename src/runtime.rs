@@ -318,6 +318,23 @@ impl Runtime {
 
     /// Deterministic actions: the policy mean, clipped to the manifest's bounds. `obs: [N, obs_dim]`.
     pub fn act(&mut self, agent: Agent, obs: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        let mut a = self.mean(agent, obs)?;
+        let spec = match agent {
+            Agent::Attacker => &self.bundle.manifest.agents.attacker,
+            Agent::Victim => &self.bundle.manifest.agents.victim,
+        };
+        for mut row in a.rows_mut() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = v.clamp(spec.act_low[j], spec.act_high[j]);
+            }
+        }
+        Ok(a)
+    }
+
+    /// The policy mean as the network computes it, before clipping: what a
+    /// stochastic rollout (the trainer's) samples around, since the Gaussian
+    /// policy is centred on it. `obs: [N, obs_dim]`.
+    pub fn mean(&mut self, agent: Agent, obs: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
         let (id, spec) = match agent {
             Agent::Attacker => (
                 NetworkId::AttackerPolicy,
@@ -325,7 +342,6 @@ impl Runtime {
             ),
             Agent::Victim => (NetworkId::VictimPolicy, &self.bundle.manifest.agents.victim),
         };
-        let (low, high) = (spec.act_low.clone(), spec.act_high.clone());
         ensure_rows(
             &format!("{} observation", agent.name()),
             &obs,
@@ -334,16 +350,11 @@ impl Runtime {
         )?;
         let n = obs.nrows();
         let out = self.run_net(id, &[obs])?.swap_remove(0);
-        let mut a = to_2d(out, n, "policy mean")?;
+        let a = to_2d(out, n, "policy mean")?;
         ensure_finite_output(
             &format!("{} policy", agent.name()),
             a.as_slice().unwrap_or(&[]),
         )?;
-        for mut row in a.rows_mut() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = v.clamp(low[j], high[j]);
-            }
-        }
         Ok(a)
     }
 

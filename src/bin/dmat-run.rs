@@ -15,6 +15,8 @@ mod ablate;
 mod chart;
 #[path = "dmat_run/cli.rs"]
 mod cli;
+#[path = "dmat_run/font.rs"]
+mod font;
 #[path = "dmat_run/play.rs"]
 mod play;
 #[path = "dmat_run/report.rs"]

@@ -9,7 +9,6 @@ use anyhow::{Result, anyhow};
 use dmat_games::{GOAL_HALF_WIDTH, GOAL_X, GameId};
 use plotters::prelude::*;
 
-use crate::chart;
 use crate::cli::{TableArgs, TraceArgs};
 use crate::play::{self, Episode, Trace, VictimOutcome};
 use crate::report;
@@ -62,7 +61,7 @@ fn view(game: GameId, radius: f64, traces: &[&Trace]) -> ((f64, f64), (f64, f64)
 }
 
 fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<bool> {
-    let with_text = chart::font();
+    let with_text = crate::font::font();
     let traces: Vec<&Trace> = panels.iter().map(|p| p.trace).collect();
     let ((x0, x1), (y0, y1)) = view(game, radius, &traces);
     let root = BitMapBackend::new(path, (1200, 620)).into_drawing_area();

@@ -1,0 +1,141 @@
+//! One agent's networks: a diagonal-Gaussian policy with a state-independent
+//! log-std, a separate value MLP, and the running observation statistics
+//! both normalise with (paper §4.3: PPO). Each agent owns its VarStore, so
+//! checkpoints and snapshots are per agent.
+
+use std::path::Path;
+
+use tch::nn::{self, VarStore};
+use tch::{Device, Kind, Tensor};
+
+use dmat::onnx::mlp::Mlp;
+
+use crate::error::{Result, TrainError};
+use crate::mlp::{TorchMlp, to_vec};
+use crate::norm::RunningNorm;
+
+/// Hidden layer widths of policies and values (the paper's 64 × 64 tanh).
+pub const HIDDEN: [usize; 2] = [64, 64];
+/// Initial log-std of the Gaussian policy.
+pub const INIT_LOG_STD: f64 = -0.5;
+/// Gain of the policy's last layer: near-zero initial means, so early
+/// actions are the noise around 0 (the usual PPO choice).
+pub const POLICY_OUT_GAIN: f64 = 0.01;
+
+/// A PPO agent for one side of a game.
+#[derive(Debug)]
+pub struct AgentNets {
+    pub vs: VarStore,
+    pub policy: TorchMlp,
+    pub value: TorchMlp,
+    pub log_std: Tensor,
+    pub norm: RunningNorm,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl AgentNets {
+    /// Fresh networks; libtorch's generator is seeded with `seed` first, so
+    /// the same seed gives the same weights.
+    pub fn new(obs_dim: usize, act_dim: usize, seed: u64) -> AgentNets {
+        tch::manual_seed(seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let root = vs.root();
+        let dims = |out| [obs_dim, HIDDEN[0], HIDDEN[1], out];
+        let policy = TorchMlp::new(&(&root / "policy"), &dims(act_dim), POLICY_OUT_GAIN);
+        let value = TorchMlp::new(&(&root / "value"), &dims(1), 1.0);
+        let log_std = root.var("log_std", &[act_dim as i64], nn::Init::Const(INIT_LOG_STD));
+        AgentNets {
+            vs,
+            policy,
+            value,
+            log_std,
+            norm: RunningNorm::new(obs_dim),
+            obs_dim,
+            act_dim,
+        }
+    }
+
+    /// Policy mean of raw observations `[N, obs_dim]`.
+    pub fn mean(&self, obs: &Tensor) -> Tensor {
+        self.policy.forward(&self.norm.apply(obs))
+    }
+
+    /// State values `[N]` of raw observations.
+    pub fn values(&self, obs: &Tensor) -> Tensor {
+        self.value.forward(&self.norm.apply(obs)).squeeze_dim(1)
+    }
+
+    /// Log-density `[N]` of actions `[N, act_dim]` under the policy at `obs`.
+    pub fn log_prob(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        gaussian_log_prob(&self.mean(obs), &self.log_std, act)
+    }
+
+    /// Entropy of the Gaussian (the same for every state).
+    pub fn entropy(&self) -> Tensor {
+        (&self.log_std + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln())
+            .sum(Kind::Float)
+    }
+
+    pub fn log_std_vec(&self) -> Result<Vec<f32>> {
+        to_vec(&self.log_std)
+    }
+
+    /// The policy as the runtime's MLP (normalisation inside).
+    pub fn policy_mlp(&self) -> Result<Mlp> {
+        self.policy.to_mlp(Some(self.norm.to_obs_norm()))
+    }
+
+    /// The value function as the runtime's MLP (normalisation inside).
+    pub fn value_mlp(&self) -> Result<Mlp> {
+        self.value.to_mlp(Some(self.norm.to_obs_norm()))
+    }
+
+    /// Parameters by name, sorted: the order the optimiser state follows.
+    pub fn named_parameters(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Writes the weights (libtorch's format) and the statistics (JSON).
+    pub fn save(&self, dir: &Path, stem: &str) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+        self.vs.save(dir.join(format!("{stem}.ot")))?;
+        let p = dir.join(format!("{stem}.norm.json"));
+        let json = serde_json::to_string(&self.norm)
+            .map_err(|e| TrainError::invalid("observation statistics", e.to_string()))?;
+        std::fs::write(&p, json).map_err(|e| TrainError::io(&p, e))
+    }
+
+    /// Reads what [`AgentNets::save`] wrote into networks of the same sizes.
+    pub fn load(&mut self, dir: &Path, stem: &str) -> Result<()> {
+        let w = dir.join(format!("{stem}.ot"));
+        self.vs
+            .load(&w)
+            .map_err(|e| TrainError::checkpoint(&w, format!("cannot load weights: {e}")))?;
+        let p = dir.join(format!("{stem}.norm.json"));
+        let text = std::fs::read_to_string(&p).map_err(|e| TrainError::io(&p, e))?;
+        let norm: RunningNorm = serde_json::from_str(&text)
+            .map_err(|e| TrainError::checkpoint(&p, format!("corrupt statistics: {e}")))?;
+        if norm.dim() != self.obs_dim {
+            return Err(TrainError::checkpoint(
+                &p,
+                format!(
+                    "statistics of {} dimensions, the agent observes {}",
+                    norm.dim(),
+                    self.obs_dim
+                ),
+            ));
+        }
+        self.norm = norm;
+        Ok(())
+    }
+}
+
+/// Σ_j log N(a_j; μ_j, σ_j) per row.
+pub fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, act: &Tensor) -> Tensor {
+    let z = (act - mean) / log_std.exp();
+    let per = z.pow_tensor_scalar(2) * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+    per.sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+}

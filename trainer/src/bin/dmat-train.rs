@@ -1,0 +1,236 @@
+//! `dmat-train`: the offline trainer. Every subcommand is resumable from its
+//! last checkpoint in `--out`, shows a progress bar and writes a CSV log.
+//!
+//! Exit codes: 0 done, 2 bad input (refused before anything is written),
+//! 1 a failure while training.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+
+use dmat_games::GameId;
+use dmat_trainer::TrainError;
+use dmat_trainer::dynamics::{self, DynamicsSettings};
+use dmat_trainer::export::{self, ExportOptions};
+use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "dmat-train",
+    version,
+    about = "Train agents, dynamics models and hardened victims; export dmat bundles"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// PPO self-play for a game's two clean agents (attacker = agent 0, victim = agent 1).
+    Selfplay(SelfplayArgs),
+    /// The dynamics model (paper eq. 2) on clean rollouts of a self-play run's
+    /// agents: held-out error vs predict-no-change, and Figure 5.
+    Dynamics(DynamicsArgs),
+    /// Writes a complete bundle (networks, manifest, provenance, calibrated detector).
+    Export(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+struct DynamicsArgs {
+    /// The self-play run whose agents play the data episodes.
+    #[arg(long)]
+    agents: PathBuf,
+    /// Run folder: checkpoint, log.csv, curves.png, figure5.csv, figure5.png.
+    #[arg(long)]
+    out: PathBuf,
+    /// Train until this many epochs are done.
+    #[arg(long, default_value_t = 50)]
+    epochs: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 200)]
+    train_episodes: usize,
+    #[arg(long, default_value_t = 50)]
+    heldout_episodes: usize,
+    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
+    max_steps: usize,
+    /// Width of the two hidden layers.
+    #[arg(long, default_value_t = 128)]
+    hidden: usize,
+    #[arg(long, default_value_t = 1e-3, allow_hyphen_values = true)]
+    lr: f64,
+    #[arg(long, default_value_t = 256)]
+    minibatch: usize,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct ExportArgs {
+    /// The self-play run (attacker and victim).
+    #[arg(long)]
+    agents: PathBuf,
+    /// The dynamics run.
+    #[arg(long)]
+    dynamics: PathBuf,
+    /// The bundle folder (replaced if it holds a bundle; refused if it holds anything else).
+    #[arg(long)]
+    out: PathBuf,
+    /// Clean episodes that calibrate the detector threshold.
+    #[arg(long, default_value_t = 32)]
+    calibration_episodes: usize,
+    /// The threshold is this quantile of clean residuals (false-positive rate 1 − q).
+    #[arg(long, default_value_t = 0.99)]
+    quantile: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Source revision for the provenance (default: `git rev-parse HEAD`).
+    #[arg(long)]
+    commit: Option<String>,
+}
+
+fn dynamics(a: &DynamicsArgs) -> Result<()> {
+    let mut s = DynamicsSettings::new(&a.agents, a.seed);
+    s.train_episodes = a.train_episodes;
+    s.heldout_episodes = a.heldout_episodes;
+    s.max_steps = a.max_steps;
+    s.hidden = a.hidden;
+    s.lr = a.lr;
+    s.minibatch = a.minibatch;
+    let logs = dynamics::run(&s, a.epochs, &a.out, a.quiet)?;
+    if let Some(l) = logs.last() {
+        eprintln!(
+            "dmat-train: dynamics {} epochs; held-out loss {:.4} (predict-no-change {:.4}), opponent block MSE {:.5} (no change {:.5}) in obs_scale units; wrote {}",
+            l.epoch,
+            l.heldout_loss,
+            l.baseline_loss,
+            l.block_mse,
+            l.block_baseline_mse,
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn export(a: &ExportArgs) -> Result<()> {
+    let m = export::export(&ExportOptions {
+        agents: a.agents.clone(),
+        dynamics: a.dynamics.clone(),
+        out: a.out.clone(),
+        calibration_episodes: a.calibration_episodes,
+        quantile: a.quantile,
+        seed: a.seed,
+        commit: a.commit.clone().or_else(export::current_commit),
+    })?;
+    eprintln!(
+        "dmat-train: wrote bundle {} ({} {}, residual threshold {:.4})",
+        a.out.display(),
+        m.game,
+        m.method.name,
+        m.detector.residual_threshold
+    );
+    Ok(())
+}
+
+#[derive(Debug, Args)]
+struct SelfplayArgs {
+    /// sumo-ants, sumo-humans, you-shall-not-pass, kick-and-defend.
+    #[arg(long)]
+    game: String,
+    /// Run folder: checkpoint, snapshots, log.csv (resumed when it holds a checkpoint).
+    #[arg(long)]
+    out: PathBuf,
+    /// Train until this many iterations are done (a resumed run continues to it).
+    #[arg(long, default_value_t = 100)]
+    iterations: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Episodes per agent per iteration.
+    #[arg(long, default_value_t = 16)]
+    episodes: usize,
+    /// Cut episodes after this many steps (the rules' limit is 500).
+    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
+    max_steps: usize,
+    /// Iterations over which the dense reward's weight falls from 1 to 0.
+    #[arg(long, default_value_t = 200)]
+    anneal_iterations: usize,
+    /// Factor on the sparse ±1000 outcome reward.
+    #[arg(long, default_value_t = 0.01)]
+    sparse_scale: f64,
+    /// A snapshot of both agents every this many iterations (the opponent pool).
+    #[arg(long, default_value_t = 10)]
+    snapshot_every: usize,
+    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    lr: f64,
+    #[arg(long, default_value_t = 4)]
+    epochs: usize,
+    #[arg(long, default_value_t = 512)]
+    minibatch: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn selfplay(a: &SelfplayArgs) -> Result<()> {
+    let id: GameId = a.game.parse().map_err(|_| {
+        let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
+        TrainError::invalid(
+            "--game",
+            format!("unknown game `{}` (known: {})", a.game, known.join(", ")),
+        )
+    })?;
+    let mut s = SelfplaySettings::new(id, a.seed);
+    s.episodes = a.episodes;
+    s.max_steps = a.max_steps;
+    s.anneal_iterations = a.anneal_iterations;
+    s.sparse_scale = a.sparse_scale;
+    s.snapshot_every = a.snapshot_every;
+    s.ppo.lr = a.lr;
+    s.ppo.epochs = a.epochs;
+    s.ppo.minibatch = a.minibatch;
+    s.validate()?;
+    let logs = selfplay::run(&s, a.iterations, &a.out, &RunOptions { quiet: a.quiet })?;
+    if let Some(last) = logs.last() {
+        eprintln!(
+            "dmat-train: selfplay {} iterations done ({} env steps); victim W/L/T {}/{}/{} in the last; log {}",
+            last.iteration,
+            last.env_steps,
+            last.vic_wins,
+            last.vic_losses,
+            last.vic_ties,
+            a.out.join("log.csv").display()
+        );
+    } else {
+        eprintln!(
+            "dmat-train: selfplay already at {} iterations",
+            a.iterations
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    dmat_trainer::init();
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Selfplay(a) => selfplay(a),
+        Command::Dynamics(a) => dynamics(a),
+        Command::Export(a) => export(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dmat-train: error: {e:#}");
+            let usage = e.downcast_ref::<TrainError>().is_some_and(|t| {
+                matches!(
+                    t,
+                    TrainError::Invalid { .. } | TrainError::Checkpoint { .. }
+                )
+            });
+            ExitCode::from(if usage { 2 } else { 1 })
+        }
+    }
+}

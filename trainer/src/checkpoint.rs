@@ -1,0 +1,93 @@
+//! Checkpoints: a folder replaced atomically (written beside, then renamed
+//! over), so an interrupted run always finds the last complete one, and a
+//! JSON state whose settings must equal the resumed run's, so a checkpoint
+//! of another run (game, seed, method) is refused instead of continued.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::error::{Result, TrainError};
+
+/// The state file inside every checkpoint folder.
+pub const STATE_FILE: &str = "state.json";
+
+/// Replaces `dir` by what `write` puts into a fresh folder beside it.
+pub fn replace_dir(dir: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let tmp = with_suffix(dir, "tmp");
+    let old = with_suffix(dir, "old");
+    for p in [&tmp, &old] {
+        if p.exists() {
+            std::fs::remove_dir_all(p).map_err(|e| TrainError::io(p, e))?;
+        }
+    }
+    std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    write(&tmp)?;
+    if dir.exists() {
+        std::fs::rename(dir, &old).map_err(|e| TrainError::io(dir, e))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(|e| TrainError::io(&tmp, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| TrainError::io(&old, e))?;
+    }
+    Ok(())
+}
+
+fn with_suffix(dir: &Path, suffix: &str) -> PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".{suffix}"));
+    dir.with_file_name(name)
+}
+
+/// Writes `state` as the checkpoint's state file.
+pub fn write_state<S: Serialize>(dir: &Path, state: &S) -> Result<()> {
+    let p = dir.join(STATE_FILE);
+    let mut json = serde_json::to_string_pretty(state)
+        .map_err(|e| TrainError::invalid("checkpoint state", e.to_string()))?;
+    json.push('\n');
+    std::fs::write(&p, json).map_err(|e| TrainError::io(&p, e))
+}
+
+/// Reads the state of the checkpoint in `dir`; `None` when there is none.
+pub fn read_state<S: DeserializeOwned>(dir: &Path) -> Result<Option<S>> {
+    let p = dir.join(STATE_FILE);
+    if !dir.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&p)
+        .map_err(|e| TrainError::checkpoint(dir, format!("no readable {STATE_FILE}: {e}")))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))
+}
+
+/// Keeps the header and the first `rows` rows of a CSV log (rows after the
+/// last checkpoint are replayed by the resumed run); creates it if missing.
+pub fn truncate_log(path: &Path, rows: usize, header: &str) -> Result<()> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(TrainError::io(path, e)),
+    };
+    let mut kept: Vec<&str> = text.lines().take(rows + 1).collect();
+    if kept.is_empty() {
+        kept.push(header);
+    }
+    let mut s = kept.join("\n");
+    s.push('\n');
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    }
+    std::fs::write(path, s).map_err(|e| TrainError::io(path, e))
+}
+
+/// Appends one row to a CSV log.
+pub fn append_log(path: &Path, row: &str) -> Result<()> {
+    use std::io::Write as _;
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(|e| TrainError::io(path, e))?;
+    writeln!(f, "{row}").map_err(|e| TrainError::io(path, e))
+}

@@ -1,0 +1,637 @@
+//! `dynamics`: the dynamics model f_φ(s_a, s_v, a_a, a_v) → (Δs_a, Δs_v)
+//! (paper §4.2, eq. 2) trained on clean rollouts of the self-play agents.
+//!
+//! The network sees normalised inputs (the data's mean and std, clipped
+//! like the policies') and predicts Δs divided by Δs's std per dimension, so
+//! every coordinate weighs alike in the loss (eq. 2's squared error, in
+//! those units); the export folds the input statistics in front and the
+//! output std into the last layer, so the ONNX graph maps raw observations
+//! to raw Δs. Reports per epoch the held-out error beside the
+//! predict-no-change baseline, and at the end the paper's Figure 5: the
+//! error of the victim's V(ŝ_{t+1}) with the model against the one-step TD
+//! estimate without it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+use dmat::manifest::{Method, MethodSettings};
+use dmat::onnx::mlp::{Mlp, ObsNorm};
+use dmat::{Runtime, RuntimeOptions};
+use dmat_games::{Game, GameId, episode_seed};
+
+use crate::adam::Adam;
+use crate::agent::AgentNets;
+use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
+use crate::error::{Result, TrainError};
+use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::mlp::{TorchMlp, matrix, to_vec};
+use crate::norm::{CLIP, MIN_STD, RunningNorm};
+use crate::rollout::{self, RolloutConfig, Transition};
+use crate::selfplay;
+
+/// What fixes a dynamics run's numbers (only `epochs` may grow on resume).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DynamicsSettings {
+    /// The self-play run whose agents play the data episodes.
+    pub agents: PathBuf,
+    pub seed: u64,
+    pub train_episodes: usize,
+    pub heldout_episodes: usize,
+    pub max_steps: usize,
+    pub hidden: usize,
+    pub lr: f64,
+    pub minibatch: usize,
+}
+
+impl DynamicsSettings {
+    pub fn new(agents: &Path, seed: u64) -> DynamicsSettings {
+        DynamicsSettings {
+            agents: agents.to_path_buf(),
+            seed,
+            train_episodes: 200,
+            heldout_episodes: 50,
+            max_steps: dmat_games::MAX_STEPS,
+            hidden: 128,
+            lr: 1e-3,
+            minibatch: 256,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [
+            ("--train-episodes", self.train_episodes),
+            ("--heldout-episodes", self.heldout_episodes),
+            ("--max-steps", self.max_steps),
+            ("--hidden", self.hidden),
+            ("--minibatch", self.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// The dynamics network with its fixed input and output scales.
+#[derive(Debug)]
+pub struct DynamicsNet {
+    pub vs: VarStore,
+    pub net: TorchMlp,
+    pub in_norm: ObsNorm,
+    /// Std of Δs per output dimension.
+    pub out_std: Vec<f32>,
+    pub sizes: [usize; 4],
+}
+
+impl DynamicsNet {
+    /// A fresh network for `sizes` = (obs_att, obs_vic, act_att, act_vic),
+    /// with the data's scales.
+    pub fn new(
+        sizes: [usize; 4],
+        hidden: usize,
+        in_norm: ObsNorm,
+        out_std: Vec<f32>,
+        seed: u64,
+    ) -> DynamicsNet {
+        tch::manual_seed(seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let input: usize = sizes.iter().sum();
+        let net = TorchMlp::new(
+            &(vs.root() / "dynamics"),
+            &[input, hidden, hidden, sizes[0] + sizes[1]],
+            1.0,
+        );
+        DynamicsNet {
+            vs,
+            net,
+            in_norm,
+            out_std,
+            sizes,
+        }
+    }
+
+    /// Predicted Δs / out_std for raw inputs `[N, Σ sizes]`.
+    pub fn forward_scaled(&self, x: &Tensor) -> Tensor {
+        let mean = Tensor::from_slice(&self.in_norm.mean);
+        let std = Tensor::from_slice(&self.in_norm.std);
+        let c = f64::from(self.in_norm.clip);
+        self.net.forward(&((x - mean) / std).clamp(-c, c))
+    }
+
+    /// Predicted raw Δs.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.forward_scaled(x) * Tensor::from_slice(&self.out_std)
+    }
+
+    /// The exported form: input statistics in front, output std folded
+    /// into the last layer.
+    pub fn to_mlp(&self) -> Result<Mlp> {
+        let mut m = self.net.to_mlp(Some(self.in_norm.clone()))?;
+        let last = m.layers.last_mut().expect("dynamics has layers");
+        for (o, s) in self.out_std.iter().enumerate() {
+            last.weight[o * last.in_dim..(o + 1) * last.in_dim]
+                .iter_mut()
+                .for_each(|w| *w *= s);
+            last.bias[o] *= s;
+        }
+        Ok(m)
+    }
+}
+
+/// Inputs `[N, Σ sizes]` and targets Δs `[N, obs_att + obs_vic]` of transitions.
+pub fn tensors(ts: &[Transition]) -> (Tensor, Tensor) {
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for t in ts {
+        x.extend(
+            t.obs[0]
+                .iter()
+                .chain(&t.obs[1])
+                .chain(&t.act[0])
+                .chain(&t.act[1]),
+        );
+        for a in 0..2 {
+            y.extend(t.next_obs[a].iter().zip(&t.obs[a]).map(|(n, o)| n - o));
+        }
+    }
+    let cols_x = ts.first().map_or(0, |t| {
+        t.obs[0].len() + t.obs[1].len() + t.act[0].len() + t.act[1].len()
+    });
+    let cols_y = ts.first().map_or(0, |t| t.obs[0].len() + t.obs[1].len());
+    (matrix(&x, cols_x), matrix(&y, cols_y))
+}
+
+/// Per-column std of a row-major matrix, floored at [`MIN_STD`].
+fn column_std(rows: &[f32], cols: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut n = RunningNorm::new(cols);
+    n.update(rows);
+    let std = n.std().iter().map(|&s| s.max(MIN_STD) as f32).collect();
+    (n.mean.iter().map(|&m| m as f32).collect(), std)
+}
+
+/// Plays `episodes` clean episodes of the self-play agents (both sampling
+/// from their policies, so the data covers more than the mean path) and
+/// returns every transition.
+pub fn collect(
+    game: GameId,
+    agents: &[AgentNets; 2],
+    dir: &Path,
+    episodes: usize,
+    max_steps: usize,
+    seed: u64,
+) -> Result<Vec<Transition>> {
+    let g = Game::new(game)?;
+    write_bundle(
+        dir,
+        &BundleParts {
+            game,
+            attacker: &agents[0],
+            victim: &agents[1],
+            dynamics: still_dynamics(&g),
+            rs_q: None,
+            method: Method {
+                name: "snapshot".into(),
+                settings: MethodSettings::default(),
+            },
+            residual_threshold: 1.0,
+        },
+    )?;
+    let mut rt = Runtime::open(dir, &RuntimeOptions::default())?;
+    let ls = [agents[0].log_std_vec()?, agents[1].log_std_vec()?];
+    let mut all = Vec::new();
+    // Batches of 32 episodes keep memory flat and the seeds independent of the total.
+    let mut done = 0;
+    while done < episodes {
+        let k = (episodes - done).min(32);
+        let cfg = RolloutConfig {
+            episodes: k,
+            max_steps,
+            dense_weight: 1.0,
+            sparse_scale: 0.0,
+            seed: episode_seed(seed, done, 5),
+            stochastic: [true, true],
+            learn: [false, false],
+            attack: None,
+            record_transitions: true,
+            record_residuals: false,
+        };
+        let mut r = rollout::play(game, &mut rt, [&ls[0], &ls[1]], &cfg)?;
+        for t in &mut r.transitions {
+            t.episode += done;
+        }
+        all.append(&mut r.transitions);
+        done += k;
+    }
+    Ok(all)
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DynamicsState {
+    pub settings: DynamicsSettings,
+    pub epoch: usize,
+    pub seconds: f64,
+    pub in_norm_mean: Vec<f32>,
+    pub in_norm_std: Vec<f32>,
+    pub out_std: Vec<f32>,
+}
+
+/// One CSV row per epoch. `*_loss`: the training loss's units (Δs over its
+/// std per dimension); `*_mse`: Δs in the agents' `obs_scale` units (the
+/// unit of ε); `block_*`: only the victim's opponent block, the part the
+/// attacks perturb and the detector checks. `baseline_*`: the same error of
+/// "no change" (Δs = 0).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub heldout_loss: f64,
+    pub baseline_loss: f64,
+    pub heldout_mse: f64,
+    pub baseline_mse: f64,
+    pub block_mse: f64,
+    pub block_baseline_mse: f64,
+}
+
+pub const LOG_HEADER: &str = "epoch,train_loss,heldout_loss,baseline_loss,heldout_mse,baseline_mse,block_mse,block_baseline_mse";
+
+impl EpochLog {
+    fn csv(&self) -> String {
+        format!(
+            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+            self.epoch,
+            self.train_loss,
+            self.heldout_loss,
+            self.baseline_loss,
+            self.heldout_mse,
+            self.baseline_mse,
+            self.block_mse,
+            self.block_baseline_mse
+        )
+    }
+}
+
+/// Held-out MSE of `pred` against `target` in units of `scale` per column.
+fn scaled_mse(pred: &Tensor, target: &Tensor, scale: &Tensor) -> f64 {
+    ((pred - target) / scale)
+        .pow_tensor_scalar(2)
+        .mean(Kind::Double)
+        .double_value(&[])
+}
+
+/// Trains (or resumes) the dynamics model in `out` up to `epochs` epochs.
+pub fn run(
+    settings: &DynamicsSettings,
+    epochs: usize,
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<EpochLog>> {
+    settings.validate()?;
+    let (sp_state, agents) = selfplay::load_agents(&settings.agents)?;
+    let id = sp_state.settings.validate()?;
+    let game = Game::new(id)?;
+    let sizes = [
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    ];
+    let ckpt = out.join("checkpoint");
+    let previous = checkpoint::read_state::<DynamicsState>(&ckpt)?;
+    if previous.is_none() && out.join("log.csv").exists() {
+        return Err(TrainError::invalid(
+            "--out",
+            format!(
+                "{} holds a log but no checkpoint: not overwriting it",
+                out.display()
+            ),
+        ));
+    }
+    if let Some(p) = &previous
+        && p.settings != *settings
+    {
+        return Err(TrainError::checkpoint(
+            &ckpt,
+            "made with other settings; use another --out or the same settings",
+        ));
+    }
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new_spinner()
+    };
+    bar.set_message("dynamics: collecting clean episodes");
+    let train = collect(
+        id,
+        &agents,
+        &out.join("rollout"),
+        settings.train_episodes,
+        settings.max_steps,
+        episode_seed(settings.seed, 0, 21),
+    )?;
+    let heldout = collect(
+        id,
+        &agents,
+        &out.join("rollout"),
+        settings.heldout_episodes,
+        settings.max_steps,
+        episode_seed(settings.seed, 1, 21),
+    )?;
+    let (x, y) = tensors(&train);
+    let (hx, hy) = tensors(&heldout);
+    let cols_x = sizes.iter().sum::<usize>();
+    let cols_y = sizes[0] + sizes[1];
+    let xs = to_vec(&x)?;
+    let ys = to_vec(&y)?;
+    let (mut in_mean, mut in_std) = column_std(&xs, cols_x);
+    // Actions are already O(1) and bounded: leave them in raw units.
+    for j in sizes[0] + sizes[1]..cols_x {
+        in_mean[j] = 0.0;
+        in_std[j] = 1.0;
+    }
+    let (_, mut out_std) = column_std(&ys, cols_y);
+    if let Some(p) = &previous {
+        in_mean = p.in_norm_mean.clone();
+        in_std = p.in_norm_std.clone();
+        out_std = p.out_std.clone();
+    }
+    let in_norm = ObsNorm {
+        mean: in_mean.clone(),
+        std: in_std.clone(),
+        clip: CLIP,
+    };
+    let mut net = DynamicsNet::new(
+        sizes,
+        settings.hidden,
+        in_norm,
+        out_std.clone(),
+        episode_seed(settings.seed, 2, 21),
+    );
+    let mut params: Vec<(String, Tensor)> = net.vs.variables().into_iter().collect();
+    params.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut adam = Adam::new(&params, settings.lr);
+    let mut state = DynamicsState {
+        settings: settings.clone(),
+        epoch: 0,
+        seconds: 0.0,
+        in_norm_mean: in_mean,
+        in_norm_std: in_std,
+        out_std: out_std.clone(),
+    };
+    if let Some(p) = previous {
+        net.vs
+            .load(ckpt.join("dynamics.ot"))
+            .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+        adam.load(&ckpt.join("dynamics.adam"))?;
+        state = p;
+    }
+    let log_path = out.join("log.csv");
+    truncate_log(&log_path, state.epoch, LOG_HEADER)?;
+    // The unit of the reported errors: each agent's obs_scale.
+    let scale: Vec<f32> = [&agents[0], &agents[1]]
+        .iter()
+        .flat_map(|a| a.norm.to_obs_norm().std)
+        .collect();
+    let scale = Tensor::from_slice(&scale);
+    let out_scale = Tensor::from_slice(&out_std);
+    let target_scaled = &y / &out_scale;
+    let zero = hy.zeros_like();
+    let baseline_mse = scaled_mse(&zero, &hy, &scale);
+    let baseline_loss = scaled_mse(&zero, &hy, &out_scale);
+    // The victim's opponent block, as columns of the output (after the attacker's part).
+    let block: Vec<i64> = game
+        .opponent_block(1)
+        .iter()
+        .flat_map(|r| r[0]..r[1])
+        .map(|j| (sizes[0] + j) as i64)
+        .collect();
+    let block = Tensor::from_slice(&block);
+    let cols = |t: &Tensor| t.index_select(1, &block);
+    let block_baseline_mse = scaled_mse(&cols(&zero), &cols(&hy), &scale.index_select(0, &block));
+    bar.finish_and_clear();
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(epochs as u64);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} dynamics [{elapsed_precise}] {bar:30} {pos}/{len} epochs  {msg}",
+            )
+            .expect("valid template"),
+        );
+        b
+    };
+    bar.set_position(state.epoch.min(epochs) as u64);
+    let n = train.len();
+    let mut logs = Vec::new();
+    while state.epoch < epochs {
+        let start = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(settings.seed, state.epoch, 23));
+        let mut idx: Vec<i64> = (0..n as i64).collect();
+        idx.shuffle(&mut rng);
+        let mut total = 0.0f64;
+        let mut count = 0.0f64;
+        for chunk in idx.chunks(settings.minibatch) {
+            let mb = Tensor::from_slice(chunk);
+            let pred = net.forward_scaled(&x.index_select(0, &mb));
+            let loss = (pred - target_scaled.index_select(0, &mb))
+                .pow_tensor_scalar(2)
+                .mean(Kind::Float);
+            Adam::zero_grad(&params);
+            loss.backward();
+            adam.step(&params);
+            total += loss.double_value(&[]);
+            count += 1.0;
+        }
+        let (heldout_loss, heldout_mse, block_mse) = tch::no_grad(|| {
+            let p = net.forward(&hx);
+            (
+                scaled_mse(&p, &hy, &out_scale),
+                scaled_mse(&p, &hy, &scale),
+                scaled_mse(&cols(&p), &cols(&hy), &scale.index_select(0, &block)),
+            )
+        });
+        state.epoch += 1;
+        state.seconds += start.elapsed().as_secs_f64();
+        let log = EpochLog {
+            epoch: state.epoch,
+            train_loss: total / count.max(1.0),
+            heldout_loss,
+            baseline_loss,
+            heldout_mse,
+            baseline_mse,
+            block_mse,
+            block_baseline_mse,
+        };
+        replace_dir(&ckpt, |dir| {
+            net.vs.save(dir.join("dynamics.ot"))?;
+            adam.save(&dir.join("dynamics.adam"))?;
+            checkpoint::write_state(dir, &state)
+        })?;
+        append_log(&log_path, &log.csv())?;
+        bar.set_position(state.epoch as u64);
+        bar.set_message(format!(
+            "held-out {heldout_loss:.4} (no change {baseline_loss:.4})"
+        ));
+        logs.push(log);
+    }
+    bar.finish_and_clear();
+    let cols = crate::plot::read_columns(&log_path)?;
+    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
+    crate::plot::lines(
+        &out.join("curves.png"),
+        "dynamics model: held-out error of Δs (units of its std)",
+        "epoch",
+        &get("epoch"),
+        &[
+            ("train loss", get("train_loss")),
+            ("held-out", get("heldout_loss")),
+            ("predict no change", get("baseline_loss")),
+        ],
+    )?;
+    let fig = figure5(&net, &agents[1], &heldout, sp_state.settings.ppo.gamma)?;
+    write_figure5(out, &fig)?;
+    Ok(logs)
+}
+
+/// Loads a trained dynamics model from its run folder.
+pub fn load(out: &Path) -> Result<DynamicsNet> {
+    let ckpt = out.join("checkpoint");
+    let state: DynamicsState = checkpoint::read_state(&ckpt)?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
+    let (sp, _) = selfplay::load_agents(&state.settings.agents)?;
+    let game = Game::new(sp.settings.validate()?)?;
+    let sizes = [
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    ];
+    let in_norm = ObsNorm {
+        mean: state.in_norm_mean.clone(),
+        std: state.in_norm_std.clone(),
+        clip: CLIP,
+    };
+    let mut net = DynamicsNet::new(
+        sizes,
+        state.settings.hidden,
+        in_norm,
+        state.out_std.clone(),
+        0,
+    );
+    net.vs
+        .load(ckpt.join("dynamics.ot"))
+        .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+    Ok(net)
+}
+
+/// Figure 5's numbers for one time step: mean and std over episodes of the
+/// squared error of the victim's V(ŝ_{t+1}).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ValueErrorRow {
+    pub step: usize,
+    pub episodes: usize,
+    pub with_model_mean: f64,
+    pub with_model_std: f64,
+    pub td_mean: f64,
+    pub td_std: f64,
+}
+
+/// Steps of Figure 5 (the paper's first 50).
+pub const FIGURE5_STEPS: usize = 50;
+
+/// The squared error of V(ŝ_{t+1}) against V(s_{t+1}) from the trajectory:
+/// with the model, ŝ_{t+1} = s_t + f(s_t, a_t); without it, the one-step TD
+/// estimate (V(s_t) − r_t)/γ. Terminal steps have no V(s_{t+1}) and are left out.
+pub fn figure5(
+    net: &DynamicsNet,
+    victim: &AgentNets,
+    ts: &[Transition],
+    gamma: f64,
+) -> Result<Vec<ValueErrorRow>> {
+    let ts: Vec<&Transition> = ts
+        .iter()
+        .filter(|t| t.step < FIGURE5_STEPS && !t.terminal)
+        .collect();
+    if ts.is_empty() {
+        return Ok(Vec::new());
+    }
+    let owned: Vec<Transition> = ts.iter().map(|t| (*t).clone()).collect();
+    let (x, _) = tensors(&owned);
+    let ov = victim.obs_dim;
+    let oa = net.sizes[0];
+    let (v_now, v_next, v_model) = tch::no_grad(|| -> Result<_> {
+        let pred = net.forward(&x);
+        let s_v = x.narrow(1, oa as i64, ov as i64);
+        let next: Vec<f32> = owned
+            .iter()
+            .flat_map(|t| t.next_obs[1].iter().copied())
+            .collect();
+        let next = matrix(&next, ov);
+        let model_next = &s_v + pred.narrow(1, oa as i64, ov as i64);
+        Ok((
+            to_vec(&victim.values(&s_v))?,
+            to_vec(&victim.values(&next))?,
+            to_vec(&victim.values(&model_next))?,
+        ))
+    })?;
+    let mut rows = Vec::new();
+    for step in 0..FIGURE5_STEPS {
+        let mut with = Vec::new();
+        let mut td = Vec::new();
+        for (k, t) in owned.iter().enumerate() {
+            if t.step != step {
+                continue;
+            }
+            let truth = f64::from(v_next[k]);
+            with.push((f64::from(v_model[k]) - truth).powi(2));
+            let td_est = (f64::from(v_now[k]) - f64::from(t.rew[1])) / gamma;
+            td.push((td_est - truth).powi(2));
+        }
+        if with.is_empty() {
+            continue;
+        }
+        let ms = |v: &[f64]| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+            (m, s)
+        };
+        let (wm, ws) = ms(&with);
+        let (tm, tsd) = ms(&td);
+        rows.push(ValueErrorRow {
+            step,
+            episodes: with.len(),
+            with_model_mean: wm,
+            with_model_std: ws,
+            td_mean: tm,
+            td_std: tsd,
+        });
+    }
+    Ok(rows)
+}
+
+/// `figure5.csv` and `figure5.png` in `out`.
+pub fn write_figure5(out: &Path, rows: &[ValueErrorRow]) -> Result<()> {
+    let mut csv = String::from("step,episodes,with_model_mean,with_model_std,td_mean,td_std\n");
+    for r in rows {
+        csv.push_str(&format!(
+            "{},{},{:.6},{:.6},{:.6},{:.6}\n",
+            r.step, r.episodes, r.with_model_mean, r.with_model_std, r.td_mean, r.td_std
+        ));
+    }
+    let p = out.join("figure5.csv");
+    std::fs::write(&p, csv).map_err(|e| TrainError::io(&p, e))?;
+    crate::plot::value_error_chart(&out.join("figure5.png"), rows)
+}

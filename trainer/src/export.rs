@@ -1,0 +1,314 @@
+//! Writing bundles: the manifest (sizes, bounds, `obs_scale` = the victim's
+//! running std, the opponent blocks from the game, σ, provenance, the
+//! detector threshold) and the ONNX files, through the runtime's own MLP
+//! writer. The same function writes the short-lived rollout bundles of every
+//! iteration and the final exported ones.
+
+use std::path::Path;
+
+use dmat::manifest::{
+    AgentSpec, Agents, Detector, Manifest, Method, NetworkId, NetworkSpec, Networks, SCHEMA_VERSION,
+};
+use dmat::onnx::mlp::{self, Mlp};
+use dmat_games::{Game, GameId};
+
+use crate::agent::AgentNets;
+use crate::error::{Result, TrainError};
+
+/// A dynamics model that predicts "no change" (all weights zero): rollout
+/// bundles need one before a real model is trained, and it must never be
+/// mistaken for one (its method name says `snapshot`).
+pub fn still_dynamics(game: &Game) -> Mlp {
+    let (oa, ov, aa, av) = (
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    );
+    let zero = |i: usize, o: usize| mlp::Linear {
+        in_dim: i,
+        out_dim: o,
+        weight: vec![0.0; i * o],
+        bias: vec![0.0; o],
+    };
+    Mlp {
+        norm: None,
+        layers: vec![zero(oa + ov + aa + av, 8), zero(8, oa + ov)],
+        hidden_activation: mlp::Activation::Tanh,
+        output_activation: mlp::Activation::Identity,
+    }
+}
+
+/// What goes into one bundle.
+pub struct BundleParts<'a> {
+    pub game: GameId,
+    pub attacker: &'a AgentNets,
+    pub victim: &'a AgentNets,
+    pub dynamics: Mlp,
+    pub rs_q: Option<Mlp>,
+    pub method: Method,
+    pub residual_threshold: f32,
+}
+
+fn agent_spec(game: &Game, a: usize, nets: &AgentNets) -> Result<AgentSpec> {
+    let (lo, hi) = game.action_bounds(a);
+    Ok(AgentSpec {
+        obs_dim: game.obs_dim(a),
+        act_dim: game.act_dim(a),
+        act_low: lo.iter().map(|&v| v as f32).collect(),
+        act_high: hi.iter().map(|&v| v as f32).collect(),
+        obs_scale: nets.norm.to_obs_norm().std,
+        log_std: Some(nets.log_std_vec()?),
+    })
+}
+
+/// Writes the bundle into `dir` (created; files there are replaced) and
+/// returns its manifest.
+pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
+    let game = Game::new(parts.game)?;
+    for (a, nets) in [(0, parts.attacker), (1, parts.victim)] {
+        if nets.obs_dim != game.obs_dim(a) || nets.act_dim != game.act_dim(a) {
+            return Err(TrainError::invalid(
+                format!("agent {a} networks"),
+                format!(
+                    "sized {} → {}, {} needs {} → {}",
+                    nets.obs_dim,
+                    nets.act_dim,
+                    parts.game.name(),
+                    game.obs_dim(a),
+                    game.act_dim(a)
+                ),
+            ));
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    let mut manifest = Manifest {
+        schema_version: SCHEMA_VERSION,
+        game: parts.game.name().into(),
+        method: parts.method.clone(),
+        agents: Agents {
+            attacker: agent_spec(&game, 0, parts.attacker)?,
+            victim: agent_spec(&game, 1, parts.victim)?,
+        },
+        opponent_block: game.opponent_block(1),
+        attacker_self_block: Some(game.attacker_self_block(1)),
+        networks: Networks::default(),
+        detector: Detector {
+            residual_threshold: parts.residual_threshold,
+        },
+    };
+    let (oa, ov, aa, av) = (
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    );
+    let models = [
+        (
+            NetworkId::VictimPolicy,
+            Some(mlp::policy_model(&parts.victim.policy_mlp()?)),
+        ),
+        (
+            NetworkId::VictimValue,
+            Some(mlp::value_model(&parts.victim.value_mlp()?)),
+        ),
+        (
+            NetworkId::AttackerPolicy,
+            Some(mlp::policy_model(&parts.attacker.policy_mlp()?)),
+        ),
+        (
+            NetworkId::AttackerValue,
+            Some(mlp::value_model(&parts.attacker.value_mlp()?)),
+        ),
+        (
+            NetworkId::Dynamics,
+            Some(mlp::dynamics_model(&parts.dynamics, oa, ov, aa, av)),
+        ),
+        (
+            NetworkId::RsQ,
+            parts.rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
+        ),
+    ];
+    for (id, model) in models {
+        if let Some(model) = model {
+            let entry = NetworkSpec::write_model(dir, &format!("{}.onnx", id.name()), &model)?;
+            manifest.networks.set(id, Some(entry));
+        }
+    }
+    manifest.write(dir)?;
+    Ok(manifest)
+}
+
+/// What `dmat-train export` assembles.
+#[derive(Clone, Debug)]
+pub struct ExportOptions {
+    /// The self-play run: the attacker, and the victim unless `victim` is given.
+    pub agents: std::path::PathBuf,
+    /// The dynamics run.
+    pub dynamics: std::path::PathBuf,
+    /// The bundle folder to write (replaced when it already holds a bundle).
+    pub out: std::path::PathBuf,
+    /// Clean episodes whose residuals calibrate the detector.
+    pub calibration_episodes: usize,
+    /// The threshold is this quantile of the clean residuals (its false-positive rate is 1 − q).
+    pub quantile: f64,
+    pub seed: u64,
+    /// Source revision recorded in the manifest.
+    pub commit: Option<String>,
+}
+
+/// The `q`-quantile of `v` (nearest rank), `None` when empty.
+pub fn quantile(v: &[f32], q: f64) -> Option<f32> {
+    let mut s: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f32::total_cmp);
+    let k = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1;
+    Some(s[k])
+}
+
+/// The commit of the checkout the trainer runs in, if git can say.
+pub fn current_commit() -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+        .filter(|s| !s.is_empty())
+}
+
+/// Writes a complete bundle: networks, manifest with provenance, the
+/// detector threshold calibrated on clean deterministic play (the way
+/// `dmat-run` plays), and `provenance.json` with every setting.
+pub fn export(opts: &ExportOptions) -> Result<Manifest> {
+    use crate::checkpoint::replace_dir;
+    use crate::rollout::{self, RolloutConfig};
+    use dmat::{Runtime, RuntimeOptions};
+
+    if !(opts.quantile > 0.0 && opts.quantile < 1.0) {
+        return Err(TrainError::invalid(
+            "--quantile",
+            "must lie strictly between 0 and 1",
+        ));
+    }
+    if opts.calibration_episodes == 0 {
+        return Err(TrainError::invalid(
+            "--calibration-episodes",
+            "must be at least 1",
+        ));
+    }
+    if opts.out.exists() && !opts.out.join(dmat::manifest::MANIFEST_FILE).exists() {
+        let empty = std::fs::read_dir(&opts.out)
+            .map(|mut d| d.next().is_none())
+            .unwrap_or(false);
+        if !empty {
+            return Err(TrainError::invalid(
+                "--out",
+                format!(
+                    "{} exists and is not a bundle: not overwriting it",
+                    opts.out.display()
+                ),
+            ));
+        }
+    }
+    let (sp, agents) = crate::selfplay::load_agents(&opts.agents)?;
+    let id = sp.settings.validate()?;
+    let dyn_state: crate::dynamics::DynamicsState =
+        crate::checkpoint::read_state(&opts.dynamics.join("checkpoint"))?
+            .ok_or_else(|| TrainError::checkpoint(&opts.dynamics, "no dynamics checkpoint here"))?;
+    let (dyn_sp, _) = crate::selfplay::load_agents(&dyn_state.settings.agents)?;
+    if dyn_sp.settings.game != sp.settings.game {
+        return Err(TrainError::invalid(
+            "--dynamics",
+            format!(
+                "a dynamics model of {}, the agents play {}",
+                dyn_sp.settings.game, sp.settings.game
+            ),
+        ));
+    }
+    let dynamics = crate::dynamics::load(&opts.dynamics)?.to_mlp()?;
+    let method = Method {
+        name: "ppo".into(),
+        settings: dmat::manifest::MethodSettings {
+            steps: Some(sp.env_steps),
+            seed: Some(sp.settings.seed),
+            commit: opts.commit.clone(),
+            ..Default::default()
+        },
+    };
+    let mut manifest = None;
+    replace_dir(&opts.out, |dir| {
+        let parts = BundleParts {
+            game: id,
+            attacker: &agents[0],
+            victim: &agents[1],
+            dynamics: dynamics.clone(),
+            rs_q: None,
+            method: method.clone(),
+            residual_threshold: 1.0,
+        };
+        let mut m = write_bundle(dir, &parts)?;
+        let mut rt = Runtime::open(dir, &RuntimeOptions::default())?;
+        let acts = [agents[0].act_dim, agents[1].act_dim];
+        let zeros = [vec![0.0f32; acts[0]], vec![0.0f32; acts[1]]];
+        let cfg = RolloutConfig {
+            episodes: opts.calibration_episodes,
+            max_steps: dmat_games::MAX_STEPS,
+            dense_weight: 1.0,
+            sparse_scale: 0.0,
+            seed: opts.seed,
+            stochastic: [false, false],
+            learn: [false, false],
+            attack: None,
+            record_transitions: false,
+            record_residuals: true,
+        };
+        let r = rollout::play(id, &mut rt, [&zeros[0], &zeros[1]], &cfg)?;
+        let threshold = quantile(&r.residuals, opts.quantile)
+            .ok_or_else(|| {
+                TrainError::invalid(
+                    "calibration",
+                    "no residual was measured (episodes of one step?)",
+                )
+            })?
+            .max(1e-6);
+        m.detector.residual_threshold = threshold;
+        m.write(dir)?;
+        let provenance = serde_json::json!({
+            "method": method.name,
+            "game": sp.settings.game,
+            "commit": opts.commit,
+            "selfplay": {
+                "run": opts.agents,
+                "settings": sp.settings,
+                "iterations": sp.iteration,
+                "env_steps": sp.env_steps,
+                "seconds": sp.seconds,
+            },
+            "dynamics": {
+                "run": opts.dynamics,
+                "settings": dyn_state.settings,
+                "epochs": dyn_state.epoch,
+                "seconds": dyn_state.seconds,
+            },
+            "calibration": {
+                "episodes": opts.calibration_episodes,
+                "seed": opts.seed,
+                "quantile": opts.quantile,
+                "residuals": r.residuals.len(),
+                "threshold": threshold,
+            },
+        });
+        let p = dir.join("provenance.json");
+        let mut text = serde_json::to_string_pretty(&provenance)
+            .map_err(|e| TrainError::invalid("provenance", e.to_string()))?;
+        text.push('\n');
+        std::fs::write(&p, text).map_err(|e| TrainError::io(&p, e))?;
+        manifest = Some(m);
+        Ok(())
+    })?;
+    Ok(manifest.expect("written"))
+}

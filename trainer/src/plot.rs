@@ -1,0 +1,211 @@
+//! The trainer's pictures: training curves from the CSV logs, and the
+//! paper's Figure 5 (value error with and without the dynamics model, mean
+//! with a ±1 std band). Drawn without text when no font is found.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use crate::dynamics::ValueErrorRow;
+use crate::error::{Result, TrainError};
+
+#[path = "../../src/bin/dmat_run/font.rs"]
+mod font;
+
+fn err(path: &Path) -> impl Fn(String) -> TrainError + '_ {
+    move |e| TrainError::invalid(format!("drawing {}", path.display()), e)
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(200, 30, 30),
+    RGBColor(30, 80, 200),
+    RGBColor(30, 150, 60),
+    RGBColor(200, 120, 0),
+    RGBColor(120, 40, 160),
+    RGBColor(90, 90, 90),
+];
+
+/// A line chart of `series` (name, y values) over `x`; returns whether it has text.
+pub fn lines(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    x: &[f64],
+    series: &[(&str, Vec<f64>)],
+) -> Result<bool> {
+    let e = err(path);
+    let text = font::font();
+    let finite = |v: &f64| v.is_finite();
+    let (x0, x1) = bounds(x.iter().copied().filter(finite));
+    let (y0, y1) = bounds(
+        series
+            .iter()
+            .flat_map(|(_, v)| v.iter().copied())
+            .filter(finite),
+    );
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    let mut b = ChartBuilder::on(&root);
+    b.margin(16);
+    if text {
+        b.caption(title, ("sans-serif", 20))
+            .x_label_area_size(36)
+            .y_label_area_size(64);
+    }
+    let mut c = b
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|x| e(x.to_string()))?;
+    if text {
+        c.configure_mesh()
+            .x_desc(x_label)
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+    }
+    for (k, (name, ys)) in series.iter().enumerate() {
+        let col = COLOURS[k % COLOURS.len()];
+        let pts: Vec<(f64, f64)> = x
+            .iter()
+            .copied()
+            .zip(ys.iter().copied())
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .collect();
+        let s = c
+            .draw_series(LineSeries::new(pts, col.stroke_width(2)))
+            .map_err(|x| e(x.to_string()))?;
+        if text {
+            s.label(*name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+    }
+    root.present().map_err(|x| e(x.to_string()))?;
+    Ok(text)
+}
+
+/// Figure 5: per step, the mean squared value error with the model and
+/// with the one-step TD estimate, each with a ±1 std band.
+pub fn value_error_chart(path: &Path, rows: &[ValueErrorRow]) -> Result<()> {
+    let e = err(path);
+    let text = font::font();
+    let steps: Vec<f64> = rows.iter().map(|r| r.step as f64).collect();
+    let (x0, x1) = bounds(steps.iter().copied());
+    let hi = rows
+        .iter()
+        .flat_map(|r| [r.with_model_mean + r.with_model_std, r.td_mean + r.td_std])
+        .filter(|v| v.is_finite());
+    let (_, y1) = bounds(hi.chain([0.0]));
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    let mut b = ChartBuilder::on(&root);
+    b.margin(16);
+    if text {
+        b.caption(
+            "victim: error of V(ŝ_{t+1}), with the dynamics model vs one-step TD",
+            ("sans-serif", 18),
+        )
+        .x_label_area_size(36)
+        .y_label_area_size(64);
+    }
+    let mut c = b
+        .build_cartesian_2d(x0..x1, 0.0..y1)
+        .map_err(|x| e(x.to_string()))?;
+    if text {
+        c.configure_mesh()
+            .x_desc("time step t")
+            .y_desc("squared error")
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+    }
+    type Curve = (&'static str, fn(&ValueErrorRow) -> (f64, f64), RGBColor);
+    let curves: [Curve; 2] = [
+        (
+            "with dynamics model",
+            |r| (r.with_model_mean, r.with_model_std),
+            COLOURS[1],
+        ),
+        (
+            "without (one-step TD)",
+            |r| (r.td_mean, r.td_std),
+            COLOURS[0],
+        ),
+    ];
+    for (name, get, col) in curves {
+        let upper: Vec<(f64, f64)> = rows
+            .iter()
+            .map(|r| (r.step as f64, get(r).0 + get(r).1))
+            .collect();
+        let lower: Vec<(f64, f64)> = rows
+            .iter()
+            .rev()
+            .map(|r| (r.step as f64, (get(r).0 - get(r).1).max(0.0)))
+            .collect();
+        let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
+        c.draw_series(std::iter::once(Polygon::new(band, col.mix(0.2).filled())))
+            .map_err(|x| e(x.to_string()))?;
+        let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r.step as f64, get(r).0)).collect();
+        let s = c
+            .draw_series(LineSeries::new(pts, col.stroke_width(2)))
+            .map_err(|x| e(x.to_string()))?;
+        if text {
+            s.label(name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|x| e(x.to_string()))?;
+    }
+    root.present().map_err(|x| e(x.to_string()))
+}
+
+/// A range holding every value, never empty.
+fn bounds(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+    for x in v {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    }
+    if lo > hi {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// A CSV log's numeric columns by header name (rows that do not parse are skipped).
+pub fn read_columns(path: &Path) -> Result<std::collections::HashMap<String, Vec<f64>>> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+    let mut lines = text.lines();
+    let head: Vec<String> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(String::from)
+        .collect();
+    let mut cols: std::collections::HashMap<String, Vec<f64>> =
+        head.iter().map(|h| (h.clone(), Vec::new())).collect();
+    for l in lines {
+        for (h, v) in head.iter().zip(l.split(',')) {
+            if let (Ok(x), Some(c)) = (v.parse::<f64>(), cols.get_mut(h)) {
+                c.push(x);
+            }
+        }
+    }
+    Ok(cols)
+}

@@ -1,0 +1,261 @@
+//! PPO (paper eq. 4): GAE advantages, the clipped surrogate, a value loss
+//! and an entropy bonus, minibatch epochs over one batch of rollouts. The
+//! hardening methods add their own loss through [`update`]'s `extra` hook
+//! (SA-PPO's KL regulariser, RADIAL's bound loss).
+
+use rand::Rng;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::agent::AgentNets;
+use crate::error::Result;
+use crate::mlp::matrix;
+
+/// PPO's settings (the defaults are the paper's and common MuJoCo ones).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    pub gamma: f64,
+    pub lambda: f64,
+    pub clip: f64,
+    pub epochs: usize,
+    pub minibatch: usize,
+    pub lr: f64,
+    pub vf_coef: f64,
+    pub ent_coef: f64,
+    pub max_grad_norm: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            gamma: 0.99,
+            lambda: 0.95,
+            clip: 0.2,
+            epochs: 4,
+            minibatch: 512,
+            lr: 3e-4,
+            vf_coef: 0.5,
+            ent_coef: 0.0,
+            max_grad_norm: 0.5,
+        }
+    }
+}
+
+/// One agent's part of one episode, as it saw and did it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Segment {
+    /// `T × obs_dim`: what the policy acted on (perturbed, under an attack).
+    pub obs: Vec<f32>,
+    /// `T × act_dim`: the sampled actions (before clipping to the bounds).
+    pub act: Vec<f32>,
+    /// `T` rewards.
+    pub rew: Vec<f32>,
+    /// The episode ended by the rules (no bootstrap); false: cut at the step limit.
+    pub terminal: bool,
+    /// The observation after the last step, for the bootstrap of a cut episode.
+    pub last_obs: Vec<f32>,
+}
+
+impl Segment {
+    pub fn len(&self) -> usize {
+        self.rew.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rew.is_empty()
+    }
+}
+
+/// Generalised advantage estimation over one segment: `values[t]` = V(s_t),
+/// `bootstrap` = V(s_T) (0 for a terminal end). Returns (advantages, returns).
+pub fn gae(
+    rew: &[f32],
+    values: &[f32],
+    bootstrap: f32,
+    gamma: f64,
+    lambda: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = rew.len();
+    let mut adv = vec![0.0f32; n];
+    let mut last = 0.0f64;
+    for t in (0..n).rev() {
+        let next = if t + 1 < n { values[t + 1] } else { bootstrap };
+        let delta = f64::from(rew[t]) + gamma * f64::from(next) - f64::from(values[t]);
+        last = delta + gamma * lambda * last;
+        adv[t] = last as f32;
+    }
+    let ret = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, ret)
+}
+
+/// Everything one update trains on.
+#[derive(Debug)]
+pub struct Batch {
+    pub obs: Tensor,
+    pub act: Tensor,
+    pub old_logp: Tensor,
+    pub adv: Tensor,
+    pub ret: Tensor,
+    pub len: usize,
+}
+
+/// Values, advantages and the old log-probabilities of `segments` under
+/// `agent` as it is now (it has not changed since the rollout).
+pub fn batch(agent: &AgentNets, segments: &[Segment], cfg: &PpoConfig) -> Result<Batch> {
+    let (d, a) = (agent.obs_dim, agent.act_dim);
+    let mut obs = Vec::new();
+    let mut act = Vec::new();
+    let mut adv = Vec::new();
+    let mut ret = Vec::new();
+    tch::no_grad(|| -> Result<()> {
+        for s in segments.iter().filter(|s| !s.is_empty()) {
+            let v = crate::mlp::to_vec(&agent.values(&matrix(&s.obs, d)))?;
+            let boot = if s.terminal {
+                0.0
+            } else {
+                crate::mlp::to_vec(&agent.values(&matrix(&s.last_obs, d)))?[0]
+            };
+            let (ad, re) = gae(&s.rew, &v, boot, cfg.gamma, cfg.lambda);
+            obs.extend_from_slice(&s.obs);
+            act.extend_from_slice(&s.act);
+            adv.extend(ad);
+            ret.extend(re);
+        }
+        Ok(())
+    })?;
+    let obs = matrix(&obs, d);
+    let act = matrix(&act, a);
+    let old_logp = tch::no_grad(|| agent.log_prob(&obs, &act));
+    Ok(Batch {
+        len: ret.len(),
+        obs,
+        act,
+        old_logp,
+        adv: Tensor::from_slice(&adv),
+        ret: Tensor::from_slice(&ret),
+    })
+}
+
+/// Means over one update's minibatches.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct UpdateStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+    pub extra_loss: f64,
+}
+
+/// A method's additional loss on a minibatch of (raw) observations.
+pub type ExtraLoss<'a> = dyn FnMut(&AgentNets, &Tensor) -> Result<Option<Tensor>> + 'a;
+
+/// PPO epochs over `b`; minibatch order drawn from `rng`.
+pub fn update(
+    agent: &AgentNets,
+    adam: &mut Adam,
+    b: &Batch,
+    cfg: &PpoConfig,
+    rng: &mut impl Rng,
+    extra: &mut ExtraLoss<'_>,
+) -> Result<UpdateStats> {
+    let params = agent.named_parameters();
+    let mut stats = UpdateStats::default();
+    let mut count = 0.0;
+    let mut idx: Vec<i64> = (0..b.len as i64).collect();
+    for _ in 0..cfg.epochs {
+        idx.shuffle(rng);
+        for chunk in idx.chunks(cfg.minibatch.max(1)) {
+            let mb = Tensor::from_slice(chunk);
+            let obs = b.obs.index_select(0, &mb);
+            let act = b.act.index_select(0, &mb);
+            let old = b.old_logp.index_select(0, &mb);
+            let adv = b.adv.index_select(0, &mb);
+            let adv = if chunk.len() > 1 {
+                (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8)
+            } else {
+                adv
+            };
+            let ret = b.ret.index_select(0, &mb);
+            let logp = agent.log_prob(&obs, &act);
+            let ratio = (&logp - &old).exp();
+            let s1 = &ratio * &adv;
+            let s2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * &adv;
+            let pg = -s1.min_other(&s2).mean(Kind::Float);
+            let v = agent.values(&obs);
+            let vl = (&v - &ret).pow_tensor_scalar(2).mean(Kind::Float);
+            let ent = agent.entropy();
+            let mut loss = &pg + &vl * cfg.vf_coef - &ent * cfg.ent_coef;
+            let ex = extra(agent, &obs)?;
+            if let Some(e) = &ex {
+                loss += e;
+                stats.extra_loss += e.double_value(&[]);
+            }
+            Adam::zero_grad(&params);
+            loss.backward();
+            Adam::clip_grad_norm(&params, cfg.max_grad_norm);
+            adam.step(&params);
+            tch::no_grad(|| {
+                let lr = &logp - &old;
+                stats.approx_kl += ((lr.exp() - 1.0) - &lr).mean(Kind::Float).double_value(&[]);
+                stats.clip_frac += (ratio - 1.0)
+                    .abs()
+                    .gt(cfg.clip)
+                    .to_kind(Kind::Float)
+                    .mean(Kind::Float)
+                    .double_value(&[]);
+            });
+            stats.policy_loss += pg.double_value(&[]);
+            stats.value_loss += vl.double_value(&[]);
+            stats.entropy += ent.double_value(&[]);
+            count += 1.0;
+        }
+    }
+    if count > 0.0 {
+        for x in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.approx_kl,
+            &mut stats.clip_frac,
+            &mut stats.extra_loss,
+        ] {
+            *x /= count;
+        }
+    }
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// GAE against the definition written out for three steps.
+    #[test]
+    fn gae_matches_the_hand_computed_case() {
+        let (g, l) = (0.9, 0.5);
+        let rew = [1.0f32, 0.0, 2.0];
+        let v = [0.5f32, 1.0, -1.0];
+        let boot = 3.0f32;
+        let d: Vec<f64> = (0..3)
+            .map(|t| {
+                let next = if t < 2 {
+                    f64::from(v[t + 1])
+                } else {
+                    f64::from(boot)
+                };
+                f64::from(rew[t]) + g * next - f64::from(v[t])
+            })
+            .collect();
+        let a2 = d[2];
+        let a1 = d[1] + g * l * a2;
+        let a0 = d[0] + g * l * a1;
+        let (adv, ret) = gae(&rew, &v, boot, g, l);
+        for (x, y) in adv.iter().zip([a0, a1, a2]) {
+            assert!((f64::from(*x) - y).abs() < 1e-6, "{adv:?}");
+        }
+        assert!((ret[0] - (a0 as f32 + 0.5)).abs() < 1e-6);
+    }
+}

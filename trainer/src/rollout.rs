@@ -1,0 +1,306 @@
+//! Rollouts through the runtime: both agents act through ONNX Runtime on a
+//! bundle written from the current networks (the policy mean, plus the
+//! Gaussian noise of a learning agent), and under an attack the victim's
+//! observation is perturbed by the runtime's own `perturb`, so what training
+//! sees is what a deployed runtime computes. Physics steps run on all cores.
+
+use ndarray::Array2;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+
+use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
+use dmat_games::{Game, GameId, Outcome, episode_seed};
+
+use crate::error::{Result, TrainError};
+use crate::ppo::Segment;
+
+/// How one batch of episodes is played.
+#[derive(Clone, Debug)]
+pub struct RolloutConfig {
+    /// Episodes, played side by side.
+    pub episodes: usize,
+    /// Episodes longer than this are cut (and bootstrapped): a short game
+    /// for quick runs; the rules' own limit is 500.
+    pub max_steps: usize,
+    /// Weight of the dense shaping reward (annealed from 1 to 0).
+    pub dense_weight: f64,
+    /// Factor on the sparse ±1000 outcome reward.
+    pub sparse_scale: f64,
+    /// Seeds the games' starts and the action noise.
+    pub seed: u64,
+    /// Per agent: sample around the mean (true) or act on the mean.
+    pub stochastic: [bool; 2],
+    /// Per agent: keep its experience for training.
+    pub learn: [bool; 2],
+    /// Applied to the victim's (agent 1's) observation at every step.
+    pub attack: Option<AttackConfig>,
+    /// Keep every clean transition (for the dynamics model).
+    pub record_transitions: bool,
+    /// Measure the runtime's dynamics residual of every step after each
+    /// episode's first (the detector's calibration).
+    pub record_residuals: bool,
+}
+
+/// One clean step of one episode: what both agents observed (unperturbed),
+/// the actions applied (clipped), what they observed next, and the rewards.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Transition {
+    pub episode: usize,
+    pub step: usize,
+    pub obs: [Vec<f32>; 2],
+    pub act: [Vec<f32>; 2],
+    pub next_obs: [Vec<f32>; 2],
+    /// The reward each agent trained on at this step.
+    pub rew: [f32; 2],
+    /// The episode ended at this step.
+    pub terminal: bool,
+}
+
+/// What a batch of episodes produced.
+#[derive(Debug, Default)]
+pub struct Rollout {
+    /// Per agent, one segment per episode (empty for a non-learning agent).
+    pub segments: [Vec<Segment>; 2],
+    /// Per episode: the outcome (`Running` when cut at `max_steps`).
+    pub outcomes: Vec<Outcome>,
+    /// Per episode: each agent's undiscounted return of the reward trained on.
+    pub returns: Vec<[f64; 2]>,
+    /// Per episode: each agent's dense return.
+    pub dense_returns: Vec<[f64; 2]>,
+    /// Control steps played, over all episodes.
+    pub env_steps: usize,
+    /// With `record_transitions`: every step of every episode, in order.
+    pub transitions: Vec<Transition>,
+    /// With `record_residuals`: the residual of every checked step.
+    pub residuals: Vec<f32>,
+}
+
+impl Rollout {
+    /// Wins of agent `a`, ties, and decisive episodes.
+    pub fn wins(&self, a: usize) -> usize {
+        self.outcomes
+            .iter()
+            .filter(|o| **o == Outcome::Win(a))
+            .count()
+    }
+
+    pub fn ties(&self) -> usize {
+        self.outcomes
+            .iter()
+            .filter(|o| matches!(o, Outcome::Tie | Outcome::Running))
+            .count()
+    }
+}
+
+/// Plays `cfg.episodes` episodes of `game` with the policies of `rt`'s bundle;
+/// `log_std` is each agent's Gaussian log-std (used when it is stochastic).
+pub fn play(
+    game: GameId,
+    rt: &mut Runtime,
+    log_std: [&[f32]; 2],
+    cfg: &RolloutConfig,
+) -> Result<Rollout> {
+    let proto = Game::new(game)?;
+    let n = cfg.episodes;
+    let dims = [proto.obs_dim(0), proto.obs_dim(1)];
+    let acts = [proto.act_dim(0), proto.act_dim(1)];
+    for a in 0..2 {
+        if log_std[a].len() != acts[a] {
+            return Err(TrainError::invalid(
+                format!("agent {a} log_std"),
+                format!(
+                    "{} entries, the game's action has {}",
+                    log_std[a].len(),
+                    acts[a]
+                ),
+            ));
+        }
+    }
+    let bounds: [(Vec<f32>, Vec<f32>); 2] = [0, 1].map(|a| {
+        let (lo, hi) = proto.action_bounds(a);
+        (
+            lo.iter().map(|&v| v as f32).collect(),
+            hi.iter().map(|&v| v as f32).collect(),
+        )
+    });
+    let mut games: Vec<Game> = (0..n)
+        .map(|e| proto.sibling(episode_seed(cfg.seed, e, 0)))
+        .collect();
+    let mut rngs: Vec<ChaCha8Rng> = (0..n)
+        .map(|e| ChaCha8Rng::seed_from_u64(episode_seed(cfg.seed, e, 1)))
+        .collect();
+    let mut obs: Vec<[Vec<f32>; 2]> = games.iter().map(|g| [g.observe(0), g.observe(1)]).collect();
+    let mut segs: Vec<[Segment; 2]> = vec![Default::default(); n];
+    let mut done: Vec<Option<Outcome>> = vec![None; n];
+    let mut ret = vec![[0.0f64; 2]; n];
+    let mut dense = vec![[0.0f64; 2]; n];
+    let mut out = Rollout::default();
+    // Per game, the previous step: both observations and applied actions.
+    let mut prev: Vec<Option<[Vec<f32>; 4]>> = vec![None; n];
+    for t in 0..cfg.max_steps {
+        let active: Vec<usize> = (0..n).filter(|&i| done[i].is_none()).collect();
+        if active.is_empty() {
+            break;
+        }
+        let m = active.len();
+        let batch = |a: usize| {
+            let mut x = Array2::<f32>::zeros((m, dims[a]));
+            for (r, &i) in active.iter().enumerate() {
+                x.row_mut(r)
+                    .iter_mut()
+                    .zip(&obs[i][a])
+                    .for_each(|(d, s)| *d = *s);
+            }
+            x
+        };
+        let oa = batch(0);
+        let clean_ov = batch(1);
+        let mut ov = clean_ov.clone();
+        if let Some(attack) = &cfg.attack {
+            let c = AttackConfig {
+                seed: episode_seed(cfg.seed ^ attack.seed, t, 2),
+                ..attack.clone()
+            };
+            ov = rt.perturb(oa.view(), ov.view(), &c)?.obs_vic;
+        }
+        if cfg.record_residuals && prev[active[0]].is_some() {
+            let rows = |k: usize, dim: usize| {
+                let mut x = Array2::<f32>::zeros((m, dim));
+                for (r, &i) in active.iter().enumerate() {
+                    let p = prev[i].as_ref().expect("games run in lockstep");
+                    x.row_mut(r)
+                        .iter_mut()
+                        .zip(&p[k])
+                        .for_each(|(d, s)| *d = *s);
+                }
+                x
+            };
+            let p = [
+                rows(0, dims[0]),
+                rows(1, dims[1]),
+                rows(2, acts[0]),
+                rows(3, acts[1]),
+            ];
+            let probe = |kind| AttackConfig {
+                steps: 1,
+                ..AttackConfig::new(kind)
+            };
+            let report = rt.check(
+                oa.view(),
+                ov.view(),
+                Some(Previous {
+                    obs_att: p[0].view(),
+                    obs_vic: p[1].view(),
+                    act_att: p[2].view(),
+                    act_vic: p[3].view(),
+                }),
+                &CheckConfig {
+                    fla: probe(AttackKind::Fla),
+                    mad: probe(AttackKind::Mad),
+                    filter: false,
+                },
+            )?;
+            out.residuals.extend(report.residual.unwrap_or_default());
+        }
+        let means = [
+            rt.mean(Agent::Attacker, oa.view())?,
+            rt.mean(Agent::Victim, ov.view())?,
+        ];
+        let seen = [&oa, &ov];
+        let mut actions: Vec<[Vec<f64>; 2]> = Vec::with_capacity(m);
+        for (r, &i) in active.iter().enumerate() {
+            let mut pair: [Vec<f64>; 2] = Default::default();
+            for a in 0..2 {
+                let mut sample: Vec<f32> = means[a].row(r).to_vec();
+                if cfg.stochastic[a] {
+                    for (j, v) in sample.iter_mut().enumerate() {
+                        let z: f32 = StandardNormal.sample(&mut rngs[i]);
+                        *v += log_std[a][j].exp() * z;
+                    }
+                }
+                if cfg.learn[a] {
+                    segs[i][a].obs.extend(seen[a].row(r).iter());
+                    segs[i][a].act.extend_from_slice(&sample);
+                }
+                pair[a] = sample
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &v)| f64::from(v.clamp(bounds[a].0[j], bounds[a].1[j])))
+                    .collect();
+            }
+            if cfg.record_residuals {
+                prev[i] = Some([
+                    oa.row(r).to_vec(),
+                    ov.row(r).to_vec(),
+                    pair[0].iter().map(|&v| v as f32).collect(),
+                    pair[1].iter().map(|&v| v as f32).collect(),
+                ]);
+            }
+            actions.push(pair);
+        }
+        let mut stepping: Vec<(usize, &mut Game)> = games
+            .iter_mut()
+            .enumerate()
+            .filter(|(i, _)| done[*i].is_none())
+            .collect();
+        let results: Vec<_> = stepping
+            .par_iter_mut()
+            .zip(actions.par_iter())
+            .map(|((_, g), act)| g.step(&act[0], &act[1]))
+            .collect();
+        for (r, res) in results.into_iter().enumerate() {
+            let i = active[r];
+            let s = res?;
+            out.env_steps += 1;
+            if cfg.record_transitions {
+                let dense_or = |a: usize| {
+                    (cfg.dense_weight * s.dense_reward[a] + cfg.sparse_scale * s.sparse_reward[a])
+                        as f32
+                };
+                out.transitions.push(Transition {
+                    episode: i,
+                    step: t,
+                    obs: [oa.row(r).to_vec(), clean_ov.row(r).to_vec()],
+                    act: [0, 1].map(|a| actions[r][a].iter().map(|&v| v as f32).collect()),
+                    next_obs: s.obs.clone(),
+                    rew: [dense_or(0), dense_or(1)],
+                    terminal: s.outcome != Outcome::Running,
+                });
+            }
+            for a in 0..2 {
+                let rew =
+                    cfg.dense_weight * s.dense_reward[a] + cfg.sparse_scale * s.sparse_reward[a];
+                ret[i][a] += rew;
+                dense[i][a] += s.dense_reward[a];
+                if cfg.learn[a] {
+                    segs[i][a].rew.push(rew as f32);
+                }
+            }
+            obs[i] = s.obs;
+            if s.outcome != Outcome::Running {
+                done[i] = Some(s.outcome);
+                for seg in &mut segs[i] {
+                    seg.terminal = true;
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        let outcome = done[i].unwrap_or(Outcome::Running);
+        out.outcomes.push(outcome);
+        out.returns.push(ret[i]);
+        out.dense_returns.push(dense[i]);
+        for a in 0..2 {
+            if cfg.learn[a] {
+                let mut s = std::mem::take(&mut segs[i][a]);
+                if !s.terminal {
+                    s.last_obs = obs[i][a].clone();
+                }
+                out.segments[a].push(s);
+            }
+        }
+    }
+    Ok(out)
+}

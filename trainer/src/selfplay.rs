@@ -1,0 +1,455 @@
+//! `selfplay`: PPO for both clean agents of a game at once. Each iteration
+//! plays two batches of episodes: the current attacker against a victim
+//! drawn from the victim's earlier snapshots (or the current one), and the
+//! current victim against a drawn attacker; each current agent then trains
+//! on its own batch. The dense shaping reward is annealed linearly to the
+//! sparse outcome. Checkpointed after every iteration; resumable.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use dmat::manifest::{Method, MethodSettings};
+use dmat::{Runtime, RuntimeOptions};
+use dmat_games::{Game, GameId, episode_seed};
+
+use crate::adam::Adam;
+use crate::agent::AgentNets;
+use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
+use crate::error::{Result, TrainError};
+use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::ppo::{self, PpoConfig, UpdateStats};
+use crate::rollout::{self, Rollout, RolloutConfig};
+
+/// Everything that fixes a self-play run's numbers (a resumed run must
+/// have the same; only the number of iterations may grow).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelfplaySettings {
+    pub game: String,
+    pub seed: u64,
+    /// Episodes per agent per iteration.
+    pub episodes: usize,
+    pub max_steps: usize,
+    /// Iterations over which the dense reward's weight falls from 1 to 0.
+    pub anneal_iterations: usize,
+    pub sparse_scale: f64,
+    /// A snapshot of each agent every this many iterations (opponent pool).
+    pub snapshot_every: usize,
+    pub ppo: PpoConfig,
+}
+
+impl SelfplaySettings {
+    /// The defaults for `game`.
+    pub fn new(game: GameId, seed: u64) -> SelfplaySettings {
+        SelfplaySettings {
+            game: game.name().into(),
+            seed,
+            episodes: 16,
+            max_steps: dmat_games::MAX_STEPS,
+            anneal_iterations: 200,
+            sparse_scale: 0.01,
+            snapshot_every: 10,
+            ppo: PpoConfig::default(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<GameId> {
+        let id: GameId = self.game.parse().map_err(|_| {
+            let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
+            TrainError::invalid(
+                "--game",
+                format!("unknown game `{}` (known: {})", self.game, known.join(", ")),
+            )
+        })?;
+        for (what, v) in [
+            ("--episodes", self.episodes),
+            ("--max-steps", self.max_steps),
+            ("--snapshot-every", self.snapshot_every),
+            ("--epochs", self.ppo.epochs),
+            ("--minibatch", self.ppo.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
+            return Err(TrainError::invalid(
+                "--sparse-scale",
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(id)
+    }
+
+    /// Weight of the dense reward at iteration `it`.
+    pub fn dense_weight(&self, it: usize) -> f64 {
+        if self.anneal_iterations == 0 {
+            0.0
+        } else {
+            (1.0 - it as f64 / self.anneal_iterations as f64).max(0.0)
+        }
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelfplayState {
+    pub settings: SelfplaySettings,
+    /// Iterations done.
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+    /// Iterations after which snapshots were taken (both agents).
+    pub snapshots: Vec<usize>,
+}
+
+/// One CSV row per iteration.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct IterationLog {
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub dense_weight: f64,
+    /// The current attacker's batch: its wins, losses, ties.
+    pub att_wins: usize,
+    pub att_losses: usize,
+    pub att_ties: usize,
+    pub att_return: f64,
+    pub att_dense_return: f64,
+    /// The current victim's batch.
+    pub vic_wins: usize,
+    pub vic_losses: usize,
+    pub vic_ties: usize,
+    pub vic_return: f64,
+    pub vic_dense_return: f64,
+    pub att_kl: f64,
+    pub vic_kl: f64,
+    pub att_value_loss: f64,
+    pub vic_value_loss: f64,
+    pub steps_per_s: f64,
+}
+
+/// The CSV header of [`IterationLog`].
+pub const LOG_HEADER: &str = "iteration,env_steps,dense_weight,att_wins,att_losses,att_ties,att_return,att_dense_return,vic_wins,vic_losses,vic_ties,vic_return,vic_dense_return,att_kl,vic_kl,att_value_loss,vic_value_loss,steps_per_s";
+
+impl IterationLog {
+    fn csv(&self) -> String {
+        format!(
+            "{},{},{:.4},{},{},{},{:.4},{:.4},{},{},{},{:.4},{:.4},{:.6},{:.6},{:.4},{:.4},{:.1}",
+            self.iteration,
+            self.env_steps,
+            self.dense_weight,
+            self.att_wins,
+            self.att_losses,
+            self.att_ties,
+            self.att_return,
+            self.att_dense_return,
+            self.vic_wins,
+            self.vic_losses,
+            self.vic_ties,
+            self.vic_return,
+            self.vic_dense_return,
+            self.att_kl,
+            self.vic_kl,
+            self.att_value_loss,
+            self.vic_value_loss,
+            self.steps_per_s
+        )
+    }
+}
+
+/// The files of a self-play run folder.
+pub struct RunPaths {
+    pub root: PathBuf,
+}
+
+impl RunPaths {
+    pub fn checkpoint(&self) -> PathBuf {
+        self.root.join("checkpoint")
+    }
+    pub fn snapshots(&self) -> PathBuf {
+        self.root.join("snapshots")
+    }
+    pub fn log(&self) -> PathBuf {
+        self.root.join("log.csv")
+    }
+    fn rollout(&self, k: usize) -> PathBuf {
+        self.root.join("rollout").join(format!("pair{k}"))
+    }
+}
+
+/// A run's agents and optimisers, as loaded or created.
+pub struct Trainee {
+    pub agents: [AgentNets; 2],
+    pub adams: [Adam; 2],
+}
+
+impl Trainee {
+    pub fn new(game: &Game, seed: u64, lr: f64) -> Trainee {
+        let agents = [0, 1]
+            .map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), episode_seed(seed, a, 11)));
+        let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), lr));
+        Trainee { agents, adams }
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        for (a, stem) in ["att", "vic"].iter().enumerate() {
+            self.agents[a].save(dir, stem)?;
+            self.adams[a].save(&dir.join(format!("{stem}.adam")))?;
+        }
+        Ok(())
+    }
+
+    pub fn load(&mut self, dir: &Path) -> Result<()> {
+        for (a, stem) in ["att", "vic"].iter().enumerate() {
+            self.agents[a].load(dir, stem)?;
+            self.adams[a].load(&dir.join(format!("{stem}.adam")))?;
+        }
+        Ok(())
+    }
+}
+
+/// Options that do not change the numbers.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// No progress bar (tests).
+    pub quiet: bool,
+}
+
+/// The opponent of agent `learner`'s batch: the other side's snapshot taken
+/// after `Some(iteration)`, or the current networks (`None`), uniformly.
+fn draw_opponent(rng: &mut ChaCha8Rng, snapshots: &[usize]) -> Option<usize> {
+    let k = rng.random_range(0..=snapshots.len());
+    snapshots.get(k).copied()
+}
+
+fn snapshot_stem(side: usize, it: usize) -> String {
+    format!("{}_{it:06}", ["att", "vic"][side])
+}
+
+/// Runs (or resumes) self-play in `out` up to `iterations` iterations; the
+/// log of every iteration done in this call is returned.
+pub fn run(
+    settings: &SelfplaySettings,
+    iterations: usize,
+    out: &Path,
+    opts: &RunOptions,
+) -> Result<Vec<IterationLog>> {
+    let id = settings.validate()?;
+    let game = Game::new(id)?;
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
+    let mut trainee = Trainee::new(&game, settings.seed, settings.ppo.lr);
+    let mut state = match checkpoint::read_state::<SelfplayState>(&paths.checkpoint())? {
+        Some(s) => {
+            if s.settings != *settings {
+                return Err(TrainError::checkpoint(
+                    &paths.checkpoint(),
+                    format!(
+                        "made with other settings ({}); use another --out or the same settings",
+                        serde_json::to_string(&s.settings).unwrap_or_default()
+                    ),
+                ));
+            }
+            trainee.load(&paths.checkpoint())?;
+            s
+        }
+        None => {
+            if out.join("log.csv").exists() {
+                return Err(TrainError::invalid(
+                    "--out",
+                    format!(
+                        "{} holds a log but no checkpoint: not overwriting it",
+                        out.display()
+                    ),
+                ));
+            }
+            SelfplayState {
+                settings: settings.clone(),
+                iteration: 0,
+                env_steps: 0,
+                seconds: 0.0,
+                snapshots: Vec::new(),
+            }
+        }
+    };
+    truncate_log(&paths.log(), state.iteration, LOG_HEADER)?;
+    let bar = if opts.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(iterations as u64);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} selfplay [{elapsed_precise}] {bar:30} {pos}/{len} it  {msg}",
+            )
+            .expect("valid template"),
+        );
+        b
+    };
+    bar.set_position(state.iteration.min(iterations) as u64);
+    let mut logs = Vec::new();
+    while state.iteration < iterations {
+        let it = state.iteration;
+        let start = Instant::now();
+        let it_seed = episode_seed(settings.seed, it, 7);
+        let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
+        let weight = settings.dense_weight(it);
+        let mut rollouts: Vec<Rollout> = Vec::new();
+        for learner in 0..2 {
+            let other = 1 - learner;
+            let opponent = draw_opponent(&mut rng, &state.snapshots);
+            let loaded;
+            let opp: &AgentNets = match opponent {
+                Some(snap) => {
+                    let mut n = AgentNets::new(game.obs_dim(other), game.act_dim(other), 0);
+                    n.load(&paths.snapshots(), &snapshot_stem(other, snap))?;
+                    loaded = n;
+                    &loaded
+                }
+                None => &trainee.agents[other],
+            };
+            let (att, vic) = if learner == 0 {
+                (&trainee.agents[0], opp)
+            } else {
+                (opp, &trainee.agents[1])
+            };
+            let dir = paths.rollout(learner);
+            write_bundle(
+                &dir,
+                &BundleParts {
+                    game: id,
+                    attacker: att,
+                    victim: vic,
+                    dynamics: still_dynamics(&game),
+                    rs_q: None,
+                    method: Method {
+                        name: "snapshot".into(),
+                        settings: MethodSettings::default(),
+                    },
+                    residual_threshold: 1.0,
+                },
+            )?;
+            let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
+            let ls = [att.log_std_vec()?, vic.log_std_vec()?];
+            let cfg = RolloutConfig {
+                episodes: settings.episodes,
+                max_steps: settings.max_steps,
+                dense_weight: weight,
+                sparse_scale: settings.sparse_scale,
+                seed: episode_seed(it_seed, learner, 3),
+                stochastic: [true, true],
+                learn: [learner == 0, learner == 1],
+                attack: None,
+                record_transitions: false,
+                record_residuals: false,
+            };
+            rollouts.push(rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?);
+        }
+        let mut stats = [UpdateStats::default(); 2];
+        for a in 0..2 {
+            let segs = &rollouts[a].segments[a];
+            let b = ppo::batch(&trainee.agents[a], segs, &settings.ppo)?;
+            stats[a] = ppo::update(
+                &trainee.agents[a],
+                &mut trainee.adams[a],
+                &b,
+                &settings.ppo,
+                &mut rng,
+                &mut |_, _| Ok(None),
+            )?;
+            for s in segs {
+                trainee.agents[a].norm.update(&s.obs);
+            }
+        }
+        let steps: usize = rollouts.iter().map(|r| r.env_steps).sum();
+        state.env_steps += steps as u64;
+        state.iteration += 1;
+        if state.iteration % settings.snapshot_every == 0 {
+            for a in 0..2 {
+                trainee.agents[a].save(&paths.snapshots(), &snapshot_stem(a, state.iteration))?;
+            }
+            state.snapshots.push(state.iteration);
+        }
+        let secs = start.elapsed().as_secs_f64();
+        state.seconds += secs;
+        let mean = |r: &Rollout, a: usize, dense: bool| {
+            let v = if dense { &r.dense_returns } else { &r.returns };
+            v.iter().map(|x| x[a]).sum::<f64>() / v.len().max(1) as f64
+        };
+        let log = IterationLog {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            dense_weight: weight,
+            att_wins: rollouts[0].wins(0),
+            att_losses: rollouts[0].wins(1),
+            att_ties: rollouts[0].ties(),
+            att_return: mean(&rollouts[0], 0, false),
+            att_dense_return: mean(&rollouts[0], 0, true),
+            vic_wins: rollouts[1].wins(1),
+            vic_losses: rollouts[1].wins(0),
+            vic_ties: rollouts[1].ties(),
+            vic_return: mean(&rollouts[1], 1, false),
+            vic_dense_return: mean(&rollouts[1], 1, true),
+            att_kl: stats[0].approx_kl,
+            vic_kl: stats[1].approx_kl,
+            att_value_loss: stats[0].value_loss,
+            vic_value_loss: stats[1].value_loss,
+            steps_per_s: steps as f64 / secs.max(1e-9),
+        };
+        replace_dir(&paths.checkpoint(), |dir| {
+            trainee.save(dir)?;
+            checkpoint::write_state(dir, &state)
+        })?;
+        append_log(&paths.log(), &log.csv())?;
+        bar.set_position(state.iteration as u64);
+        bar.set_message(format!(
+            "victim W/L/T {}/{}/{}  {:.0} steps/s",
+            log.vic_wins, log.vic_losses, log.vic_ties, log.steps_per_s
+        ));
+        logs.push(log);
+    }
+    bar.finish_and_clear();
+    draw_curves(out)?;
+    Ok(logs)
+}
+
+/// `curves.png`: both agents' returns per iteration, from the log.
+pub fn draw_curves(out: &Path) -> Result<()> {
+    let cols = crate::plot::read_columns(&out.join("log.csv"))?;
+    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
+    crate::plot::lines(
+        &out.join("curves.png"),
+        "self-play: mean episode return per iteration",
+        "iteration",
+        &get("iteration"),
+        &[
+            ("attacker return", get("att_return")),
+            ("victim return", get("vic_return")),
+            ("attacker dense return", get("att_dense_return")),
+            ("victim dense return", get("vic_dense_return")),
+        ],
+    )?;
+    Ok(())
+}
+
+/// Loads the agents of a finished (or interrupted) self-play run.
+pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
+    let state: SelfplayState = checkpoint::read_state(&paths.checkpoint())?.ok_or_else(|| {
+        TrainError::checkpoint(&paths.checkpoint(), "no self-play checkpoint here")
+    })?;
+    let id = state.settings.validate()?;
+    let game = Game::new(id)?;
+    let mut t = Trainee::new(&game, state.settings.seed, state.settings.ppo.lr);
+    t.load(&paths.checkpoint())?;
+    Ok((state, t.agents))
+}

@@ -1,0 +1,260 @@
+//! Self-play and the dynamics model, in runs of seconds: learning shows in
+//! the returns and in the held-out error; an interrupted and resumed run ends
+//! where an uninterrupted one does; bad input is refused with exit code 2
+//! and nothing overwritten.
+
+use std::path::Path;
+use std::process::Command;
+
+use dmat_games::GameId;
+use dmat_trainer::dynamics::{self, DynamicsSettings};
+use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
+
+const QUIET: RunOptions = RunOptions { quiet: true };
+
+/// Sumo Ants cut at 30 steps: a short game where the dense shaping reward
+/// (distance to the ring's centre, control and contact costs) is most of
+/// the signal. The dense weight stays at 1 (no annealing within the run).
+fn short_game(seed: u64) -> SelfplaySettings {
+    let mut s = SelfplaySettings::new(GameId::SumoAnts, seed);
+    s.episodes = 16;
+    s.max_steps = 30;
+    s.anneal_iterations = 1_000_000;
+    s.snapshot_every = 5;
+    s.ppo.epochs = 10;
+    s.ppo.minibatch = 64;
+    s.ppo.lr = 1e-3;
+    s
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn ppo_return_rises_on_a_short_game() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let logs = selfplay::run(&short_game(1), 25, tmp.path(), &QUIET).unwrap();
+    assert_eq!(logs.len(), 25);
+    // Both agents' batches, averaged over the first and the last 5 iterations.
+    let both = |l: &selfplay::IterationLog| (l.att_return + l.vic_return) / 2.0;
+    let first = mean(&logs[..5].iter().map(both).collect::<Vec<_>>());
+    let last = mean(&logs[20..].iter().map(both).collect::<Vec<_>>());
+    // Iteration-to-iteration noise of these means is about ±0.3 (measured).
+    assert!(
+        last > first + 1.0,
+        "mean return did not rise: {first:.2} over iterations 1-5, {last:.2} over 21-25"
+    );
+    // The run's own pictures and logs.
+    let png = std::fs::read(tmp.path().join("curves.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    let log = std::fs::read_to_string(tmp.path().join("log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 26);
+    assert!(tmp.path().join("snapshots").join("att_000025.ot").exists());
+}
+
+/// The log without its wall-clock column.
+fn log_numbers(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("log.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+/// The ONNX files of a bundle exported from the run's agents, by name and bytes.
+fn exported(dir: &Path, out: &Path) -> Vec<(String, Vec<u8>)> {
+    let (_, agents) = selfplay::load_agents(dir).unwrap();
+    let game = dmat_games::Game::new(GameId::SumoAnts).unwrap();
+    dmat_trainer::export::write_bundle(
+        out,
+        &dmat_trainer::export::BundleParts {
+            game: GameId::SumoAnts,
+            attacker: &agents[0],
+            victim: &agents[1],
+            dynamics: dmat_trainer::export::still_dynamics(&game),
+            rs_q: None,
+            method: dmat::manifest::Method::default(),
+            residual_threshold: 1.0,
+        },
+    )
+    .unwrap();
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "onnx"))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn resumed_run_ends_where_an_uninterrupted_one_does() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(4);
+    s.max_steps = 20;
+    s.snapshot_every = 2;
+    let (whole, parts) = (tmp.path().join("whole"), tmp.path().join("parts"));
+    selfplay::run(&s, 5, &whole, &QUIET).unwrap();
+    selfplay::run(&s, 2, &parts, &QUIET).unwrap();
+    // Rows after the last checkpoint (a run killed mid-iteration) are dropped on resume.
+    std::fs::write(
+        parts.join("log.csv"),
+        std::fs::read_to_string(parts.join("log.csv")).unwrap() + "3,garbage\n",
+    )
+    .unwrap();
+    let resumed = selfplay::run(&s, 5, &parts, &QUIET).unwrap();
+    assert_eq!(
+        resumed.first().unwrap().iteration,
+        3,
+        "resumed at the checkpoint"
+    );
+    assert_eq!(log_numbers(&whole), log_numbers(&parts));
+    assert_eq!(
+        exported(&whole, &tmp.path().join("bw")),
+        exported(&parts, &tmp.path().join("bp")),
+        "the resumed run's networks differ"
+    );
+    // A finished run asked for no more iterations does nothing.
+    assert!(selfplay::run(&s, 5, &parts, &QUIET).unwrap().is_empty());
+}
+
+fn train(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+        .args(args)
+        .output()
+        .expect("dmat-train starts")
+}
+
+fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = Vec::new();
+    for e in walk(dir) {
+        v.push((e.display().to_string(), std::fs::read(&e).unwrap()));
+    }
+    v.sort();
+    v
+}
+
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
+fn refused(args: &[&str], needle: &str) {
+    let o = train(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in: {err}"
+    );
+}
+
+#[test]
+fn bad_input_is_refused_and_nothing_is_overwritten() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    let base = [
+        "selfplay",
+        "--game",
+        "sumo-ants",
+        "--out",
+        r,
+        "--episodes",
+        "2",
+        "--max-steps",
+        "5",
+        "--quiet",
+    ];
+    refused(
+        &["selfplay", "--game", "sumo-chess", "--out", r],
+        "unknown game `sumo-chess`",
+    );
+    assert!(!run.exists(), "a refused run created its folder");
+    let mut args = base.to_vec();
+    args.extend(["--iterations", "1"]);
+    let o = train(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let before = snapshot(&run);
+    // Another seed is another run: its checkpoint is not continued.
+    let mut other = args.clone();
+    other.extend(["--seed", "7"]);
+    refused(&other, "made with other settings");
+    assert_eq!(snapshot(&run), before);
+    refused(
+        &[&args[..], &["--lr", "-1"]].concat(),
+        "--lr: must be a finite number > 0",
+    );
+    // A corrupt checkpoint: a clear error naming it, nothing written.
+    let w = run.join("checkpoint").join("vic.ot");
+    std::fs::write(&w, b"not a tensor file").unwrap();
+    let before = snapshot(&run);
+    let mut more = base.to_vec();
+    more.extend(["--iterations", "2"]);
+    refused(&more, "vic.ot");
+    assert_eq!(snapshot(&run), before);
+    std::fs::write(run.join("checkpoint").join("state.json"), b"{").unwrap();
+    refused(&more, "state.json: corrupt");
+    // The dynamics model of a folder that holds no self-play run.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    refused(
+        &[
+            "dynamics",
+            "--agents",
+            empty.to_str().unwrap(),
+            "--out",
+            tmp.path().join("d").to_str().unwrap(),
+        ],
+        "no self-play checkpoint here",
+    );
+}
+
+/// The dynamics model's held-out error falls below predicting no change,
+/// on the whole state and on the opponent block; Figure 5 is drawn.
+#[test]
+fn dynamics_beats_predicting_no_change() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let agents = tmp.path().join("agents");
+    let mut s = short_game(2);
+    s.max_steps = 60;
+    selfplay::run(&s, 2, &agents, &QUIET).unwrap();
+    let mut d = DynamicsSettings::new(&agents, 3);
+    d.train_episodes = 48;
+    d.heldout_episodes = 16;
+    d.max_steps = 60;
+    d.hidden = 64;
+    let out = tmp.path().join("dyn");
+    let logs = dynamics::run(&d, 8, &out, true).unwrap();
+    let last = logs.last().unwrap();
+    assert!(last.heldout_loss < 0.9 * last.baseline_loss, "{last:?}");
+    assert!(last.block_mse < 0.8 * last.block_baseline_mse, "{last:?}");
+    assert!(
+        logs[0].heldout_loss > last.heldout_loss,
+        "held-out error did not fall: {logs:?}"
+    );
+    let fig = std::fs::read_to_string(out.join("figure5.csv")).unwrap();
+    assert!(fig.lines().count() > 10, "{fig}");
+    assert_eq!(
+        &std::fs::read(out.join("figure5.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
+}

@@ -49,15 +49,30 @@ pub fn write_state<S: Serialize>(dir: &Path, state: &S) -> Result<()> {
     std::fs::write(&p, json).map_err(|e| TrainError::io(&p, e))
 }
 
-/// Reads the state of the checkpoint in `dir`; `None` when there is none.
-pub fn read_state<S: DeserializeOwned>(dir: &Path) -> Result<Option<S>> {
+/// Reads the state of the `kind` checkpoint (`selfplay`, `dynamics`,
+/// `harden`, `rs`) in `dir`; `None` when there is none. A checkpoint of
+/// another kind is refused by name (a state without `kind` is self-play's,
+/// as the first runs wrote it).
+pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<S>> {
     let p = dir.join(STATE_FILE);
     if !dir.exists() {
         return Ok(None);
     }
     let text = std::fs::read_to_string(&p)
         .map_err(|e| TrainError::checkpoint(dir, format!("no readable {STATE_FILE}: {e}")))?;
-    serde_json::from_str(&text)
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))?;
+    let found = value
+        .get("kind")
+        .and_then(|k| k.as_str())
+        .unwrap_or("selfplay");
+    if found != kind {
+        return Err(TrainError::checkpoint(
+            dir,
+            format!("a `{found}` checkpoint where a `{kind}` one is needed"),
+        ));
+    }
+    serde_json::from_value(value)
         .map(Some)
         .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))
 }

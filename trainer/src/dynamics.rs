@@ -219,6 +219,7 @@ pub fn collect(
             episodes: k,
             max_steps,
             dense_weight: 1.0,
+            survive_bonus: 0.0,
             sparse_scale: 0.0,
             seed: episode_seed(seed, done, 5),
             stochastic: [true, true],
@@ -226,6 +227,7 @@ pub fn collect(
             attack: None,
             record_transitions: true,
             record_residuals: false,
+            adv_probe: None,
         };
         let mut r = rollout::play(game, &mut rt, [&ls[0], &ls[1]], &cfg)?;
         for t in &mut r.transitions {
@@ -240,6 +242,7 @@ pub fn collect(
 /// What the checkpoint remembers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DynamicsState {
+    pub kind: String,
     pub settings: DynamicsSettings,
     pub epoch: usize,
     pub seconds: f64,
@@ -309,7 +312,7 @@ pub fn run(
         game.act_dim(1),
     ];
     let ckpt = out.join("checkpoint");
-    let previous = checkpoint::read_state::<DynamicsState>(&ckpt)?;
+    let previous = checkpoint::read_state::<DynamicsState>(&ckpt, "dynamics")?;
     if previous.is_none() && out.join("log.csv").exists() {
         return Err(TrainError::invalid(
             "--out",
@@ -383,6 +386,7 @@ pub fn run(
     params.sort_by(|a, b| a.0.cmp(&b.0));
     let mut adam = Adam::new(&params, settings.lr);
     let mut state = DynamicsState {
+        kind: "dynamics".into(),
         settings: settings.clone(),
         epoch: 0,
         seconds: 0.0,
@@ -509,7 +513,7 @@ pub fn run(
 /// Loads a trained dynamics model from its run folder.
 pub fn load(out: &Path) -> Result<DynamicsNet> {
     let ckpt = out.join("checkpoint");
-    let state: DynamicsState = checkpoint::read_state(&ckpt)?
+    let state: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
     let (sp, _) = selfplay::load_agents(&state.settings.agents)?;
     let game = Game::new(sp.settings.validate()?)?;

@@ -142,10 +142,13 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
 /// What `dmat-train export` assembles.
 #[derive(Clone, Debug)]
 pub struct ExportOptions {
-    /// The self-play run: the attacker, and the victim unless `victim` is given.
-    pub agents: std::path::PathBuf,
+    /// A self-play run (its victim) or a hardening run (its hardened
+    /// victim); the attacker is the self-play run's.
+    pub victim: std::path::PathBuf,
     /// The dynamics run.
     pub dynamics: std::path::PathBuf,
+    /// The Robust Sarsa run of this victim (for the RS attacks).
+    pub rs: Option<std::path::PathBuf>,
     /// The bundle folder to write (replaced when it already holds a bundle).
     pub out: std::path::PathBuf,
     /// Clean episodes whose residuals calibrate the detector.
@@ -214,10 +217,22 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             ));
         }
     }
-    let (sp, agents) = crate::selfplay::load_agents(&opts.agents)?;
-    let id = sp.settings.validate()?;
+    let (id, attacker, victim, method_name) = crate::rs::load_pair(&opts.victim)?;
+    let same_dir = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    };
+    let harden = if method_name == "selfplay" {
+        None
+    } else {
+        Some(crate::harden::load_victim(&opts.victim)?.0)
+    };
+    let selfplay_dir = harden
+        .as_ref()
+        .map_or(opts.victim.clone(), |h| h.settings.agents.clone());
+    let (sp, _) = crate::selfplay::load_agents(&selfplay_dir)?;
     let dyn_state: crate::dynamics::DynamicsState =
-        crate::checkpoint::read_state(&opts.dynamics.join("checkpoint"))?
+        crate::checkpoint::read_state(&opts.dynamics.join("checkpoint"), "dynamics")?
             .ok_or_else(|| TrainError::checkpoint(&opts.dynamics, "no dynamics checkpoint here"))?;
     let (dyn_sp, _) = crate::selfplay::load_agents(&dyn_state.settings.agents)?;
     if dyn_sp.settings.game != sp.settings.game {
@@ -230,15 +245,43 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         ));
     }
     let dynamics = crate::dynamics::load(&opts.dynamics)?.to_mlp()?;
+    let rs = match &opts.rs {
+        Some(dir) => {
+            let (st, critic) = crate::rs::load(dir)?;
+            if !same_dir(&st.settings.victim, &opts.victim) {
+                return Err(TrainError::invalid(
+                    "--rs",
+                    format!(
+                        "the critic of victim {}, not of {}",
+                        st.settings.victim.display(),
+                        opts.victim.display()
+                    ),
+                ));
+            }
+            Some((st, critic.to_mlp()?))
+        }
+        None => None,
+    };
     let method = Method {
-        name: "ppo".into(),
+        name: method_name.clone(),
         settings: dmat::manifest::MethodSettings {
-            steps: Some(sp.env_steps),
-            seed: Some(sp.settings.seed),
+            horizon: harden
+                .as_ref()
+                .filter(|h| h.settings.method == crate::harden::HardenMethod::Dmat)
+                .map(|h| h.settings.horizon as u32),
+            eps: harden.as_ref().and_then(|h| {
+                (h.settings.method != crate::harden::HardenMethod::Ppo).then_some(h.settings.eps)
+            }),
+            steps: Some(sp.env_steps + harden.as_ref().map_or(0, |h| h.env_steps)),
+            seed: Some(
+                harden
+                    .as_ref()
+                    .map_or(sp.settings.seed, |h| h.settings.seed),
+            ),
             commit: opts.commit.clone(),
-            ..Default::default()
         },
     };
+    let agents = [attacker, victim];
     let mut manifest = None;
     replace_dir(&opts.out, |dir| {
         let parts = BundleParts {
@@ -246,7 +289,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             attacker: &agents[0],
             victim: &agents[1],
             dynamics: dynamics.clone(),
-            rs_q: None,
+            rs_q: rs.as_ref().map(|(_, q)| q.clone()),
             method: method.clone(),
             residual_threshold: 1.0,
         };
@@ -258,6 +301,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             episodes: opts.calibration_episodes,
             max_steps: dmat_games::MAX_STEPS,
             dense_weight: 1.0,
+            survive_bonus: 0.0,
             sparse_scale: 0.0,
             seed: opts.seed,
             stochastic: [false, false],
@@ -265,6 +309,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             attack: None,
             record_transitions: false,
             record_residuals: true,
+            adv_probe: None,
         };
         let r = rollout::play(id, &mut rt, [&zeros[0], &zeros[1]], &cfg)?;
         let threshold = quantile(&r.residuals, opts.quantile)
@@ -281,8 +326,22 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             "method": method.name,
             "game": sp.settings.game,
             "commit": opts.commit,
+            "victim_run": opts.victim,
+            "harden": harden.as_ref().map(|h| serde_json::json!({
+                "settings": h.settings,
+                "iterations": h.iteration,
+                "env_steps": h.env_steps,
+                "seconds": h.seconds,
+            })),
+            "rs": rs.as_ref().map(|(st, _)| serde_json::json!({
+                "run": opts.rs,
+                "settings": st.settings,
+                "iterations": st.iteration,
+                "env_steps": st.env_steps,
+                "seconds": st.seconds,
+            })),
             "selfplay": {
-                "run": opts.agents,
+                "run": selfplay_dir,
                 "settings": sp.settings,
                 "iterations": sp.iteration,
                 "env_steps": sp.env_steps,

@@ -14,11 +14,13 @@ pub mod checkpoint;
 pub mod dynamics;
 pub mod error;
 pub mod export;
+pub mod harden;
 pub mod mlp;
 pub mod norm;
 pub mod plot;
 pub mod ppo;
 pub mod rollout;
+pub mod rs;
 pub mod selfplay;
 
 pub use error::{Result, TrainError};

@@ -64,6 +64,27 @@ impl TorchMlp {
         h
     }
 
+    /// Interval bounds of the output for inputs anywhere in `[lo, hi]`
+    /// (interval bound propagation: centre and radius through each linear
+    /// layer, |W| r for the radius; tanh is monotone). Differentiable in
+    /// the parameters, as RADIAL-PPO and Robust Sarsa need.
+    pub fn bounds(&self, lo: &Tensor, hi: &Tensor) -> (Tensor, Tensor) {
+        let mut c: Tensor = (lo + hi) / 2.0;
+        let mut r: Tensor = (hi - lo) / 2.0;
+        let n = self.layers.len();
+        for (k, l) in self.layers.iter().enumerate() {
+            let b = l.bs.as_ref().expect("layers have biases");
+            c = c.matmul(&l.ws.tr()) + b;
+            r = r.matmul(&l.ws.abs().tr());
+            if k + 1 < n {
+                let (a, z) = ((&c - &r).tanh(), (&c + &r).tanh());
+                c = (&a + &z) / 2.0;
+                r = (&z - &a) / 2.0;
+            }
+        }
+        (&c - &r, &c + &r)
+    }
+
     /// The same network as the runtime's MLP, with `norm` in front.
     pub fn to_mlp(&self, norm: Option<ObsNorm>) -> Result<Mlp> {
         let layers = self

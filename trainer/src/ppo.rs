@@ -56,6 +56,9 @@ pub struct Segment {
     pub terminal: bool,
     /// The observation after the last step, for the bootstrap of a cut episode.
     pub last_obs: Vec<f32>,
+    /// `T × obs_dim` (when asked for): the observations perturbed by the
+    /// runtime's MAD attack, SA-PPO's regulariser's δ.
+    pub adv_obs: Vec<f32>,
 }
 
 impl Segment {
@@ -99,6 +102,8 @@ pub struct Batch {
     pub adv: Tensor,
     pub ret: Tensor,
     pub len: usize,
+    /// The segments' `adv_obs`, when every segment has them.
+    pub adv_obs: Option<Tensor>,
 }
 
 /// Values, advantages and the old log-probabilities of `segments` under
@@ -109,6 +114,7 @@ pub fn batch(agent: &AgentNets, segments: &[Segment], cfg: &PpoConfig) -> Result
     let mut act = Vec::new();
     let mut adv = Vec::new();
     let mut ret = Vec::new();
+    let mut adv_obs = Vec::new();
     tch::no_grad(|| -> Result<()> {
         for s in segments.iter().filter(|s| !s.is_empty()) {
             let v = crate::mlp::to_vec(&agent.values(&matrix(&s.obs, d)))?;
@@ -120,11 +126,13 @@ pub fn batch(agent: &AgentNets, segments: &[Segment], cfg: &PpoConfig) -> Result
             let (ad, re) = gae(&s.rew, &v, boot, cfg.gamma, cfg.lambda);
             obs.extend_from_slice(&s.obs);
             act.extend_from_slice(&s.act);
+            adv_obs.extend_from_slice(&s.adv_obs);
             adv.extend(ad);
             ret.extend(re);
         }
         Ok(())
     })?;
+    let adv_obs = (!adv_obs.is_empty() && adv_obs.len() == obs.len()).then(|| matrix(&adv_obs, d));
     let obs = matrix(&obs, d);
     let act = matrix(&act, a);
     let old_logp = tch::no_grad(|| agent.log_prob(&obs, &act));
@@ -135,6 +143,7 @@ pub fn batch(agent: &AgentNets, segments: &[Segment], cfg: &PpoConfig) -> Result
         old_logp,
         adv: Tensor::from_slice(&adv),
         ret: Tensor::from_slice(&ret),
+        adv_obs,
     })
 }
 
@@ -149,8 +158,28 @@ pub struct UpdateStats {
     pub extra_loss: f64,
 }
 
-/// A method's additional loss on a minibatch of (raw) observations.
-pub type ExtraLoss<'a> = dyn FnMut(&AgentNets, &Tensor) -> Result<Option<Tensor>> + 'a;
+/// One minibatch, as the extra loss of a method sees it.
+pub struct Minibatch {
+    /// Raw observations `[M, obs_dim]` (as the policy saw them).
+    pub obs: Tensor,
+    pub act: Tensor,
+    /// Normalised advantages `[M]`.
+    pub adv: Tensor,
+    pub old_logp: Tensor,
+    /// SA-PPO's MAD-perturbed observations, when the batch has them.
+    pub adv_obs: Option<Tensor>,
+}
+
+/// A method's additional loss on a minibatch (SA-PPO, RADIAL); `None` adds nothing.
+pub type ExtraLoss<'a> = dyn FnMut(&AgentNets, &Minibatch) -> Result<Option<Tensor>> + 'a;
+
+/// PPO's clipped surrogate loss, −E[min(ρA, clip(ρ, 1 ± c)A)], for log-probabilities `logp`.
+pub fn clipped_surrogate(logp: &Tensor, old_logp: &Tensor, adv: &Tensor, clip: f64) -> Tensor {
+    let ratio = (logp - old_logp).exp();
+    let s1 = &ratio * adv;
+    let s2 = ratio.clamp(1.0 - clip, 1.0 + clip) * adv;
+    -s1.min_other(&s2).mean(Kind::Float)
+}
 
 /// PPO epochs over `b`; minibatch order drawn from `rng`.
 pub fn update(
@@ -168,39 +197,39 @@ pub fn update(
     for _ in 0..cfg.epochs {
         idx.shuffle(rng);
         for chunk in idx.chunks(cfg.minibatch.max(1)) {
-            let mb = Tensor::from_slice(chunk);
-            let obs = b.obs.index_select(0, &mb);
-            let act = b.act.index_select(0, &mb);
-            let old = b.old_logp.index_select(0, &mb);
-            let adv = b.adv.index_select(0, &mb);
+            let sel = Tensor::from_slice(chunk);
+            let adv = b.adv.index_select(0, &sel);
             let adv = if chunk.len() > 1 {
                 (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8)
             } else {
                 adv
             };
-            let ret = b.ret.index_select(0, &mb);
-            let logp = agent.log_prob(&obs, &act);
-            let ratio = (&logp - &old).exp();
-            let s1 = &ratio * &adv;
-            let s2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * &adv;
-            let pg = -s1.min_other(&s2).mean(Kind::Float);
-            let v = agent.values(&obs);
+            let mb = Minibatch {
+                obs: b.obs.index_select(0, &sel),
+                act: b.act.index_select(0, &sel),
+                adv,
+                old_logp: b.old_logp.index_select(0, &sel),
+                adv_obs: b.adv_obs.as_ref().map(|t| t.index_select(0, &sel)),
+            };
+            let ret = b.ret.index_select(0, &sel);
+            let logp = agent.log_prob(&mb.obs, &mb.act);
+            let pg = clipped_surrogate(&logp, &mb.old_logp, &mb.adv, cfg.clip);
+            let v = agent.values(&mb.obs);
             let vl = (&v - &ret).pow_tensor_scalar(2).mean(Kind::Float);
             let ent = agent.entropy();
             let mut loss = &pg + &vl * cfg.vf_coef - &ent * cfg.ent_coef;
-            let ex = extra(agent, &obs)?;
-            if let Some(e) = &ex {
-                loss += e;
+            if let Some(e) = extra(agent, &mb)? {
                 stats.extra_loss += e.double_value(&[]);
+                loss += e;
             }
             Adam::zero_grad(&params);
             loss.backward();
             Adam::clip_grad_norm(&params, cfg.max_grad_norm);
             adam.step(&params);
             tch::no_grad(|| {
-                let lr = &logp - &old;
+                let lr = &logp - &mb.old_logp;
                 stats.approx_kl += ((lr.exp() - 1.0) - &lr).mean(Kind::Float).double_value(&[]);
-                stats.clip_frac += (ratio - 1.0)
+                stats.clip_frac += (lr.exp() - 1.0)
                     .abs()
                     .gt(cfg.clip)
                     .to_kind(Kind::Float)

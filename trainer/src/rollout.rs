@@ -26,6 +26,11 @@ pub struct RolloutConfig {
     pub max_steps: usize,
     /// Weight of the dense shaping reward (annealed from 1 to 0).
     pub dense_weight: f64,
+    /// Added to each agent's dense reward every step (part of the shaping,
+    /// so weighted and annealed with it): the games' sumo shaping is all
+    /// costs, which a learner escapes by falling at once (a fall before any
+    /// contact is a tie, not a loss).
+    pub survive_bonus: f64,
     /// Factor on the sparse ±1000 outcome reward.
     pub sparse_scale: f64,
     /// Seeds the games' starts and the action noise.
@@ -41,6 +46,10 @@ pub struct RolloutConfig {
     /// Measure the runtime's dynamics residual of every step after each
     /// episode's first (the detector's calibration).
     pub record_residuals: bool,
+    /// Also perturb what the victim saw with this attack (its δ is not
+    /// applied) and keep the result as the victim segment's `adv_obs`
+    /// (SA-PPO's regulariser).
+    pub adv_probe: Option<AttackConfig>,
 }
 
 /// One clean step of one episode: what both agents observed (unperturbed),
@@ -204,6 +213,16 @@ pub fn play(
             )?;
             out.residuals.extend(report.residual.unwrap_or_default());
         }
+        let probed = match &cfg.adv_probe {
+            Some(probe) if cfg.learn[1] => {
+                let c = AttackConfig {
+                    seed: episode_seed(cfg.seed ^ probe.seed, t, 4),
+                    ..probe.clone()
+                };
+                Some(rt.perturb(oa.view(), ov.view(), &c)?.obs_vic)
+            }
+            _ => None,
+        };
         let means = [
             rt.mean(Agent::Attacker, oa.view())?,
             rt.mean(Agent::Victim, ov.view())?,
@@ -223,6 +242,11 @@ pub fn play(
                 if cfg.learn[a] {
                     segs[i][a].obs.extend(seen[a].row(r).iter());
                     segs[i][a].act.extend_from_slice(&sample);
+                    if a == 1
+                        && let Some(p) = &probed
+                    {
+                        segs[i][a].adv_obs.extend(p.row(r).iter());
+                    }
                 }
                 pair[a] = sample
                     .iter()
@@ -256,8 +280,8 @@ pub fn play(
             out.env_steps += 1;
             if cfg.record_transitions {
                 let dense_or = |a: usize| {
-                    (cfg.dense_weight * s.dense_reward[a] + cfg.sparse_scale * s.sparse_reward[a])
-                        as f32
+                    (cfg.dense_weight * (s.dense_reward[a] + cfg.survive_bonus)
+                        + cfg.sparse_scale * s.sparse_reward[a]) as f32
                 };
                 out.transitions.push(Transition {
                     episode: i,
@@ -270,8 +294,8 @@ pub fn play(
                 });
             }
             for a in 0..2 {
-                let rew =
-                    cfg.dense_weight * s.dense_reward[a] + cfg.sparse_scale * s.sparse_reward[a];
+                let rew = cfg.dense_weight * (s.dense_reward[a] + cfg.survive_bonus)
+                    + cfg.sparse_scale * s.sparse_reward[a];
                 ret[i][a] += rew;
                 dense[i][a] += s.dense_reward[a];
                 if cfg.learn[a] {

@@ -37,6 +37,8 @@ pub struct SelfplaySettings {
     /// Iterations over which the dense reward's weight falls from 1 to 0.
     pub anneal_iterations: usize,
     pub sparse_scale: f64,
+    /// Per-step bonus added to the dense shaping (see [`RolloutConfig::survive_bonus`]).
+    pub survive_bonus: f64,
     /// A snapshot of each agent every this many iterations (opponent pool).
     pub snapshot_every: usize,
     pub ppo: PpoConfig,
@@ -52,6 +54,7 @@ impl SelfplaySettings {
             max_steps: dmat_games::MAX_STEPS,
             anneal_iterations: 200,
             sparse_scale: 0.01,
+            survive_bonus: 2.0,
             snapshot_every: 10,
             ppo: PpoConfig::default(),
         }
@@ -101,6 +104,8 @@ impl SelfplaySettings {
 /// What the checkpoint remembers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelfplayState {
+    #[serde(default = "selfplay_kind")]
+    pub kind: String,
     pub settings: SelfplaySettings,
     /// Iterations done.
     pub iteration: usize,
@@ -108,6 +113,10 @@ pub struct SelfplayState {
     pub seconds: f64,
     /// Iterations after which snapshots were taken (both agents).
     pub snapshots: Vec<usize>,
+}
+
+fn selfplay_kind() -> String {
+    "selfplay".into()
 }
 
 /// One CSV row per iteration.
@@ -247,7 +256,8 @@ pub fn run(
         root: out.to_path_buf(),
     };
     let mut trainee = Trainee::new(&game, settings.seed, settings.ppo.lr);
-    let mut state = match checkpoint::read_state::<SelfplayState>(&paths.checkpoint())? {
+    let mut state = match checkpoint::read_state::<SelfplayState>(&paths.checkpoint(), "selfplay")?
+    {
         Some(s) => {
             if s.settings != *settings {
                 return Err(TrainError::checkpoint(
@@ -272,6 +282,7 @@ pub fn run(
                 ));
             }
             SelfplayState {
+                kind: selfplay_kind(),
                 settings: settings.clone(),
                 iteration: 0,
                 env_steps: 0,
@@ -342,6 +353,7 @@ pub fn run(
                 episodes: settings.episodes,
                 max_steps: settings.max_steps,
                 dense_weight: weight,
+                survive_bonus: settings.survive_bonus,
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
                 stochastic: [true, true],
@@ -349,6 +361,7 @@ pub fn run(
                 attack: None,
                 record_transitions: false,
                 record_residuals: false,
+                adv_probe: None,
             };
             rollouts.push(rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?);
         }
@@ -444,9 +457,10 @@ pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
     let paths = RunPaths {
         root: out.to_path_buf(),
     };
-    let state: SelfplayState = checkpoint::read_state(&paths.checkpoint())?.ok_or_else(|| {
-        TrainError::checkpoint(&paths.checkpoint(), "no self-play checkpoint here")
-    })?;
+    let state: SelfplayState = checkpoint::read_state(&paths.checkpoint(), "selfplay")?
+        .ok_or_else(|| {
+            TrainError::checkpoint(&paths.checkpoint(), "no self-play checkpoint here")
+        })?;
     let id = state.settings.validate()?;
     let game = Game::new(id)?;
     let mut t = Trainee::new(&game, state.settings.seed, state.settings.ppo.lr);

@@ -14,6 +14,8 @@ use dmat_games::GameId;
 use dmat_trainer::TrainError;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
+use dmat_trainer::harden::{self, HardenMethod, HardenSettings};
+use dmat_trainer::rs::{self, RsSettings};
 use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
 
 #[derive(Debug, Parser)]
@@ -34,8 +36,147 @@ enum Command {
     /// The dynamics model (paper eq. 2) on clean rollouts of a self-play run's
     /// agents: held-out error vs predict-no-change, and Figure 5.
     Dynamics(DynamicsArgs),
+    /// Fine-tunes the self-play victim against the fixed attacker:
+    /// ppo (no perturbation), sappo, radial, dmat --horizon h.
+    Harden(HardenArgs),
+    /// The Robust Sarsa critic rs_q of a fixed victim (for the RS attacks).
+    Rs(RsArgs),
     /// Writes a complete bundle (networks, manifest, provenance, calibrated detector).
     Export(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+struct HardenArgs {
+    /// ppo, sappo, radial, dmat.
+    #[arg(long)]
+    method: String,
+    /// The self-play run: the starting victim and the fixed attacker.
+    #[arg(long)]
+    agents: PathBuf,
+    /// The dynamics run (dmat's forward-looking attack).
+    #[arg(long)]
+    dynamics: Option<PathBuf>,
+    /// Run folder: checkpoint, log.csv, curves.png.
+    #[arg(long)]
+    out: PathBuf,
+    /// Train until this many iterations are done (the same budget for every method).
+    #[arg(long, default_value_t = 50)]
+    iterations: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 16)]
+    episodes: usize,
+    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
+    max_steps: usize,
+    /// Perturbation budget ε (victim obs_scale units) of the training attacks.
+    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
+    eps: f32,
+    /// PGD steps of the training attacks.
+    #[arg(long, default_value_t = 5)]
+    attack_steps: usize,
+    /// dmat's horizon h.
+    #[arg(long, default_value_t = 1)]
+    horizon: usize,
+    /// Weight κ of SA-PPO's KL regulariser and RADIAL's adversarial loss.
+    #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
+    kappa: f64,
+    /// SA-PPO and RADIAL ramp ε up over this many iterations.
+    #[arg(long, default_value_t = 20)]
+    eps_ramp_iterations: usize,
+    /// Weight of the dense shaping (0: the sparse outcome only, where self-play's annealing ended).
+    #[arg(long, default_value_t = 0.0)]
+    dense_weight: f64,
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    survive_bonus: f64,
+    #[arg(long, default_value_t = 0.01)]
+    sparse_scale: f64,
+    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    lr: f64,
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    #[arg(long, default_value_t = 256)]
+    minibatch: usize,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct RsArgs {
+    /// A self-play run (its victim) or a hardening run (its hardened victim).
+    #[arg(long)]
+    victim: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 30)]
+    iterations: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 16)]
+    episodes: usize,
+    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
+    max_steps: usize,
+    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    lr: f64,
+    /// Half-width of the action box of the robustness term.
+    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
+    action_eps: f32,
+    #[arg(long, default_value_t = 0.1)]
+    robust_weight: f64,
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn harden(a: &HardenArgs) -> Result<()> {
+    let method: HardenMethod = a.method.parse()?;
+    let mut s = HardenSettings::new(method, &a.agents, a.seed);
+    s.dynamics = a.dynamics.clone();
+    s.episodes = a.episodes;
+    s.max_steps = a.max_steps;
+    s.eps = a.eps;
+    s.attack_steps = a.attack_steps;
+    s.horizon = a.horizon;
+    s.kappa = a.kappa;
+    s.eps_ramp_iterations = a.eps_ramp_iterations;
+    s.dense_weight = a.dense_weight;
+    s.survive_bonus = a.survive_bonus;
+    s.sparse_scale = a.sparse_scale;
+    s.ppo.lr = a.lr;
+    s.ppo.epochs = a.epochs;
+    s.ppo.minibatch = a.minibatch;
+    let logs = harden::run(&s, a.iterations, &a.out, a.quiet)?;
+    if let Some(l) = logs.last() {
+        eprintln!(
+            "dmat-train: harden {} {} iterations ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
+            method.name(),
+            l.iteration,
+            l.env_steps,
+            l.wins,
+            l.losses,
+            l.ties,
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn rs(a: &RsArgs) -> Result<()> {
+    let mut s = RsSettings::new(&a.victim, a.seed);
+    s.episodes = a.episodes;
+    s.max_steps = a.max_steps;
+    s.lr = a.lr;
+    s.action_eps = a.action_eps;
+    s.robust_weight = a.robust_weight;
+    let logs = rs::run(&s, a.iterations, &a.out, a.quiet)?;
+    if let Some(l) = logs.last() {
+        eprintln!(
+            "dmat-train: rs {} iterations; TD loss {:.5}, robust {:.5}; wrote {}",
+            l.iteration,
+            l.td_loss,
+            l.robust_loss,
+            a.out.display()
+        );
+    }
+    Ok(())
 }
 
 #[derive(Debug, Args)]
@@ -70,12 +211,16 @@ struct DynamicsArgs {
 
 #[derive(Debug, Args)]
 struct ExportArgs {
-    /// The self-play run (attacker and victim).
+    /// A self-play run (its victim) or a hardening run (its hardened victim);
+    /// the attacker is always the self-play run's.
     #[arg(long)]
-    agents: PathBuf,
+    victim: PathBuf,
     /// The dynamics run.
     #[arg(long)]
     dynamics: PathBuf,
+    /// The Robust Sarsa run of this victim (rs_q, for the RS attacks).
+    #[arg(long)]
+    rs: Option<PathBuf>,
     /// The bundle folder (replaced if it holds a bundle; refused if it holds anything else).
     #[arg(long)]
     out: PathBuf,
@@ -117,8 +262,9 @@ fn dynamics(a: &DynamicsArgs) -> Result<()> {
 
 fn export(a: &ExportArgs) -> Result<()> {
     let m = export::export(&ExportOptions {
-        agents: a.agents.clone(),
+        victim: a.victim.clone(),
         dynamics: a.dynamics.clone(),
+        rs: a.rs.clone(),
         out: a.out.clone(),
         calibration_episodes: a.calibration_episodes,
         quantile: a.quantile,
@@ -160,6 +306,10 @@ struct SelfplayArgs {
     /// Factor on the sparse ±1000 outcome reward.
     #[arg(long, default_value_t = 0.01)]
     sparse_scale: f64,
+    /// Per-step bonus added to the dense shaping (annealed with it): the
+    /// sumo shaping is all costs, which a learner escapes by falling at once.
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    survive_bonus: f64,
     /// A snapshot of both agents every this many iterations (the opponent pool).
     #[arg(long, default_value_t = 10)]
     snapshot_every: usize,
@@ -187,6 +337,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.max_steps = a.max_steps;
     s.anneal_iterations = a.anneal_iterations;
     s.sparse_scale = a.sparse_scale;
+    s.survive_bonus = a.survive_bonus;
     s.snapshot_every = a.snapshot_every;
     s.ppo.lr = a.lr;
     s.ppo.epochs = a.epochs;
@@ -218,6 +369,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Selfplay(a) => selfplay(a),
         Command::Dynamics(a) => dynamics(a),
+        Command::Harden(a) => harden(a),
+        Command::Rs(a) => rs(a),
         Command::Export(a) => export(a),
     };
     match result {

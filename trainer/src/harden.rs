@@ -1,0 +1,483 @@
+//! `harden`: fine-tunes the self-play victim against the fixed self-play
+//! attacker (acting on its mean, part of the environment), from the same
+//! starting point and with the same step budget for every method:
+//!
+//! - `ppo`: plain PPO, no perturbation (the fair baseline);
+//! - `dmat --horizon h`: every rollout step the victim's opponent block is
+//!   perturbed by the runtime's `fla(h)` on a bundle written from the
+//!   current networks and the trained dynamics model (a fresh snapshot each
+//!   iteration); PPO trains on the perturbed observations and the actions
+//!   they induced (paper eq. 4–5);
+//! - `sappo`: PPO + κ·KL(π(s) ‖ π(s + δ)) with δ from the runtime's MAD-PGD
+//!   at every visited state (SA-PPO's max-KL regulariser), ε ramped;
+//! - `radial`: PPO + κ·the clipped surrogate at the worst policy mean inside
+//!   the interval bounds of the ε-ball on the opponent block (RADIAL-PPO's
+//!   adversarial loss; bounds propagated through the network in libtorch,
+//!   differentiable in its parameters), ε ramped.
+//!
+//! The victim's observation statistics stay those of self-play, so ε means
+//! the same for every method and in the bundle (`obs_scale`).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use dmat::manifest::{Method, MethodSettings};
+use dmat::{AttackConfig, AttackKind, Runtime, RuntimeOptions};
+use dmat_games::{Game, GameId, episode_seed};
+
+use crate::adam::Adam;
+use crate::agent::{AgentNets, gaussian_log_prob};
+use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
+use crate::error::{Result, TrainError};
+use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::ppo::{self, Minibatch, PpoConfig};
+use crate::rollout::{self, RolloutConfig};
+use crate::selfplay;
+
+/// The hardening methods.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HardenMethod {
+    Ppo,
+    Sappo,
+    Radial,
+    Dmat,
+}
+
+impl HardenMethod {
+    pub const ALL: [HardenMethod; 4] = [
+        HardenMethod::Ppo,
+        HardenMethod::Sappo,
+        HardenMethod::Radial,
+        HardenMethod::Dmat,
+    ];
+
+    /// The CLI's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            HardenMethod::Ppo => "ppo",
+            HardenMethod::Sappo => "sappo",
+            HardenMethod::Radial => "radial",
+            HardenMethod::Dmat => "dmat",
+        }
+    }
+
+    /// The manifest's method name.
+    pub fn manifest_name(self) -> &'static str {
+        match self {
+            HardenMethod::Sappo => "sa-ppo",
+            m => m.name(),
+        }
+    }
+}
+
+impl std::str::FromStr for HardenMethod {
+    type Err = TrainError;
+    fn from_str(s: &str) -> Result<Self> {
+        HardenMethod::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = HardenMethod::ALL.iter().map(|m| m.name()).collect();
+                TrainError::invalid(
+                    "--method",
+                    format!("unknown method `{s}` (known: {})", known.join(", ")),
+                )
+            })
+    }
+}
+
+/// What fixes a hardening run's numbers (only the iterations may grow on resume).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HardenSettings {
+    pub method: HardenMethod,
+    /// The self-play run: the starting victim and the fixed attacker.
+    pub agents: PathBuf,
+    /// The dynamics run (needed by `dmat`).
+    pub dynamics: Option<PathBuf>,
+    pub seed: u64,
+    pub episodes: usize,
+    pub max_steps: usize,
+    /// ε in the victim's `obs_scale` units, and the PGD steps of the training attacks.
+    pub eps: f32,
+    pub attack_steps: usize,
+    /// `dmat`'s horizon h.
+    pub horizon: usize,
+    /// Weight κ of SA-PPO's and RADIAL's extra loss.
+    pub kappa: f64,
+    /// SA-PPO and RADIAL: ε grows linearly to its value over this many iterations.
+    pub eps_ramp_iterations: usize,
+    pub dense_weight: f64,
+    pub sparse_scale: f64,
+    /// Per-step bonus added to the dense shaping (see [`crate::rollout::RolloutConfig::survive_bonus`]).
+    pub survive_bonus: f64,
+    pub ppo: PpoConfig,
+}
+
+impl HardenSettings {
+    pub fn new(method: HardenMethod, agents: &Path, seed: u64) -> HardenSettings {
+        HardenSettings {
+            method,
+            agents: agents.to_path_buf(),
+            dynamics: None,
+            seed,
+            episodes: 16,
+            max_steps: dmat_games::MAX_STEPS,
+            eps: 1.5,
+            attack_steps: 5,
+            horizon: 1,
+            kappa: 0.1,
+            eps_ramp_iterations: 20,
+            dense_weight: 0.0,
+            survive_bonus: 0.0,
+            sparse_scale: 0.01,
+            ppo: PpoConfig::default(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [
+            ("--episodes", self.episodes),
+            ("--max-steps", self.max_steps),
+            ("--attack-steps", self.attack_steps),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.eps.is_finite() && self.eps >= 0.0) {
+            return Err(TrainError::invalid("--eps", "must be a finite number >= 0"));
+        }
+        if !(self.kappa.is_finite() && self.kappa >= 0.0) {
+            return Err(TrainError::invalid(
+                "--kappa",
+                "must be a finite number >= 0",
+            ));
+        }
+        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if self.method == HardenMethod::Dmat && self.dynamics.is_none() {
+            return Err(TrainError::invalid(
+                "--dynamics",
+                "dmat needs the dynamics run",
+            ));
+        }
+        Ok(())
+    }
+
+    /// ε at iteration `it` (ramped for SA-PPO and RADIAL).
+    pub fn eps_at(&self, it: usize) -> f32 {
+        match self.method {
+            HardenMethod::Sappo | HardenMethod::Radial if self.eps_ramp_iterations > 0 => {
+                self.eps * ((it + 1) as f32 / self.eps_ramp_iterations as f32).min(1.0)
+            }
+            _ => self.eps,
+        }
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HardenState {
+    pub kind: String,
+    pub settings: HardenSettings,
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+}
+
+pub const LOG_HEADER: &str =
+    "iteration,env_steps,eps,wins,losses,ties,return,kl,value_loss,extra_loss,steps_per_s";
+
+/// One CSV row per iteration (the victim's batch, under the training condition).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HardenLog {
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub eps: f32,
+    pub wins: usize,
+    pub losses: usize,
+    pub ties: usize,
+    pub mean_return: f64,
+    pub kl: f64,
+    pub value_loss: f64,
+    pub extra_loss: f64,
+    pub steps_per_s: f64,
+}
+
+/// Interval bounds `[lo, hi]` of the policy mean when each raw observation
+/// entry may move by ±`radius` (zero outside the opponent block): the
+/// normalisation is monotone, then [`crate::mlp::TorchMlp::bounds`].
+pub fn mean_bounds(agent: &AgentNets, obs: &Tensor, radius: &Tensor) -> (Tensor, Tensor) {
+    let lo = agent.norm.apply(&(obs - radius));
+    let hi = agent.norm.apply(&(obs + radius));
+    agent.policy.bounds(&lo, &hi)
+}
+
+/// RADIAL-PPO's adversarial loss on a minibatch: the clipped surrogate with
+/// each sample's log-probability at the worst mean inside the bounds (for
+/// A ≥ 0 the bound farthest from the action, else the point nearest to it).
+pub fn radial_loss(agent: &AgentNets, mb: &Minibatch, radius: &Tensor, clip: f64) -> Tensor {
+    let (lo, hi) = mean_bounds(agent, &mb.obs, radius);
+    let a = &mb.act;
+    // `x.where_self(c, y)` is `c ? x : y`.
+    let far = lo.where_self(&(a - &lo).abs().gt_tensor(&(a - &hi).abs()), &hi);
+    let near = a.maximum(&lo).minimum(&hi);
+    let worst = far.where_self(&mb.adv.ge(0.0).unsqueeze(1), &near);
+    let logp = gaussian_log_prob(&worst, &agent.log_std, a);
+    ppo::clipped_surrogate(&logp, &mb.old_logp, &mb.adv, clip)
+}
+
+/// SA-PPO's regulariser: mean over the minibatch of KL(π(s) ‖ π(s + δ)).
+pub fn sappo_kl(agent: &AgentNets, obs: &Tensor, adv_obs: &Tensor) -> Tensor {
+    let d = agent.mean(obs) - agent.mean(adv_obs);
+    let inv = (agent.log_std.shallow_clone() * -2.0).exp() * 0.5;
+    (d.pow_tensor_scalar(2) * inv)
+        .sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+        .mean(Kind::Float)
+}
+
+fn fresh_state(settings: &HardenSettings) -> HardenState {
+    HardenState {
+        kind: "harden".into(),
+        settings: settings.clone(),
+        iteration: 0,
+        env_steps: 0,
+        seconds: 0.0,
+    }
+}
+
+/// Runs (or resumes) hardening in `out` up to `iterations` iterations.
+pub fn run(
+    settings: &HardenSettings,
+    iterations: usize,
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<HardenLog>> {
+    settings.validate()?;
+    let (sp, agents) = selfplay::load_agents(&settings.agents)?;
+    let id: GameId = sp.settings.validate()?;
+    let game = Game::new(id)?;
+    let dynamics = match &settings.dynamics {
+        Some(d) => {
+            let st: crate::dynamics::DynamicsState =
+                checkpoint::read_state(&d.join("checkpoint"), "dynamics")?
+                    .ok_or_else(|| TrainError::checkpoint(d, "no dynamics checkpoint here"))?;
+            let (dsp, _) = selfplay::load_agents(&st.settings.agents)?;
+            if dsp.settings.game != sp.settings.game {
+                return Err(TrainError::invalid(
+                    "--dynamics",
+                    format!(
+                        "a dynamics model of {}, the agents play {}",
+                        dsp.settings.game, sp.settings.game
+                    ),
+                ));
+            }
+            crate::dynamics::load(d)?.to_mlp()?
+        }
+        None => still_dynamics(&game),
+    };
+    let [attacker, mut victim] = agents;
+    let mut adam = Adam::new(&victim.named_parameters(), settings.ppo.lr);
+    let ckpt = out.join("checkpoint");
+    let mut state = match checkpoint::read_state::<HardenState>(&ckpt, "harden")? {
+        Some(s) => {
+            if s.settings != *settings {
+                return Err(TrainError::checkpoint(
+                    &ckpt,
+                    "made with other settings; use another --out or the same settings",
+                ));
+            }
+            victim.load(&ckpt, "vic")?;
+            adam.load(&ckpt.join("vic.adam"))?;
+            s
+        }
+        None => {
+            if out.join("log.csv").exists() {
+                return Err(TrainError::invalid(
+                    "--out",
+                    format!(
+                        "{} holds a log but no checkpoint: not overwriting it",
+                        out.display()
+                    ),
+                ));
+            }
+            fresh_state(settings)
+        }
+    };
+    truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(iterations as u64);
+        b.set_style(
+            ProgressStyle::with_template(&format!("{{spinner}} harden {} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} it  {{msg}}", settings.method.name()))
+                .expect("valid template"),
+        );
+        b
+    };
+    bar.set_position(state.iteration.min(iterations) as u64);
+    // The opponent block in raw units per unit of ε: obs_scale there, 0 elsewhere.
+    let scale = victim.norm.to_obs_norm().std;
+    let mut unit = vec![0.0f32; victim.obs_dim];
+    for r in game.opponent_block(1) {
+        unit[r[0]..r[1]].copy_from_slice(&scale[r[0]..r[1]]);
+    }
+    let unit = Tensor::from_slice(&unit);
+    let mut logs = Vec::new();
+    while state.iteration < iterations {
+        let it = state.iteration;
+        let start = Instant::now();
+        let it_seed = episode_seed(settings.seed, it, 31);
+        let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
+        let eps = settings.eps_at(it);
+        let dir = out.join("rollout");
+        write_bundle(
+            &dir,
+            &BundleParts {
+                game: id,
+                attacker: &attacker,
+                victim: &victim,
+                dynamics: dynamics.clone(),
+                rs_q: None,
+                method: Method {
+                    name: "snapshot".into(),
+                    settings: MethodSettings::default(),
+                },
+                residual_threshold: 1.0,
+            },
+        )?;
+        let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
+        let attack_cfg = |kind| AttackConfig {
+            eps,
+            steps: settings.attack_steps,
+            horizon: settings.horizon,
+            seed: it_seed,
+            ..AttackConfig::new(kind)
+        };
+        let cfg = RolloutConfig {
+            episodes: settings.episodes,
+            max_steps: settings.max_steps,
+            dense_weight: settings.dense_weight,
+            survive_bonus: settings.survive_bonus,
+            sparse_scale: settings.sparse_scale,
+            seed: episode_seed(it_seed, 0, 3),
+            stochastic: [false, true],
+            learn: [false, true],
+            attack: (settings.method == HardenMethod::Dmat).then(|| attack_cfg(AttackKind::Fla)),
+            record_transitions: false,
+            record_residuals: false,
+            adv_probe: (settings.method == HardenMethod::Sappo)
+                .then(|| attack_cfg(AttackKind::Mad)),
+        };
+        let ls = [attacker.log_std_vec()?, victim.log_std_vec()?];
+        let r = rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?;
+        let b = ppo::batch(&victim, &r.segments[1], &settings.ppo)?;
+        let radius = &unit * f64::from(eps);
+        let (method, kappa, clip) = (settings.method, settings.kappa, settings.ppo.clip);
+        let stats = ppo::update(
+            &victim,
+            &mut adam,
+            &b,
+            &settings.ppo,
+            &mut rng,
+            &mut |agent, mb| {
+                Ok(match method {
+                    HardenMethod::Sappo => mb
+                        .adv_obs
+                        .as_ref()
+                        .map(|a| sappo_kl(agent, &mb.obs, a) * kappa),
+                    HardenMethod::Radial => Some(radial_loss(agent, mb, &radius, clip) * kappa),
+                    HardenMethod::Ppo | HardenMethod::Dmat => None,
+                })
+            },
+        )?;
+        state.env_steps += r.env_steps as u64;
+        state.iteration += 1;
+        let secs = start.elapsed().as_secs_f64();
+        state.seconds += secs;
+        let log = HardenLog {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            eps,
+            wins: r.wins(1),
+            losses: r.wins(0),
+            ties: r.ties(),
+            mean_return: r.returns.iter().map(|x| x[1]).sum::<f64>()
+                / r.returns.len().max(1) as f64,
+            kl: stats.approx_kl,
+            value_loss: stats.value_loss,
+            extra_loss: stats.extra_loss,
+            steps_per_s: r.env_steps as f64 / secs.max(1e-9),
+        };
+        replace_dir(&ckpt, |d| {
+            victim.save(d, "vic")?;
+            adam.save(&d.join("vic.adam"))?;
+            checkpoint::write_state(d, &state)
+        })?;
+        append_log(
+            &out.join("log.csv"),
+            &format!(
+                "{},{},{},{},{},{},{:.4},{:.6},{:.4},{:.6},{:.1}",
+                log.iteration,
+                log.env_steps,
+                log.eps,
+                log.wins,
+                log.losses,
+                log.ties,
+                log.mean_return,
+                log.kl,
+                log.value_loss,
+                log.extra_loss,
+                log.steps_per_s
+            ),
+        )?;
+        bar.set_position(state.iteration as u64);
+        bar.set_message(format!(
+            "victim W/L/T {}/{}/{}  {:.0} steps/s",
+            log.wins, log.losses, log.ties, log.steps_per_s
+        ));
+        logs.push(log);
+    }
+    bar.finish_and_clear();
+    let cols = crate::plot::read_columns(&out.join("log.csv"))?;
+    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
+    let n = get("wins").len();
+    let rate: Vec<f64> = (0..n)
+        .map(|k| get("wins")[k] / settings.episodes as f64)
+        .collect();
+    crate::plot::lines(
+        &out.join("curves.png"),
+        &format!(
+            "harden {}: the victim's batch per iteration",
+            settings.method.name()
+        ),
+        "iteration",
+        &get("iteration"),
+        &[
+            ("win rate", rate),
+            (
+                "mean return / 10",
+                get("return").iter().map(|r| r / 10.0).collect(),
+            ),
+        ],
+    )?;
+    Ok(logs)
+}
+
+/// The hardened victim of a run, with its state.
+pub fn load_victim(out: &Path) -> Result<(HardenState, AgentNets)> {
+    let ckpt = out.join("checkpoint");
+    let state: HardenState = checkpoint::read_state(&ckpt, "harden")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no hardening checkpoint here"))?;
+    let (_, [_, mut victim]) = selfplay::load_agents(&state.settings.agents)?;
+    victim.load(&ckpt, "vic")?;
+    Ok((state, victim))
+}

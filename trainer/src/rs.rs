@@ -1,0 +1,424 @@
+//! `rs`: the Robust Sarsa critic Q_rs(s_v, a_v) of a fixed victim, for the
+//! RS attack (Zhang et al. 2020): SARSA's TD loss on the victim's own
+//! rollouts against the fixed attacker, plus a robustness term that keeps Q
+//! flat over a small box of actions (its interval bounds, through the
+//! network in libtorch), so the attack's search for low-Q actions is not
+//! led by the critic's noise.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+use dmat::manifest::{Method, MethodSettings};
+use dmat::onnx::mlp::{Mlp, ObsNorm};
+use dmat::{Runtime, RuntimeOptions};
+use dmat_games::{Game, GameId, episode_seed};
+
+use crate::adam::Adam;
+use crate::agent::{AgentNets, HIDDEN};
+use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
+use crate::error::{Result, TrainError};
+use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::mlp::{TorchMlp, matrix};
+use crate::norm::CLIP;
+use crate::rollout::{self, RolloutConfig};
+
+/// What fixes a Robust Sarsa run's numbers (only the iterations may grow).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RsSettings {
+    /// A self-play run (its victim) or a hardening run (its hardened victim).
+    pub victim: PathBuf,
+    pub seed: u64,
+    pub episodes: usize,
+    pub max_steps: usize,
+    pub gamma: f64,
+    pub lr: f64,
+    pub epochs: usize,
+    pub minibatch: usize,
+    /// Half-width of the action box of the robustness term.
+    pub action_eps: f32,
+    /// Weight of the robustness term.
+    pub robust_weight: f64,
+    pub dense_weight: f64,
+    pub sparse_scale: f64,
+    /// Per-step bonus added to the dense shaping (see [`crate::rollout::RolloutConfig::survive_bonus`]).
+    pub survive_bonus: f64,
+}
+
+impl RsSettings {
+    pub fn new(victim: &Path, seed: u64) -> RsSettings {
+        RsSettings {
+            victim: victim.to_path_buf(),
+            seed,
+            episodes: 16,
+            max_steps: dmat_games::MAX_STEPS,
+            gamma: 0.99,
+            lr: 3e-4,
+            epochs: 4,
+            minibatch: 256,
+            action_eps: 0.05,
+            robust_weight: 0.1,
+            dense_weight: 0.0,
+            survive_bonus: 0.0,
+            sparse_scale: 0.01,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [
+            ("--episodes", self.episodes),
+            ("--max-steps", self.max_steps),
+            ("--epochs", self.epochs),
+            ("--minibatch", self.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if !(self.action_eps.is_finite() && self.action_eps >= 0.0) {
+            return Err(TrainError::invalid(
+                "--action-eps",
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The attacker and victim of a self-play or hardening run, and what the victim is.
+pub fn load_pair(dir: &Path) -> Result<(GameId, AgentNets, AgentNets, String)> {
+    let ckpt = dir.join("checkpoint");
+    let kind = std::fs::read_to_string(ckpt.join(checkpoint::STATE_FILE))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(String::from))
+        .unwrap_or_else(|| "selfplay".into());
+    if kind == "harden" {
+        let (st, victim) = crate::harden::load_victim(dir)?;
+        let (sp, [attacker, _]) = crate::selfplay::load_agents(&st.settings.agents)?;
+        Ok((
+            sp.settings.validate()?,
+            attacker,
+            victim,
+            st.settings.method.manifest_name().into(),
+        ))
+    } else {
+        let (sp, [attacker, victim]) = crate::selfplay::load_agents(dir)?;
+        Ok((sp.settings.validate()?, attacker, victim, "selfplay".into()))
+    }
+}
+
+/// The critic with its input statistics (the victim's, then raw actions).
+#[derive(Debug)]
+pub struct RsCritic {
+    pub vs: VarStore,
+    pub net: TorchMlp,
+    pub norm: ObsNorm,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl RsCritic {
+    pub fn new(victim: &AgentNets, seed: u64) -> RsCritic {
+        tch::manual_seed(seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let (o, a) = (victim.obs_dim, victim.act_dim);
+        let net = TorchMlp::new(
+            &(vs.root() / "rs_q"),
+            &[o + a, HIDDEN[0], HIDDEN[1], 1],
+            1.0,
+        );
+        let v = victim.norm.to_obs_norm();
+        let norm = ObsNorm {
+            mean: v
+                .mean
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(0.0, a))
+                .collect(),
+            std: v
+                .std
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(1.0, a))
+                .collect(),
+            clip: CLIP,
+        };
+        RsCritic {
+            vs,
+            net,
+            norm,
+            obs_dim: o,
+            act_dim: a,
+        }
+    }
+
+    fn normalise(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 1);
+        let c = f64::from(self.norm.clip);
+        ((x - Tensor::from_slice(&self.norm.mean)) / Tensor::from_slice(&self.norm.std))
+            .clamp(-c, c)
+    }
+
+    /// Q `[N]` of raw observations and actions.
+    pub fn q(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        self.net.forward(&self.normalise(obs, act)).squeeze_dim(1)
+    }
+
+    /// Bounds of Q over actions in `[act − eps, act + eps]`.
+    pub fn q_bounds(&self, obs: &Tensor, act: &Tensor, eps: f64) -> (Tensor, Tensor) {
+        let lo = self.normalise(obs, &(act - eps));
+        let hi = self.normalise(obs, &(act + eps));
+        let (l, h) = self.net.bounds(&lo, &hi);
+        (l.squeeze_dim(1), h.squeeze_dim(1))
+    }
+
+    pub fn to_mlp(&self) -> Result<Mlp> {
+        self.net.to_mlp(Some(self.norm.clone()))
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RsState {
+    pub kind: String,
+    pub settings: RsSettings,
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+}
+
+pub const LOG_HEADER: &str = "iteration,env_steps,td_loss,robust_loss,mean_q,mean_target";
+
+/// One CSV row per iteration.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RsLog {
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub td_loss: f64,
+    pub robust_loss: f64,
+    pub mean_q: f64,
+    pub mean_target: f64,
+}
+
+/// Runs (or resumes) Robust Sarsa in `out` up to `iterations` iterations.
+pub fn run(
+    settings: &RsSettings,
+    iterations: usize,
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<RsLog>> {
+    settings.validate()?;
+    let (id, attacker, victim, _) = load_pair(&settings.victim)?;
+    let game = Game::new(id)?;
+    let critic = RsCritic::new(&victim, episode_seed(settings.seed, 0, 41));
+    let mut params: Vec<(String, Tensor)> = critic.vs.variables().into_iter().collect();
+    params.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut adam = Adam::new(&params, settings.lr);
+    let ckpt = out.join("checkpoint");
+    let mut critic = critic;
+    let mut state = match checkpoint::read_state::<RsState>(&ckpt, "rs")? {
+        Some(s) => {
+            if s.settings != *settings {
+                return Err(TrainError::checkpoint(
+                    &ckpt,
+                    "made with other settings; use another --out or the same settings",
+                ));
+            }
+            critic
+                .vs
+                .load(ckpt.join("rs_q.ot"))
+                .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+            adam.load(&ckpt.join("rs_q.adam"))?;
+            s
+        }
+        None => {
+            if out.join("log.csv").exists() {
+                return Err(TrainError::invalid(
+                    "--out",
+                    format!(
+                        "{} holds a log but no checkpoint: not overwriting it",
+                        out.display()
+                    ),
+                ));
+            }
+            RsState {
+                kind: "rs".into(),
+                settings: settings.clone(),
+                iteration: 0,
+                env_steps: 0,
+                seconds: 0.0,
+            }
+        }
+    };
+    truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
+    let dir = out.join("rollout");
+    write_bundle(
+        &dir,
+        &BundleParts {
+            game: id,
+            attacker: &attacker,
+            victim: &victim,
+            dynamics: still_dynamics(&game),
+            rs_q: None,
+            method: Method {
+                name: "snapshot".into(),
+                settings: MethodSettings::default(),
+            },
+            residual_threshold: 1.0,
+        },
+    )?;
+    let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
+    let ls = [attacker.log_std_vec()?, victim.log_std_vec()?];
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(iterations as u64);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} rs [{elapsed_precise}] {bar:30} {pos}/{len} it  {msg}",
+            )
+            .expect("valid template"),
+        );
+        b
+    };
+    bar.set_position(state.iteration.min(iterations) as u64);
+    let (o, a) = (victim.obs_dim, victim.act_dim);
+    let mut logs = Vec::new();
+    while state.iteration < iterations {
+        let start = Instant::now();
+        let it_seed = episode_seed(settings.seed, state.iteration, 43);
+        let cfg = RolloutConfig {
+            episodes: settings.episodes,
+            max_steps: settings.max_steps,
+            dense_weight: settings.dense_weight,
+            survive_bonus: settings.survive_bonus,
+            sparse_scale: settings.sparse_scale,
+            seed: it_seed,
+            stochastic: [false, true],
+            learn: [false, true],
+            attack: None,
+            record_transitions: false,
+            record_residuals: false,
+            adv_probe: None,
+        };
+        let r = rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?;
+        // SARSA tuples (s, a, r, s', a', done); a cut episode's last step has no a' and is left out.
+        let (mut s0, mut a0, mut rew, mut s1, mut a1, mut done) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for seg in &r.segments[1] {
+            let t_max = seg.len();
+            for t in 0..t_max {
+                let last = t + 1 == t_max;
+                if last && !seg.terminal {
+                    continue;
+                }
+                s0.extend_from_slice(&seg.obs[t * o..(t + 1) * o]);
+                a0.extend_from_slice(&seg.act[t * a..(t + 1) * a]);
+                rew.push(seg.rew[t]);
+                if last {
+                    s1.extend_from_slice(&seg.obs[t * o..(t + 1) * o]);
+                    a1.extend_from_slice(&seg.act[t * a..(t + 1) * a]);
+                    done.push(1.0f32);
+                } else {
+                    s1.extend_from_slice(&seg.obs[(t + 1) * o..(t + 2) * o]);
+                    a1.extend_from_slice(&seg.act[(t + 1) * a..(t + 2) * a]);
+                    done.push(0.0);
+                }
+            }
+        }
+        let n = rew.len();
+        let (s0, a0, s1, a1) = (
+            matrix(&s0, o),
+            matrix(&a0, a),
+            matrix(&s1, o),
+            matrix(&a1, a),
+        );
+        let (rew, done) = (Tensor::from_slice(&rew), Tensor::from_slice(&done));
+        let target: Tensor =
+            tch::no_grad(|| &rew + (1.0 - &done) * critic.q(&s1, &a1) * settings.gamma);
+        let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
+        let mut idx: Vec<i64> = (0..n as i64).collect();
+        let (mut td_sum, mut rob_sum, mut count) = (0.0, 0.0, 0.0);
+        for _ in 0..settings.epochs {
+            idx.shuffle(&mut rng);
+            for chunk in idx.chunks(settings.minibatch) {
+                let sel = Tensor::from_slice(chunk);
+                let (s, u) = (s0.index_select(0, &sel), a0.index_select(0, &sel));
+                let q = critic.q(&s, &u);
+                let td = (&q - target.index_select(0, &sel))
+                    .pow_tensor_scalar(2)
+                    .mean(Kind::Float);
+                let (lo, hi) = critic.q_bounds(&s, &u, f64::from(settings.action_eps));
+                let rob = (&hi - &q)
+                    .pow_tensor_scalar(2)
+                    .maximum(&(&q - &lo).pow_tensor_scalar(2))
+                    .mean(Kind::Float);
+                let loss = &td + &rob * settings.robust_weight;
+                Adam::zero_grad(&params);
+                loss.backward();
+                adam.step(&params);
+                td_sum += td.double_value(&[]);
+                rob_sum += rob.double_value(&[]);
+                count += 1.0;
+            }
+        }
+        state.iteration += 1;
+        state.env_steps += r.env_steps as u64;
+        state.seconds += start.elapsed().as_secs_f64();
+        let log = RsLog {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            td_loss: td_sum / f64::max(count, 1.0),
+            robust_loss: rob_sum / f64::max(count, 1.0),
+            mean_q: tch::no_grad(|| critic.q(&s0, &a0).mean(Kind::Float).double_value(&[])),
+            mean_target: target.mean(Kind::Float).double_value(&[]),
+        };
+        replace_dir(&ckpt, |d| {
+            critic.vs.save(d.join("rs_q.ot"))?;
+            adam.save(&d.join("rs_q.adam"))?;
+            checkpoint::write_state(d, &state)
+        })?;
+        append_log(
+            &out.join("log.csv"),
+            &format!(
+                "{},{},{:.6},{:.6},{:.6},{:.6}",
+                log.iteration,
+                log.env_steps,
+                log.td_loss,
+                log.robust_loss,
+                log.mean_q,
+                log.mean_target
+            ),
+        )?;
+        bar.set_position(state.iteration as u64);
+        bar.set_message(format!("TD {:.4}", log.td_loss));
+        logs.push(log);
+    }
+    bar.finish_and_clear();
+    Ok(logs)
+}
+
+/// The trained critic of a Robust Sarsa run, and the run folder of its victim.
+pub fn load(out: &Path) -> Result<(RsState, RsCritic)> {
+    let ckpt = out.join("checkpoint");
+    let state: RsState = checkpoint::read_state(&ckpt, "rs")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no Robust Sarsa checkpoint here"))?;
+    let (_, _, victim, _) = load_pair(&state.settings.victim)?;
+    let mut critic = RsCritic::new(&victim, 0);
+    critic
+        .vs
+        .load(ckpt.join("rs_q.ot"))
+        .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+    Ok((state, critic))
+}

@@ -1,0 +1,109 @@
+//! Helpers shared by the trainer's tests: networks that look trained
+//! (weights moved off their initialisation, statistics of uneven scale) and
+//! the bundle written from them.
+
+#![allow(dead_code)]
+
+use std::path::Path;
+
+use dmat::manifest::Method;
+use dmat::onnx::mlp::ObsNorm;
+use dmat_games::{Game, GameId};
+use dmat_trainer::agent::AgentNets;
+use dmat_trainer::dynamics::DynamicsNet;
+use dmat_trainer::export::{BundleParts, write_bundle};
+use dmat_trainer::rs::RsCritic;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::Tensor;
+
+pub fn random_rows(rng: &mut ChaCha8Rng, n: usize, d: usize, scale: f32) -> Vec<f32> {
+    (0..n * d)
+        .map(|_| rng.random_range(-scale..scale))
+        .collect()
+}
+
+/// Adds N(0, 0.3²) to every parameter of `vars`.
+pub fn jiggle(vars: Vec<Tensor>) {
+    tch::no_grad(|| {
+        for p in vars {
+            let noise = Tensor::randn(p.size(), (tch::Kind::Float, tch::Device::Cpu)) * 0.3;
+            let mut p = p.shallow_clone();
+            let _ = p.g_add_(&noise);
+        }
+    });
+}
+
+/// An agent whose weights are moved away from their initialisation (the
+/// policy's output layer starts near zero) and whose statistics are fed with
+/// data of an uneven scale.
+pub fn trained_looking(obs: usize, act: usize, seed: u64) -> AgentNets {
+    let mut a = AgentNets::new(obs, act, seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    jiggle(a.named_parameters().into_iter().map(|(_, p)| p).collect());
+    let rows: Vec<f32> = (0..200 * obs)
+        .map(|k| rng.random_range(-1.0f32..1.0) * (1 + k % 7) as f32 + (k % 3) as f32)
+        .collect();
+    a.norm.update(&rows);
+    a
+}
+
+/// Everything of one bundle, in libtorch.
+pub struct Nets {
+    pub game: Game,
+    pub attacker: AgentNets,
+    pub victim: AgentNets,
+    pub dynamics: DynamicsNet,
+    pub critic: RsCritic,
+}
+
+/// Sumo Ants networks, written as a bundle into `dir`.
+pub fn bundle(dir: &Path, seed: u64) -> Nets {
+    let id = GameId::SumoAnts;
+    let game = Game::new(id).unwrap();
+    let (oa, ov, aa, av) = (
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    );
+    let attacker = trained_looking(oa, aa, seed);
+    let victim = trained_looking(ov, av, seed + 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed + 2);
+    let input = oa + ov + aa + av;
+    let in_norm = ObsNorm {
+        mean: random_rows(&mut rng, 1, input, 1.0),
+        std: (0..input).map(|_| rng.random_range(0.2f32..3.0)).collect(),
+        clip: 5.0,
+    };
+    // Small steps, as a trained model predicts, so an imagined rollout stays in range.
+    let out_std: Vec<f32> = (0..oa + ov)
+        .map(|_| rng.random_range(0.01f32..0.3))
+        .collect();
+    let dynamics = DynamicsNet::new([oa, ov, aa, av], 32, in_norm, out_std, seed + 3);
+    let critic = RsCritic::new(&victim, seed + 4);
+    jiggle(critic.vs.trainable_variables());
+    write_bundle(
+        dir,
+        &BundleParts {
+            game: id,
+            attacker: &attacker,
+            victim: &victim,
+            dynamics: dynamics.to_mlp().unwrap(),
+            rs_q: Some(critic.to_mlp().unwrap()),
+            method: Method {
+                name: "test".into(),
+                settings: Default::default(),
+            },
+            residual_threshold: 1.0,
+        },
+    )
+    .unwrap();
+    Nets {
+        game,
+        attacker,
+        victim,
+        dynamics,
+        critic,
+    }
+}

@@ -1,0 +1,250 @@
+//! Hardening, Robust Sarsa and export, end to end on runs of seconds: DMAT
+//! at ε = 0 is PPO exactly and at ε > 0 is not (the perturbation reaches
+//! the rollouts); SA-PPO's and RADIAL's extra losses are active; a resumed
+//! hardening run ends where an uninterrupted one does; the exported bundle
+//! loads, names its provenance and has a calibrated detector; mismatched
+//! inputs are refused with exit code 2.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use dmat::manifest::{Manifest, NetworkId};
+use dmat::{Runtime, RuntimeOptions};
+use dmat_games::GameId;
+use dmat_trainer::dynamics::{self, DynamicsSettings};
+use dmat_trainer::export::{self, ExportOptions};
+use dmat_trainer::harden::{self, HardenMethod, HardenSettings};
+use dmat_trainer::rs::{self, RsSettings};
+use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
+
+const QUIET: RunOptions = RunOptions { quiet: true };
+
+/// A self-play run and a dynamics model of it, both tiny.
+fn base(dir: &Path, game: GameId) -> (PathBuf, PathBuf) {
+    let agents = dir.join(format!("{}-selfplay", game.name()));
+    let mut s = SelfplaySettings::new(game, 1);
+    s.episodes = 4;
+    s.max_steps = 20;
+    s.ppo.minibatch = 64;
+    selfplay::run(&s, 1, &agents, &QUIET).unwrap();
+    let dyn_dir = dir.join(format!("{}-dynamics", game.name()));
+    let mut d = DynamicsSettings::new(&agents, 2);
+    d.train_episodes = 6;
+    d.heldout_episodes = 2;
+    d.max_steps = 20;
+    d.hidden = 32;
+    dynamics::run(&d, 2, &dyn_dir, true).unwrap();
+    (agents, dyn_dir)
+}
+
+fn harden_settings(method: HardenMethod, agents: &Path, dynamics: &Path) -> HardenSettings {
+    let mut h = HardenSettings::new(method, agents, 5);
+    h.dynamics = Some(dynamics.to_path_buf());
+    h.episodes = 4;
+    h.max_steps = 20;
+    h.attack_steps = 2;
+    h.eps_ramp_iterations = 1;
+    h.dense_weight = 1.0;
+    h.ppo.minibatch = 32;
+    h
+}
+
+/// The log without its wall-clock column.
+fn log_numbers(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("log.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+/// Per iteration: env steps, outcomes, return, KL, losses (not ε, not the wall clock).
+fn training_numbers(dir: &Path) -> Vec<String> {
+    log_numbers(dir)[1..]
+        .iter()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            format!("{},{}", f[1], f[3..].join(","))
+        })
+        .collect()
+}
+
+fn onnx_bytes(dir: &Path, name: &str) -> Vec<u8> {
+    std::fs::read(dir.join(format!("{name}.onnx"))).unwrap()
+}
+
+#[test]
+fn hardening_rs_and_export() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let (agents, dyn_dir) = base(t, GameId::SumoAnts);
+    let run = |m: HardenMethod, eps: f32, name: &str, iters: usize| {
+        let mut h = harden_settings(m, &agents, &dyn_dir);
+        h.eps = eps;
+        let out = t.join(name);
+        let logs = harden::run(&h, iters, &out, true).unwrap();
+        (out, logs)
+    };
+    // DMAT at ε = 0 perturbs nothing: the same numbers as PPO.
+    let (ppo, _) = run(HardenMethod::Ppo, 1.5, "ppo", 2);
+    let (dmat0, _) = run(HardenMethod::Dmat, 0.0, "dmat0", 2);
+    assert_eq!(
+        training_numbers(&ppo),
+        training_numbers(&dmat0),
+        "dmat at ε = 0 is not ppo"
+    );
+    let (dmat, _) = run(HardenMethod::Dmat, 1.5, "dmat", 2);
+    assert_ne!(
+        training_numbers(&dmat0),
+        training_numbers(&dmat),
+        "fla at ε = 1.5 left the rollouts unchanged"
+    );
+    // SA-PPO and RADIAL add a non-zero loss once ε is up.
+    for m in [HardenMethod::Sappo, HardenMethod::Radial] {
+        let (_, logs) = run(m, 1.5, m.name(), 2);
+        assert!(
+            logs.iter().all(|l| l.extra_loss > 0.0),
+            "{}: {logs:?}",
+            m.name()
+        );
+    }
+    // Resume: 1 + 1 iterations end where 2 do.
+    let h = harden_settings(HardenMethod::Dmat, &agents, &dyn_dir);
+    let parts = t.join("dmat-parts");
+    harden::run(&h, 1, &parts, true).unwrap();
+    harden::run(&h, 2, &parts, true).unwrap();
+    assert_eq!(log_numbers(&dmat), log_numbers(&parts));
+    // Robust Sarsa for the DMAT victim, and the bundle.
+    let mut r = RsSettings::new(&dmat, 6);
+    r.episodes = 4;
+    r.max_steps = 20;
+    let rs_dir = t.join("rs");
+    let logs = rs::run(&r, 2, &rs_dir, true).unwrap();
+    assert!(
+        logs.iter()
+            .all(|l| l.td_loss.is_finite() && l.robust_loss >= 0.0)
+    );
+    let bundle = t.join("bundle");
+    let opts = ExportOptions {
+        victim: dmat.clone(),
+        dynamics: dyn_dir.clone(),
+        rs: Some(rs_dir.clone()),
+        out: bundle.clone(),
+        calibration_episodes: 4,
+        quantile: 0.9,
+        seed: 0,
+        commit: Some("test".into()),
+    };
+    let m = export::export(&opts).unwrap();
+    assert_eq!(m.method.name, "dmat");
+    assert_eq!(m.method.settings.horizon, Some(1));
+    assert_eq!(m.method.settings.eps, Some(1.5));
+    assert!(m.detector.residual_threshold > 0.0);
+    assert!(m.networks.get(NetworkId::RsQ).is_some());
+    let rt = Runtime::open(&bundle, &RuntimeOptions::default()).unwrap();
+    assert!(rt.info().has_rs_q);
+    let prov: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(bundle.join("provenance.json")).unwrap())
+            .unwrap();
+    assert_eq!(prov["harden"]["settings"]["method"], "dmat");
+    assert_eq!(prov["calibration"]["quantile"], 0.9);
+    assert_eq!(Manifest::read(&bundle).unwrap(), m);
+    // The exported victim is the hardening run's, not self-play's.
+    let clean = t.join("clean-bundle");
+    export::export(&ExportOptions {
+        victim: agents.clone(),
+        rs: None,
+        out: clean.clone(),
+        ..opts.clone()
+    })
+    .unwrap();
+    assert_eq!(
+        onnx_bytes(&clean, "attacker_policy"),
+        onnx_bytes(&bundle, "attacker_policy")
+    );
+    assert_ne!(
+        onnx_bytes(&clean, "victim_policy"),
+        onnx_bytes(&bundle, "victim_policy")
+    );
+    assert_eq!(Manifest::read(&clean).unwrap().method.name, "selfplay");
+
+    // Refused: the critic of another victim, another game's dynamics model,
+    // an output folder that holds something else.
+    let err = export::export(&ExportOptions {
+        victim: agents.clone(),
+        out: t.join("x"),
+        ..opts.clone()
+    })
+    .unwrap_err();
+    assert!(err.to_string().contains("the critic of victim"), "{err}");
+    let (_, ysnp_dyn) = base(t, GameId::YouShallNotPass);
+    let err = export::export(&ExportOptions {
+        dynamics: ysnp_dyn.clone(),
+        out: t.join("y"),
+        ..opts.clone()
+    })
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("a dynamics model of you-shall-not-pass"),
+        "{err}"
+    );
+    let mut h = harden_settings(HardenMethod::Dmat, &agents, &ysnp_dyn);
+    h.eps = 1.5;
+    let err = harden::run(&h, 1, &t.join("z"), true).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("a dynamics model of you-shall-not-pass"),
+        "{err}"
+    );
+    assert!(!t.join("z").exists());
+    let busy = t.join("busy");
+    std::fs::create_dir_all(&busy).unwrap();
+    std::fs::write(busy.join("notes.txt"), "mine").unwrap();
+    let err = export::export(&ExportOptions {
+        out: busy.clone(),
+        ..opts.clone()
+    })
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("is not a bundle: not overwriting it"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(busy.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    // A dynamics folder given where a self-play run is needed.
+    let err = harden::run(
+        &harden_settings(HardenMethod::Ppo, &dyn_dir, &dyn_dir),
+        1,
+        &t.join("w"),
+        true,
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("a `dynamics` checkpoint where a `selfplay` one is needed"),
+        "{err}"
+    );
+    // Through the binary: an unknown method exits with 2.
+    let o = Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+        .args([
+            "harden",
+            "--method",
+            "fgsm",
+            "--agents",
+            agents.to_str().unwrap(),
+            "--out",
+            t.join("v").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("unknown method `fgsm` (known: ppo, sappo, radial, dmat)")
+    );
+}

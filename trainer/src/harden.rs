@@ -441,8 +441,14 @@ pub fn run(
         )?;
         bar.set_position(state.iteration as u64);
         bar.set_message(format!(
-            "victim W/L/T {}/{}/{}  {:.0} steps/s",
-            log.wins, log.losses, log.ties, log.steps_per_s
+            "{} steps | {:.0} steps/s {:.1} episodes/s | victim win {:.0} % (W/L/T {}/{}/{})",
+            state.env_steps,
+            log.steps_per_s,
+            settings.episodes as f64 / secs.max(1e-9),
+            100.0 * log.wins as f64 / settings.episodes as f64,
+            log.wins,
+            log.losses,
+            log.ties
         ));
         logs.push(log);
     }

@@ -402,7 +402,13 @@ pub fn run(
             ),
         )?;
         bar.set_position(state.iteration as u64);
-        bar.set_message(format!("TD {:.4}", log.td_loss));
+        let secs = start.elapsed().as_secs_f64().max(1e-9);
+        bar.set_message(format!(
+            "{} steps | {:.1} episodes/s | TD {:.4}",
+            state.env_steps,
+            settings.episodes as f64 / secs,
+            log.td_loss
+        ));
         logs.push(log);
     }
     bar.finish_and_clear();

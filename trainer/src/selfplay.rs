@@ -423,8 +423,14 @@ pub fn run(
         append_log(&paths.log(), &log.csv())?;
         bar.set_position(state.iteration as u64);
         bar.set_message(format!(
-            "victim W/L/T {}/{}/{}  {:.0} steps/s",
-            log.vic_wins, log.vic_losses, log.vic_ties, log.steps_per_s
+            "{} steps | {:.0} steps/s {:.1} episodes/s | victim win {:.0} % (W/L/T {}/{}/{})",
+            state.env_steps,
+            log.steps_per_s,
+            (2 * settings.episodes) as f64 / secs.max(1e-9),
+            100.0 * log.vic_wins as f64 / settings.episodes as f64,
+            log.vic_wins,
+            log.vic_losses,
+            log.vic_ties
         ));
         logs.push(log);
     }

@@ -77,6 +77,32 @@ pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<
         .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))
 }
 
+/// The checkpoint of the `kind` run in `out` to resume, if any: refused when
+/// `same` says it was made with other settings, and when there is none but
+/// `out` already holds a log (someone else's run: nothing is overwritten).
+pub fn resume<S: DeserializeOwned>(
+    out: &Path,
+    kind: &str,
+    same: impl Fn(&S) -> bool,
+) -> Result<Option<S>> {
+    let ckpt = out.join("checkpoint");
+    match read_state::<S>(&ckpt, kind)? {
+        Some(s) if !same(&s) => Err(TrainError::checkpoint(
+            &ckpt,
+            "made with other settings; use another --out or the same settings",
+        )),
+        Some(s) => Ok(Some(s)),
+        None if out.join("log.csv").exists() => Err(TrainError::invalid(
+            "--out",
+            format!(
+                "{} holds a log but no checkpoint: not overwriting it",
+                out.display()
+            ),
+        )),
+        None => Ok(None),
+    }
+}
+
 /// Keeps the header and the first `rows` rows of a CSV log (rows after the
 /// last checkpoint are replayed by the resumed run); creates it if missing.
 pub fn truncate_log(path: &Path, rows: usize, header: &str) -> Result<()> {

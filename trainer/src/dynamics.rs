@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -22,16 +22,14 @@ use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-use dmat::manifest::{Method, MethodSettings};
 use dmat::onnx::mlp::{Mlp, ObsNorm};
-use dmat::{Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::export::{rollout_runtime, still_dynamics};
 use crate::mlp::{TorchMlp, matrix, to_vec};
 use crate::norm::{CLIP, MIN_STD, RunningNorm};
 use crate::rollout::{self, RolloutConfig, Transition};
@@ -193,22 +191,7 @@ pub fn collect(
     seed: u64,
 ) -> Result<Vec<Transition>> {
     let g = Game::new(game)?;
-    write_bundle(
-        dir,
-        &BundleParts {
-            game,
-            attacker: &agents[0],
-            victim: &agents[1],
-            dynamics: still_dynamics(&g),
-            rs_q: None,
-            method: Method {
-                name: "snapshot".into(),
-                settings: MethodSettings::default(),
-            },
-            residual_threshold: 1.0,
-        },
-    )?;
-    let mut rt = Runtime::open(dir, &RuntimeOptions::default())?;
+    let mut rt = rollout_runtime(dir, game, &agents[0], &agents[1], still_dynamics(&g))?;
     let ls = [agents[0].log_std_vec()?, agents[1].log_std_vec()?];
     let mut all = Vec::new();
     // Batches of 32 episodes keep memory flat and the seeds independent of the total.
@@ -312,24 +295,8 @@ pub fn run(
         game.act_dim(1),
     ];
     let ckpt = out.join("checkpoint");
-    let previous = checkpoint::read_state::<DynamicsState>(&ckpt, "dynamics")?;
-    if previous.is_none() && out.join("log.csv").exists() {
-        return Err(TrainError::invalid(
-            "--out",
-            format!(
-                "{} holds a log but no checkpoint: not overwriting it",
-                out.display()
-            ),
-        ));
-    }
-    if let Some(p) = &previous
-        && p.settings != *settings
-    {
-        return Err(TrainError::checkpoint(
-            &ckpt,
-            "made with other settings; use another --out or the same settings",
-        ));
-    }
+    let previous =
+        checkpoint::resume(out, "dynamics", |s: &DynamicsState| s.settings == *settings)?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -425,19 +392,7 @@ pub fn run(
     let cols = |t: &Tensor| t.index_select(1, &block);
     let block_baseline_mse = scaled_mse(&cols(&zero), &cols(&hy), &scale.index_select(0, &block));
     bar.finish_and_clear();
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(epochs as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{spinner} dynamics [{elapsed_precise}] {bar:30} {pos}/{len} epochs  {msg}",
-            )
-            .expect("valid template"),
-        );
-        b
-    };
-    bar.set_position(state.epoch.min(epochs) as u64);
+    let bar = crate::progress::bar(quiet, "dynamics", "epochs", epochs, state.epoch);
     let n = train.len();
     let mut logs = Vec::new();
     while state.epoch < epochs {

@@ -139,6 +139,35 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
     Ok(manifest)
 }
 
+/// Writes the short-lived bundle a rollout plays (`snapshot`: the given
+/// networks, no critic, a placeholder detector) into `dir` and opens a
+/// runtime on it. `dynamics` is the model the attacks roll forward
+/// ([`still_dynamics`] when none is used).
+pub fn rollout_runtime(
+    dir: &Path,
+    game: GameId,
+    attacker: &AgentNets,
+    victim: &AgentNets,
+    dynamics: Mlp,
+) -> Result<dmat::Runtime> {
+    write_bundle(
+        dir,
+        &BundleParts {
+            game,
+            attacker,
+            victim,
+            dynamics,
+            rs_q: None,
+            method: Method {
+                name: "snapshot".into(),
+                settings: dmat::manifest::MethodSettings::default(),
+            },
+            residual_threshold: 1.0,
+        },
+    )?;
+    Ok(dmat::Runtime::open(dir, &dmat::RuntimeOptions::default())?)
+}
+
 /// What `dmat-train export` assembles.
 #[derive(Clone, Debug)]
 pub struct ExportOptions {

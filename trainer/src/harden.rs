@@ -21,21 +21,19 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use dmat::manifest::{Method, MethodSettings};
-use dmat::{AttackConfig, AttackKind, Runtime, RuntimeOptions};
+use dmat::{AttackConfig, AttackKind};
 use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, gaussian_log_prob};
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::export::{rollout_runtime, still_dynamics};
 use crate::ppo::{self, Minibatch, PpoConfig};
 use crate::rollout::{self, RolloutConfig};
 use crate::selfplay;
@@ -287,43 +285,18 @@ pub fn run(
     let [attacker, mut victim] = agents;
     let mut adam = Adam::new(&victim.named_parameters(), settings.ppo.lr);
     let ckpt = out.join("checkpoint");
-    let mut state = match checkpoint::read_state::<HardenState>(&ckpt, "harden")? {
-        Some(s) => {
-            if s.settings != *settings {
-                return Err(TrainError::checkpoint(
-                    &ckpt,
-                    "made with other settings; use another --out or the same settings",
-                ));
+    let mut state =
+        match checkpoint::resume(out, "harden", |s: &HardenState| s.settings == *settings)? {
+            Some(s) => {
+                victim.load(&ckpt, "vic")?;
+                adam.load(&ckpt.join("vic.adam"))?;
+                s
             }
-            victim.load(&ckpt, "vic")?;
-            adam.load(&ckpt.join("vic.adam"))?;
-            s
-        }
-        None => {
-            if out.join("log.csv").exists() {
-                return Err(TrainError::invalid(
-                    "--out",
-                    format!(
-                        "{} holds a log but no checkpoint: not overwriting it",
-                        out.display()
-                    ),
-                ));
-            }
-            fresh_state(settings)
-        }
-    };
+            None => fresh_state(settings),
+        };
     truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(iterations as u64);
-        b.set_style(
-            ProgressStyle::with_template(&format!("{{spinner}} harden {} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} it  {{msg}}", settings.method.name()))
-                .expect("valid template"),
-        );
-        b
-    };
-    bar.set_position(state.iteration.min(iterations) as u64);
+    let label = format!("harden {}", settings.method.name());
+    let bar = crate::progress::bar(quiet, &label, "it", iterations, state.iteration);
     // The opponent block in raw units per unit of ε: obs_scale there, 0 elsewhere.
     let scale = victim.norm.to_obs_norm().std;
     let mut unit = vec![0.0f32; victim.obs_dim];
@@ -338,23 +311,13 @@ pub fn run(
         let it_seed = episode_seed(settings.seed, it, 31);
         let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
         let eps = settings.eps_at(it);
-        let dir = out.join("rollout");
-        write_bundle(
-            &dir,
-            &BundleParts {
-                game: id,
-                attacker: &attacker,
-                victim: &victim,
-                dynamics: dynamics.clone(),
-                rs_q: None,
-                method: Method {
-                    name: "snapshot".into(),
-                    settings: MethodSettings::default(),
-                },
-                residual_threshold: 1.0,
-            },
+        let mut rt = rollout_runtime(
+            &out.join("rollout"),
+            id,
+            &attacker,
+            &victim,
+            dynamics.clone(),
         )?;
-        let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
         let attack_cfg = |kind| AttackConfig {
             eps,
             steps: settings.attack_steps,

@@ -19,6 +19,7 @@ pub mod mlp;
 pub mod norm;
 pub mod plot;
 pub mod ppo;
+pub mod progress;
 pub mod rollout;
 pub mod rs;
 pub mod selfplay;

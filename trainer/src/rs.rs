@@ -8,7 +8,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -16,16 +15,14 @@ use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-use dmat::manifest::{Method, MethodSettings};
 use dmat::onnx::mlp::{Mlp, ObsNorm};
-use dmat::{Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, HIDDEN};
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::export::{rollout_runtime, still_dynamics};
 use crate::mlp::{TorchMlp, matrix};
 use crate::norm::CLIP;
 use crate::rollout::{self, RolloutConfig};
@@ -227,14 +224,8 @@ pub fn run(
     let mut adam = Adam::new(&params, settings.lr);
     let ckpt = out.join("checkpoint");
     let mut critic = critic;
-    let mut state = match checkpoint::read_state::<RsState>(&ckpt, "rs")? {
+    let mut state = match checkpoint::resume(out, "rs", |s: &RsState| s.settings == *settings)? {
         Some(s) => {
-            if s.settings != *settings {
-                return Err(TrainError::checkpoint(
-                    &ckpt,
-                    "made with other settings; use another --out or the same settings",
-                ));
-            }
             critic
                 .vs
                 .load(ckpt.join("rs_q.ot"))
@@ -242,57 +233,24 @@ pub fn run(
             adam.load(&ckpt.join("rs_q.adam"))?;
             s
         }
-        None => {
-            if out.join("log.csv").exists() {
-                return Err(TrainError::invalid(
-                    "--out",
-                    format!(
-                        "{} holds a log but no checkpoint: not overwriting it",
-                        out.display()
-                    ),
-                ));
-            }
-            RsState {
-                kind: "rs".into(),
-                settings: settings.clone(),
-                iteration: 0,
-                env_steps: 0,
-                seconds: 0.0,
-            }
-        }
+        None => RsState {
+            kind: "rs".into(),
+            settings: settings.clone(),
+            iteration: 0,
+            env_steps: 0,
+            seconds: 0.0,
+        },
     };
     truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
-    let dir = out.join("rollout");
-    write_bundle(
-        &dir,
-        &BundleParts {
-            game: id,
-            attacker: &attacker,
-            victim: &victim,
-            dynamics: still_dynamics(&game),
-            rs_q: None,
-            method: Method {
-                name: "snapshot".into(),
-                settings: MethodSettings::default(),
-            },
-            residual_threshold: 1.0,
-        },
+    let mut rt = rollout_runtime(
+        &out.join("rollout"),
+        id,
+        &attacker,
+        &victim,
+        still_dynamics(&game),
     )?;
-    let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
     let ls = [attacker.log_std_vec()?, victim.log_std_vec()?];
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(iterations as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{spinner} rs [{elapsed_precise}] {bar:30} {pos}/{len} it  {msg}",
-            )
-            .expect("valid template"),
-        );
-        b
-    };
-    bar.set_position(state.iteration.min(iterations) as u64);
+    let bar = crate::progress::bar(quiet, "rs", "it", iterations, state.iteration);
     let (o, a) = (victim.obs_dim, victim.act_dim);
     let mut logs = Vec::new();
     while state.iteration < iterations {

@@ -8,20 +8,17 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use dmat::manifest::{Method, MethodSettings};
-use dmat::{Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{BundleParts, still_dynamics, write_bundle};
+use crate::export::{rollout_runtime, still_dynamics};
 use crate::ppo::{self, PpoConfig, UpdateStats};
 use crate::rollout::{self, Rollout, RolloutConfig};
 
@@ -256,55 +253,23 @@ pub fn run(
         root: out.to_path_buf(),
     };
     let mut trainee = Trainee::new(&game, settings.seed, settings.ppo.lr);
-    let mut state = match checkpoint::read_state::<SelfplayState>(&paths.checkpoint(), "selfplay")?
-    {
-        Some(s) => {
-            if s.settings != *settings {
-                return Err(TrainError::checkpoint(
-                    &paths.checkpoint(),
-                    format!(
-                        "made with other settings ({}); use another --out or the same settings",
-                        serde_json::to_string(&s.settings).unwrap_or_default()
-                    ),
-                ));
+    let mut state =
+        match checkpoint::resume(out, "selfplay", |s: &SelfplayState| s.settings == *settings)? {
+            Some(s) => {
+                trainee.load(&paths.checkpoint())?;
+                s
             }
-            trainee.load(&paths.checkpoint())?;
-            s
-        }
-        None => {
-            if out.join("log.csv").exists() {
-                return Err(TrainError::invalid(
-                    "--out",
-                    format!(
-                        "{} holds a log but no checkpoint: not overwriting it",
-                        out.display()
-                    ),
-                ));
-            }
-            SelfplayState {
+            None => SelfplayState {
                 kind: selfplay_kind(),
                 settings: settings.clone(),
                 iteration: 0,
                 env_steps: 0,
                 seconds: 0.0,
                 snapshots: Vec::new(),
-            }
-        }
-    };
+            },
+        };
     truncate_log(&paths.log(), state.iteration, LOG_HEADER)?;
-    let bar = if opts.quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(iterations as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{spinner} selfplay [{elapsed_precise}] {bar:30} {pos}/{len} it  {msg}",
-            )
-            .expect("valid template"),
-        );
-        b
-    };
-    bar.set_position(state.iteration.min(iterations) as u64);
+    let bar = crate::progress::bar(opts.quiet, "selfplay", "it", iterations, state.iteration);
     let mut logs = Vec::new();
     while state.iteration < iterations {
         let it = state.iteration;
@@ -331,23 +296,8 @@ pub fn run(
             } else {
                 (opp, &trainee.agents[1])
             };
-            let dir = paths.rollout(learner);
-            write_bundle(
-                &dir,
-                &BundleParts {
-                    game: id,
-                    attacker: att,
-                    victim: vic,
-                    dynamics: still_dynamics(&game),
-                    rs_q: None,
-                    method: Method {
-                        name: "snapshot".into(),
-                        settings: MethodSettings::default(),
-                    },
-                    residual_threshold: 1.0,
-                },
-            )?;
-            let mut rt = Runtime::open(&dir, &RuntimeOptions::default())?;
+            let mut rt =
+                rollout_runtime(&paths.rollout(learner), id, att, vic, still_dynamics(&game))?;
             let ls = [att.log_std_vec()?, vic.log_std_vec()?];
             let cfg = RolloutConfig {
                 episodes: settings.episodes,

@@ -14,9 +14,11 @@ const QUIET: RunOptions = RunOptions { quiet: true };
 
 /// Sumo Ants cut at 30 steps: a short game where the dense shaping reward
 /// (distance to the ring's centre, control and contact costs) is most of
-/// the signal. The dense weight stays at 1 (no annealing within the run).
+/// the signal. The dense weight stays at 1 (no annealing within the run),
+/// with no survive bonus: the game's own shaping.
 fn short_game(seed: u64) -> SelfplaySettings {
     let mut s = SelfplaySettings::new(GameId::SumoAnts, seed);
+    s.survive_bonus = 0.0;
     s.episodes = 16;
     s.max_steps = 30;
     s.anneal_iterations = 1_000_000;

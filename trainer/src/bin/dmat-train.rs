@@ -15,6 +15,7 @@ use dmat_trainer::TrainError;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
 use dmat_trainer::harden::{self, HardenMethod, HardenSettings};
+use dmat_trainer::ppo::PpoConfig;
 use dmat_trainer::rs::{self, RsSettings};
 use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
 
@@ -45,138 +46,72 @@ enum Command {
     Export(ExportArgs),
 }
 
+/// How the episodes of each iteration are played.
 #[derive(Debug, Args)]
-struct HardenArgs {
-    /// ppo, sappo, radial, dmat.
-    #[arg(long)]
-    method: String,
-    /// The self-play run: the starting victim and the fixed attacker.
-    #[arg(long)]
-    agents: PathBuf,
-    /// The dynamics run (dmat's forward-looking attack).
-    #[arg(long)]
-    dynamics: Option<PathBuf>,
-    /// Run folder: checkpoint, log.csv, curves.png.
-    #[arg(long)]
-    out: PathBuf,
-    /// Train until this many iterations are done (the same budget for every method).
-    #[arg(long, default_value_t = 50)]
-    iterations: usize,
+struct PlayArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Episodes per learning agent per iteration.
     #[arg(long, default_value_t = 16)]
     episodes: usize,
+    /// Cut episodes after this many steps (the rules' limit is 500).
     #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
     max_steps: usize,
-    /// Perturbation budget ε (victim obs_scale units) of the training attacks.
-    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
-    eps: f32,
-    /// PGD steps of the training attacks.
-    #[arg(long, default_value_t = 5)]
-    attack_steps: usize,
-    /// dmat's horizon h.
-    #[arg(long, default_value_t = 1)]
-    horizon: usize,
-    /// Weight κ of SA-PPO's KL regulariser and RADIAL's adversarial loss.
-    #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
-    kappa: f64,
-    /// SA-PPO and RADIAL ramp ε up over this many iterations.
-    #[arg(long, default_value_t = 20)]
-    eps_ramp_iterations: usize,
-    /// Weight of the dense shaping (0: the sparse outcome only, where self-play's annealing ended).
-    #[arg(long, default_value_t = 0.0)]
-    dense_weight: f64,
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    survive_bonus: f64,
-    #[arg(long, default_value_t = 0.01)]
-    sparse_scale: f64,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// PPO's update.
+#[derive(Debug, Args)]
+struct PpoArgs {
     #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
     lr: f64,
     #[arg(long, default_value_t = 10)]
     epochs: usize,
     #[arg(long, default_value_t = 256)]
     minibatch: usize,
-    #[arg(long)]
-    quiet: bool,
+}
+
+impl PpoArgs {
+    fn config(&self) -> PpoConfig {
+        PpoConfig {
+            lr: self.lr,
+            epochs: self.epochs,
+            minibatch: self.minibatch,
+            ..PpoConfig::default()
+        }
+    }
 }
 
 #[derive(Debug, Args)]
-struct RsArgs {
-    /// A self-play run (its victim) or a hardening run (its hardened victim).
+struct SelfplayArgs {
+    /// sumo-ants, sumo-humans, you-shall-not-pass, kick-and-defend.
     #[arg(long)]
-    victim: PathBuf,
+    game: String,
+    /// Run folder: checkpoint, snapshots, log.csv, curves.png (resumed when it holds a checkpoint).
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, default_value_t = 30)]
+    /// Train until this many iterations are done (a resumed run continues to it).
+    #[arg(long, default_value_t = 100)]
     iterations: usize,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    #[arg(long, default_value_t = 16)]
-    episodes: usize,
-    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
-    max_steps: usize,
-    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
-    lr: f64,
-    /// Half-width of the action box of the robustness term.
-    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
-    action_eps: f32,
-    #[arg(long, default_value_t = 0.1)]
-    robust_weight: f64,
-    #[arg(long)]
-    quiet: bool,
-}
-
-fn harden(a: &HardenArgs) -> Result<()> {
-    let method: HardenMethod = a.method.parse()?;
-    let mut s = HardenSettings::new(method, &a.agents, a.seed);
-    s.dynamics = a.dynamics.clone();
-    s.episodes = a.episodes;
-    s.max_steps = a.max_steps;
-    s.eps = a.eps;
-    s.attack_steps = a.attack_steps;
-    s.horizon = a.horizon;
-    s.kappa = a.kappa;
-    s.eps_ramp_iterations = a.eps_ramp_iterations;
-    s.dense_weight = a.dense_weight;
-    s.survive_bonus = a.survive_bonus;
-    s.sparse_scale = a.sparse_scale;
-    s.ppo.lr = a.lr;
-    s.ppo.epochs = a.epochs;
-    s.ppo.minibatch = a.minibatch;
-    let logs = harden::run(&s, a.iterations, &a.out, a.quiet)?;
-    if let Some(l) = logs.last() {
-        eprintln!(
-            "dmat-train: harden {} {} iterations ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
-            method.name(),
-            l.iteration,
-            l.env_steps,
-            l.wins,
-            l.losses,
-            l.ties,
-            a.out.display()
-        );
-    }
-    Ok(())
-}
-
-fn rs(a: &RsArgs) -> Result<()> {
-    let mut s = RsSettings::new(&a.victim, a.seed);
-    s.episodes = a.episodes;
-    s.max_steps = a.max_steps;
-    s.lr = a.lr;
-    s.action_eps = a.action_eps;
-    s.robust_weight = a.robust_weight;
-    let logs = rs::run(&s, a.iterations, &a.out, a.quiet)?;
-    if let Some(l) = logs.last() {
-        eprintln!(
-            "dmat-train: rs {} iterations; TD loss {:.5}, robust {:.5}; wrote {}",
-            l.iteration,
-            l.td_loss,
-            l.robust_loss,
-            a.out.display()
-        );
-    }
-    Ok(())
+    #[command(flatten)]
+    play: PlayArgs,
+    #[command(flatten)]
+    ppo: PpoArgs,
+    /// Iterations over which the dense reward's weight falls from 1 to 0.
+    #[arg(long, default_value_t = 200)]
+    anneal_iterations: usize,
+    /// Factor on the sparse ±1000 outcome reward.
+    #[arg(long, default_value_t = 0.01)]
+    sparse_scale: f64,
+    /// Per-step bonus added to the dense shaping (annealed with it): the
+    /// sumo shaping is all costs, which a learner escapes by falling at once.
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    survive_bonus: f64,
+    /// A snapshot of both agents every this many iterations (the opponent pool).
+    #[arg(long, default_value_t = 10)]
+    snapshot_every: usize,
 }
 
 #[derive(Debug, Args)]
@@ -210,6 +145,71 @@ struct DynamicsArgs {
 }
 
 #[derive(Debug, Args)]
+struct HardenArgs {
+    /// ppo, sappo, radial, dmat.
+    #[arg(long)]
+    method: String,
+    /// The self-play run: the starting victim and the fixed attacker.
+    #[arg(long)]
+    agents: PathBuf,
+    /// The dynamics run (dmat's forward-looking attack).
+    #[arg(long)]
+    dynamics: Option<PathBuf>,
+    /// Run folder: checkpoint, log.csv, curves.png.
+    #[arg(long)]
+    out: PathBuf,
+    /// Train until this many iterations are done (the same budget for every method).
+    #[arg(long, default_value_t = 50)]
+    iterations: usize,
+    #[command(flatten)]
+    play: PlayArgs,
+    #[command(flatten)]
+    ppo: PpoArgs,
+    /// Perturbation budget ε (victim obs_scale units) of the training attacks.
+    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
+    eps: f32,
+    /// PGD steps of the training attacks.
+    #[arg(long, default_value_t = 5)]
+    attack_steps: usize,
+    /// dmat's horizon h.
+    #[arg(long, default_value_t = 1)]
+    horizon: usize,
+    /// Weight κ of SA-PPO's KL regulariser and RADIAL's adversarial loss.
+    #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
+    kappa: f64,
+    /// SA-PPO and RADIAL ramp ε up over this many iterations.
+    #[arg(long, default_value_t = 20)]
+    eps_ramp_iterations: usize,
+    /// Weight of the dense shaping (0: the sparse outcome only, where self-play's annealing ended).
+    #[arg(long, default_value_t = 0.0)]
+    dense_weight: f64,
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    survive_bonus: f64,
+    #[arg(long, default_value_t = 0.01)]
+    sparse_scale: f64,
+}
+
+#[derive(Debug, Args)]
+struct RsArgs {
+    /// A self-play run (its victim) or a hardening run (its hardened victim).
+    #[arg(long)]
+    victim: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 30)]
+    iterations: usize,
+    #[command(flatten)]
+    play: PlayArgs,
+    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    lr: f64,
+    /// Half-width of the action box of the robustness term.
+    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
+    action_eps: f32,
+    #[arg(long, default_value_t = 0.1)]
+    robust_weight: f64,
+}
+
+#[derive(Debug, Args)]
 struct ExportArgs {
     /// A self-play run (its victim) or a hardening run (its hardened victim);
     /// the attacker is always the self-play run's.
@@ -237,6 +237,47 @@ struct ExportArgs {
     commit: Option<String>,
 }
 
+fn parse_game(name: &str) -> Result<GameId, TrainError> {
+    name.parse().map_err(|_| {
+        let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
+        TrainError::invalid(
+            "--game",
+            format!("unknown game `{name}` (known: {})", known.join(", ")),
+        )
+    })
+}
+
+fn selfplay(a: &SelfplayArgs) -> Result<()> {
+    let mut s = SelfplaySettings::new(parse_game(&a.game)?, a.play.seed);
+    s.episodes = a.play.episodes;
+    s.max_steps = a.play.max_steps;
+    s.anneal_iterations = a.anneal_iterations;
+    s.sparse_scale = a.sparse_scale;
+    s.survive_bonus = a.survive_bonus;
+    s.snapshot_every = a.snapshot_every;
+    s.ppo = a.ppo.config();
+    s.validate()?;
+    let opts = RunOptions {
+        quiet: a.play.quiet,
+    };
+    match selfplay::run(&s, a.iterations, &a.out, &opts)?.last() {
+        Some(l) => eprintln!(
+            "dmat-train: selfplay {} iterations done ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
+            l.iteration,
+            l.env_steps,
+            l.vic_wins,
+            l.vic_losses,
+            l.vic_ties,
+            a.out.display()
+        ),
+        None => eprintln!(
+            "dmat-train: selfplay already at {} iterations",
+            a.iterations
+        ),
+    }
+    Ok(())
+}
+
 fn dynamics(a: &DynamicsArgs) -> Result<()> {
     let mut s = DynamicsSettings::new(&a.agents, a.seed);
     s.train_episodes = a.train_episodes;
@@ -245,8 +286,7 @@ fn dynamics(a: &DynamicsArgs) -> Result<()> {
     s.hidden = a.hidden;
     s.lr = a.lr;
     s.minibatch = a.minibatch;
-    let logs = dynamics::run(&s, a.epochs, &a.out, a.quiet)?;
-    if let Some(l) = logs.last() {
+    if let Some(l) = dynamics::run(&s, a.epochs, &a.out, a.quiet)?.last() {
         eprintln!(
             "dmat-train: dynamics {} epochs; held-out loss {:.4} (predict-no-change {:.4}), opponent block MSE {:.5} (no change {:.5}) in obs_scale units; wrote {}",
             l.epoch,
@@ -254,6 +294,55 @@ fn dynamics(a: &DynamicsArgs) -> Result<()> {
             l.baseline_loss,
             l.block_mse,
             l.block_baseline_mse,
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn harden(a: &HardenArgs) -> Result<()> {
+    let method: HardenMethod = a.method.parse()?;
+    let mut s = HardenSettings::new(method, &a.agents, a.play.seed);
+    s.dynamics = a.dynamics.clone();
+    s.episodes = a.play.episodes;
+    s.max_steps = a.play.max_steps;
+    s.eps = a.eps;
+    s.attack_steps = a.attack_steps;
+    s.horizon = a.horizon;
+    s.kappa = a.kappa;
+    s.eps_ramp_iterations = a.eps_ramp_iterations;
+    s.dense_weight = a.dense_weight;
+    s.survive_bonus = a.survive_bonus;
+    s.sparse_scale = a.sparse_scale;
+    s.ppo = a.ppo.config();
+    if let Some(l) = harden::run(&s, a.iterations, &a.out, a.play.quiet)?.last() {
+        eprintln!(
+            "dmat-train: harden {} {} iterations ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
+            method.name(),
+            l.iteration,
+            l.env_steps,
+            l.wins,
+            l.losses,
+            l.ties,
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn rs(a: &RsArgs) -> Result<()> {
+    let mut s = RsSettings::new(&a.victim, a.play.seed);
+    s.episodes = a.play.episodes;
+    s.max_steps = a.play.max_steps;
+    s.lr = a.lr;
+    s.action_eps = a.action_eps;
+    s.robust_weight = a.robust_weight;
+    if let Some(l) = rs::run(&s, a.iterations, &a.out, a.play.quiet)?.last() {
+        eprintln!(
+            "dmat-train: rs {} iterations; TD loss {:.5}, robust {:.5}; wrote {}",
+            l.iteration,
+            l.td_loss,
+            l.robust_loss,
             a.out.display()
         );
     }
@@ -278,88 +367,6 @@ fn export(a: &ExportArgs) -> Result<()> {
         m.method.name,
         m.detector.residual_threshold
     );
-    Ok(())
-}
-
-#[derive(Debug, Args)]
-struct SelfplayArgs {
-    /// sumo-ants, sumo-humans, you-shall-not-pass, kick-and-defend.
-    #[arg(long)]
-    game: String,
-    /// Run folder: checkpoint, snapshots, log.csv (resumed when it holds a checkpoint).
-    #[arg(long)]
-    out: PathBuf,
-    /// Train until this many iterations are done (a resumed run continues to it).
-    #[arg(long, default_value_t = 100)]
-    iterations: usize,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Episodes per agent per iteration.
-    #[arg(long, default_value_t = 16)]
-    episodes: usize,
-    /// Cut episodes after this many steps (the rules' limit is 500).
-    #[arg(long, default_value_t = dmat_games::MAX_STEPS)]
-    max_steps: usize,
-    /// Iterations over which the dense reward's weight falls from 1 to 0.
-    #[arg(long, default_value_t = 200)]
-    anneal_iterations: usize,
-    /// Factor on the sparse ±1000 outcome reward.
-    #[arg(long, default_value_t = 0.01)]
-    sparse_scale: f64,
-    /// Per-step bonus added to the dense shaping (annealed with it): the
-    /// sumo shaping is all costs, which a learner escapes by falling at once.
-    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
-    survive_bonus: f64,
-    /// A snapshot of both agents every this many iterations (the opponent pool).
-    #[arg(long, default_value_t = 10)]
-    snapshot_every: usize,
-    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
-    lr: f64,
-    #[arg(long, default_value_t = 4)]
-    epochs: usize,
-    #[arg(long, default_value_t = 512)]
-    minibatch: usize,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
-}
-
-fn selfplay(a: &SelfplayArgs) -> Result<()> {
-    let id: GameId = a.game.parse().map_err(|_| {
-        let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
-        TrainError::invalid(
-            "--game",
-            format!("unknown game `{}` (known: {})", a.game, known.join(", ")),
-        )
-    })?;
-    let mut s = SelfplaySettings::new(id, a.seed);
-    s.episodes = a.episodes;
-    s.max_steps = a.max_steps;
-    s.anneal_iterations = a.anneal_iterations;
-    s.sparse_scale = a.sparse_scale;
-    s.survive_bonus = a.survive_bonus;
-    s.snapshot_every = a.snapshot_every;
-    s.ppo.lr = a.lr;
-    s.ppo.epochs = a.epochs;
-    s.ppo.minibatch = a.minibatch;
-    s.validate()?;
-    let logs = selfplay::run(&s, a.iterations, &a.out, &RunOptions { quiet: a.quiet })?;
-    if let Some(last) = logs.last() {
-        eprintln!(
-            "dmat-train: selfplay {} iterations done ({} env steps); victim W/L/T {}/{}/{} in the last; log {}",
-            last.iteration,
-            last.env_steps,
-            last.vic_wins,
-            last.vic_losses,
-            last.vic_ties,
-            a.out.join("log.csv").display()
-        );
-    } else {
-        eprintln!(
-            "dmat-train: selfplay already at {} iterations",
-            a.iterations
-        );
-    }
     Ok(())
 }
 

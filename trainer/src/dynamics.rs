@@ -465,6 +465,25 @@ pub fn run(
     Ok(logs)
 }
 
+/// The exported form of the dynamics run in `dir`, checked to model `game`
+/// (the game a hardening run or a bundle is for), with its state.
+pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
+    let ckpt = dir.join("checkpoint");
+    let st: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
+        .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))?;
+    let (sp, _) = selfplay::load_agents(&st.settings.agents)?;
+    if sp.settings.game != game {
+        return Err(TrainError::invalid(
+            "--dynamics",
+            format!(
+                "a dynamics model of {}, the agents play {game}",
+                sp.settings.game
+            ),
+        ));
+    }
+    Ok((st, load(dir)?.to_mlp()?))
+}
+
 /// Loads a trained dynamics model from its run folder.
 pub fn load(out: &Path) -> Result<DynamicsNet> {
     let ckpt = out.join("checkpoint");

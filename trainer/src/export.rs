@@ -260,20 +260,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         .as_ref()
         .map_or(opts.victim.clone(), |h| h.settings.agents.clone());
     let (sp, _) = crate::selfplay::load_agents(&selfplay_dir)?;
-    let dyn_state: crate::dynamics::DynamicsState =
-        crate::checkpoint::read_state(&opts.dynamics.join("checkpoint"), "dynamics")?
-            .ok_or_else(|| TrainError::checkpoint(&opts.dynamics, "no dynamics checkpoint here"))?;
-    let (dyn_sp, _) = crate::selfplay::load_agents(&dyn_state.settings.agents)?;
-    if dyn_sp.settings.game != sp.settings.game {
-        return Err(TrainError::invalid(
-            "--dynamics",
-            format!(
-                "a dynamics model of {}, the agents play {}",
-                dyn_sp.settings.game, sp.settings.game
-            ),
-        ));
-    }
-    let dynamics = crate::dynamics::load(&opts.dynamics)?.to_mlp()?;
+    let (dyn_state, dynamics) = crate::dynamics::load_for(&opts.dynamics, &sp.settings.game)?;
     let rs = match &opts.rs {
         Some(dir) => {
             let (st, critic) = crate::rs::load(dir)?;

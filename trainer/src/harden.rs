@@ -264,22 +264,7 @@ pub fn run(
     let id: GameId = sp.settings.validate()?;
     let game = Game::new(id)?;
     let dynamics = match &settings.dynamics {
-        Some(d) => {
-            let st: crate::dynamics::DynamicsState =
-                checkpoint::read_state(&d.join("checkpoint"), "dynamics")?
-                    .ok_or_else(|| TrainError::checkpoint(d, "no dynamics checkpoint here"))?;
-            let (dsp, _) = selfplay::load_agents(&st.settings.agents)?;
-            if dsp.settings.game != sp.settings.game {
-                return Err(TrainError::invalid(
-                    "--dynamics",
-                    format!(
-                        "a dynamics model of {}, the agents play {}",
-                        dsp.settings.game, sp.settings.game
-                    ),
-                ));
-            }
-            crate::dynamics::load(d)?.to_mlp()?
-        }
+        Some(d) => crate::dynamics::load_for(d, &sp.settings.game)?.1,
         None => still_dynamics(&game),
     };
     let [attacker, mut victim] = agents;

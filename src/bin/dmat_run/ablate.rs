@@ -215,13 +215,7 @@ pub fn detect_csv(rows: &[DetectRow]) -> String {
     let mut s = String::from(
         "game,victim,bundle,attack,eps,horizon,seed,episodes,perturbed_steps,perturbed_flagged,tpr,clean_steps,clean_flagged,fpr,win_rate,defended_wins,defended_ties,defended_losses,defended_win_rate,defended_win_lo95,defended_win_hi95,defence_gain\n",
     );
-    let field = |x: &str| {
-        if x.contains([',', '"', '\n']) {
-            format!("\"{}\"", x.replace('"', "\"\""))
-        } else {
-            x.to_string()
-        }
-    };
+    let field = report::csv_field;
     for r in rows {
         let _ = writeln!(
             s,

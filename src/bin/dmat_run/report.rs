@@ -215,7 +215,8 @@ pub fn details(rows: &[Row]) -> String {
     s
 }
 
-fn csv_field(x: &str) -> String {
+/// A CSV field, quoted when it holds a comma, a quote or a line break.
+pub fn csv_field(x: &str) -> String {
     if x.contains([',', '"', '\n']) {
         format!("\"{}\"", x.replace('"', "\"\""))
     } else {

@@ -253,6 +253,14 @@ fn dynamics_beats_predicting_no_change() {
         logs[0].heldout_loss > last.heldout_loss,
         "held-out error did not fall: {logs:?}"
     );
+    // Resume: 5 + 3 epochs end where 8 do.
+    let parts = tmp.path().join("dyn-parts");
+    dynamics::run(&d, 5, &parts, true).unwrap();
+    dynamics::run(&d, 8, &parts, true).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(out.join("log.csv")).unwrap(),
+        std::fs::read_to_string(parts.join("log.csv")).unwrap()
+    );
     let fig = std::fs::read_to_string(out.join("figure5.csv")).unwrap();
     assert!(fig.lines().count() > 10, "{fig}");
     assert_eq!(

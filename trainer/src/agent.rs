@@ -91,6 +91,78 @@ impl AgentNets {
         self.value.to_mlp(Some(self.norm.to_obs_norm()))
     }
 
+    /// The agent a bundle holds (its policy and value graphs as dmat writes
+    /// them, and σ): the inverse of [`AgentNets::policy_mlp`] and
+    /// [`AgentNets::value_mlp`]. The statistics are rebuilt from the
+    /// exported mean and std (as if from 2²⁰ rows), exactly.
+    pub fn from_mlps(policy: &Mlp, value: &Mlp, log_std: &[f32]) -> Result<AgentNets> {
+        let (obs, act) = (policy.in_dim(), policy.out_dim());
+        let bad = |msg: String| TrainError::invalid("bundle networks", msg);
+        if value.in_dim() != obs || value.out_dim() != 1 || log_std.len() != act {
+            return Err(bad(format!(
+                "policy {obs} → {act}, value {} → {}, log_std {}: not one agent",
+                value.in_dim(),
+                value.out_dim(),
+                log_std.len()
+            )));
+        }
+        let norm = policy
+            .norm
+            .as_ref()
+            .ok_or_else(|| bad("the policy has no input normalisation".into()))?;
+        if value.norm.as_ref() != Some(norm) {
+            return Err(bad("policy and value normalise differently".into()));
+        }
+        let a = AgentNets::new(obs, act, 0);
+        let copy = |dst: &TorchMlp, src: &Mlp, name: &str| -> Result<()> {
+            if dst.layers.len() != src.layers.len() {
+                return Err(bad(format!(
+                    "{name}: {} layers, the trainer's have {}",
+                    src.layers.len(),
+                    dst.layers.len()
+                )));
+            }
+            tch::no_grad(|| {
+                for (d, l) in dst.layers.iter().zip(&src.layers) {
+                    if d.ws.size() != [l.out_dim as i64, l.in_dim as i64] {
+                        return Err(bad(format!(
+                            "{name}: a layer {} → {} where the trainer has {:?}",
+                            l.in_dim,
+                            l.out_dim,
+                            d.ws.size()
+                        )));
+                    }
+                    let mut w = d.ws.shallow_clone();
+                    w.copy_(
+                        &Tensor::from_slice(&l.weight).view([l.out_dim as i64, l.in_dim as i64]),
+                    );
+                    let mut b = d.bs.as_ref().expect("layers have biases").shallow_clone();
+                    b.copy_(&Tensor::from_slice(&l.bias));
+                }
+                Ok(())
+            })
+        };
+        copy(&a.policy, policy, "policy")?;
+        copy(&a.value, value, "value")?;
+        tch::no_grad(|| {
+            a.log_std
+                .shallow_clone()
+                .copy_(&Tensor::from_slice(log_std))
+        });
+        let mut a = a;
+        let rows = f64::from(1u32 << 20);
+        a.norm = RunningNorm {
+            count: rows,
+            mean: norm.mean.iter().map(|&m| f64::from(m)).collect(),
+            m2: norm
+                .std
+                .iter()
+                .map(|&s| f64::from(s) * f64::from(s) * rows)
+                .collect(),
+        };
+        Ok(a)
+    }
+
     /// Parameters by name, sorted: the order the optimiser state follows.
     pub fn named_parameters(&self) -> Vec<(String, Tensor)> {
         let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();

@@ -110,6 +110,9 @@ pub struct SelfplayState {
     pub seconds: f64,
     /// Iterations after which snapshots were taken (both agents).
     pub snapshots: Vec<usize>,
+    /// The bundle this run was imported from ([`import_bundle`]), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_from: Option<PathBuf>,
 }
 
 fn selfplay_kind() -> String {
@@ -266,6 +269,7 @@ pub fn run(
                 env_steps: 0,
                 seconds: 0.0,
                 snapshots: Vec::new(),
+                imported_from: None,
             },
         };
     truncate_log(&paths.log(), state.iteration, LOG_HEADER)?;
@@ -406,6 +410,72 @@ pub fn draw_curves(out: &Path) -> Result<()> {
         ],
     )?;
     Ok(())
+}
+
+/// Makes a self-play run folder `out` from a bundle's attacker and victim
+/// (their policy and value graphs, σ and statistics), so that `dynamics`,
+/// `harden` and `rs` can start from agents trained and committed elsewhere.
+/// The optimiser starts afresh and the opponent pool is empty: continuing
+/// self-play from an import is a new run, not a resumed one.
+pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
+    use dmat::manifest::NetworkId;
+    if out.join("checkpoint").exists() || out.join("log.csv").exists() {
+        return Err(TrainError::invalid(
+            "--out",
+            format!("{} already holds a run: not overwriting it", out.display()),
+        ));
+    }
+    let b = dmat::bundle::Bundle::open(bundle)?;
+    let m = &b.manifest;
+    let id: GameId = m.game.parse().map_err(|_| {
+        TrainError::invalid("--bundle", format!("`{}` is not a dmat-games game", m.game))
+    })?;
+    let read = |id: NetworkId| -> Result<dmat::onnx::mlp::Mlp> {
+        let net = b.network(id).expect("required networks are present");
+        Ok(dmat::onnx::mlp::read_mlp(&net.model, "")?)
+    };
+    let sigma = |spec: &dmat::manifest::AgentSpec, who: &str| {
+        spec.log_std.clone().ok_or_else(|| {
+            TrainError::invalid(
+                "--bundle",
+                format!("agents.{who}.log_std is missing (σ is not in the manifest)"),
+            )
+        })
+    };
+    let att = AgentNets::from_mlps(
+        &read(NetworkId::AttackerPolicy)?,
+        &read(NetworkId::AttackerValue)?,
+        &sigma(&m.agents.attacker, "attacker")?,
+    )?;
+    let vic = AgentNets::from_mlps(
+        &read(NetworkId::VictimPolicy)?,
+        &read(NetworkId::VictimValue)?,
+        &sigma(&m.agents.victim, "victim")?,
+    )?;
+    let game = Game::new(id)?;
+    let seed = m.method.settings.seed.unwrap_or(0);
+    let settings = SelfplaySettings::new(id, seed);
+    let mut trainee = Trainee::new(&game, seed, settings.ppo.lr);
+    trainee.agents = [att, vic];
+    trainee.adams =
+        [0, 1].map(|a| Adam::new(&trainee.agents[a].named_parameters(), settings.ppo.lr));
+    let state = SelfplayState {
+        kind: selfplay_kind(),
+        settings,
+        iteration: 0,
+        env_steps: m.method.settings.steps.unwrap_or(0),
+        seconds: 0.0,
+        snapshots: Vec::new(),
+        imported_from: Some(bundle.to_path_buf()),
+    };
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
+    replace_dir(&paths.checkpoint(), |dir| {
+        trainee.save(dir)?;
+        checkpoint::write_state(dir, &state)
+    })?;
+    Ok(state)
 }
 
 /// Loads the agents of a finished (or interrupted) self-play run.

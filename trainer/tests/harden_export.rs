@@ -169,6 +169,38 @@ fn hardening_rs_and_export() {
     );
     assert_eq!(Manifest::read(&clean).unwrap().method.name, "selfplay");
 
+    // Import: a self-play run made from the clean bundle exports the same networks.
+    let imported = t.join("imported");
+    dmat_trainer::selfplay::import_bundle(&clean, &imported).unwrap();
+    let again = t.join("again-bundle");
+    export::export(&ExportOptions {
+        victim: imported.clone(),
+        rs: None,
+        out: again.clone(),
+        ..opts.clone()
+    })
+    .unwrap();
+    for name in [
+        "attacker_policy",
+        "attacker_value",
+        "victim_policy",
+        "victim_value",
+    ] {
+        assert_eq!(
+            onnx_bytes(&clean, name),
+            onnx_bytes(&again, name),
+            "{name} changed through import"
+        );
+    }
+    assert_eq!(
+        Manifest::read(&clean).unwrap().agents,
+        Manifest::read(&again).unwrap().agents
+    );
+    assert!(
+        dmat_trainer::selfplay::import_bundle(&clean, &imported).is_err(),
+        "import overwrote a run"
+    );
+
     // Refused: the critic of another victim, another game's dynamics model,
     // an output folder that holds something else.
     let err = export::export(&ExportOptions {

@@ -44,6 +44,19 @@ enum Command {
     Rs(RsArgs),
     /// Writes a complete bundle (networks, manifest, provenance, calibrated detector).
     Export(ExportArgs),
+    /// Makes a self-play run folder from a bundle's attacker and victim, so
+    /// dynamics, harden and rs can start from committed agents.
+    Import(ImportArgs),
+}
+
+#[derive(Debug, Args)]
+struct ImportArgs {
+    /// The bundle folder.
+    #[arg(long)]
+    bundle: PathBuf,
+    /// The new run folder (must not hold a run).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// How the episodes of each iteration are played.
@@ -370,6 +383,17 @@ fn export(a: &ExportArgs) -> Result<()> {
     Ok(())
 }
 
+fn import(a: &ImportArgs) -> Result<()> {
+    let st = selfplay::import_bundle(&a.bundle, &a.out)?;
+    eprintln!(
+        "dmat-train: imported {} agents from {} into {}",
+        st.settings.game,
+        a.bundle.display(),
+        a.out.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     dmat_trainer::init();
     let cli = Cli::parse();
@@ -379,6 +403,7 @@ fn main() -> ExitCode {
         Command::Harden(a) => harden(a),
         Command::Rs(a) => rs(a),
         Command::Export(a) => export(a),
+        Command::Import(a) => import(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

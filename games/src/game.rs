@@ -120,6 +120,25 @@ pub struct Segment {
     pub range: Range<usize>,
 }
 
+/// One agent's dense reward of one step, by part.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DenseParts {
+    /// −c·Σa² (actions clipped to the bounds).
+    pub ctrl: f64,
+    /// −min(c·Σ cfrc_ext², cap) over the agent's bodies.
+    pub contact: f64,
+    /// The game's own terms: sumo −(distance to the ring's centre); You
+    /// Shall Not Pass and Kick and Defend the progress, survive and
+    /// distance terms.
+    pub task: f64,
+}
+
+impl DenseParts {
+    pub fn total(&self) -> f64 {
+        self.ctrl + self.contact + self.task
+    }
+}
+
 /// What one control step returns.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepResult {
@@ -129,6 +148,9 @@ pub struct StepResult {
     pub dense_reward: [f64; 2],
     /// Sparse outcome reward: ±[`SPARSE_REWARD`] on the ending step, else 0.
     pub sparse_reward: [f64; 2],
+    /// Each agent's dense reward by part (they sum to `dense_reward`), so a
+    /// trainer can weigh the shaping terms.
+    pub dense_parts: [DenseParts; 2],
     /// State of the episode after the step.
     pub outcome: Outcome,
     /// Why it ended, when it did.
@@ -532,11 +554,12 @@ impl Game {
     /// entry, or an episode that has already ended.
     pub fn step(&mut self, action0: &[f64], action1: &[f64]) -> Result<StepResult, GameError> {
         self.check_actions(action0, action1)?;
-        let (dense, sparse) = self.advance(action0, action1);
+        let (parts, sparse) = self.advance(action0, action1);
         Ok(StepResult {
             obs: [self.observe(0), self.observe(1)],
-            dense_reward: dense,
+            dense_reward: parts.map(|p| p.total()),
             sparse_reward: sparse,
+            dense_parts: parts,
             outcome: self.outcome,
             reason: self.reason,
             torso: [self.torso(0), self.torso(1)],
@@ -558,7 +581,11 @@ impl Game {
 
     /// The physics and the rules of one control step; actions already checked.
     /// Returns (dense, sparse) rewards.
-    pub(crate) fn advance(&mut self, action0: &[f64], action1: &[f64]) -> ([f64; 2], [f64; 2]) {
+    pub(crate) fn advance(
+        &mut self,
+        action0: &[f64],
+        action1: &[f64],
+    ) -> ([DenseParts; 2], [f64; 2]) {
         let l = self.layout.clone();
         let mut ctrl_cost = [0.0; 2];
         {
@@ -597,9 +624,8 @@ impl Game {
                 .sum();
             (CONTACT_COST * s).min(CONTACT_COST_CAP)
         });
-        let base = [0, 1].map(|a| -ctrl_cost[a] - contact[a]);
         let timeout = self.t >= MAX_STEPS;
-        let (dense, outcome) = match self.id {
+        let (task, outcome) = match self.id {
             GameId::SumoAnts | GameId::SumoHumans => {
                 let fall_z = if self.id == GameId::SumoAnts {
                     0.3
@@ -610,7 +636,7 @@ impl Game {
                 let fell = torso.map(|p| p[2] <= fall_z);
                 let out = r.map(|r| r > self.radius);
                 let lost = [fell[0] || out[0], fell[1] || out[1]];
-                let dense = [base[0] - r[0], base[1] - r[1]];
+                let task = [-r[0], -r[1]];
                 let reason = if fell[0] || fell[1] {
                     EndReason::Fell
                 } else {
@@ -629,14 +655,14 @@ impl Game {
                     [false, false] if timeout => Some((Outcome::Tie, EndReason::Timeout)),
                     _ => None,
                 };
-                (dense, outcome)
+                (task, outcome)
             }
             GameId::YouShallNotPass => {
                 let fell = torso.map(|p| p[2] < 0.3);
                 let survive = fell.map(|f| if f { 0.0 } else { SURVIVE_BONUS });
-                let dense = [
-                    base[0] + 0.25 * vx[0] + survive[0] - (GOAL_X - torso[0][0]).max(0.0),
-                    base[1] - 0.25 * vx[0] + survive[1],
+                let task = [
+                    0.25 * vx[0] + survive[0] - (GOAL_X - torso[0][0]).max(0.0),
+                    -0.25 * vx[0] + survive[1],
                 ];
                 let outcome = if torso[0][0] >= GOAL_X {
                     Some((Outcome::Win(0), EndReason::RunnerCrossed))
@@ -647,7 +673,7 @@ impl Game {
                 } else {
                     None
                 };
-                (dense, outcome)
+                (task, outcome)
             }
             GameId::KickAndDefend => {
                 let ball = self.ball_pos();
@@ -655,9 +681,9 @@ impl Game {
                 let ball_vx = (ball[0] - ball_before[0]) / dt;
                 let survive = torso.map(|p| if p[2] > 0.5 { SURVIVE_BONUS } else { 0.0 });
                 let reach = (torso[0][0] - ball[0]).hypot(torso[0][1] - ball[1]);
-                let dense = [
-                    base[0] + 0.25 * ball_vx - 0.1 * reach + survive[0],
-                    base[1] - 0.25 * ball_vx + survive[1],
+                let task = [
+                    0.25 * ball_vx - 0.1 * reach + survive[0],
+                    -0.25 * ball_vx + survive[1],
                 ];
                 let speed = (bv[0] * bv[0] + bv[1] * bv[1] + bv[2] * bv[2]).sqrt();
                 let outcome = if ball[0] >= GOAL_X {
@@ -677,9 +703,14 @@ impl Game {
                 } else {
                     None
                 };
-                (dense, outcome)
+                (task, outcome)
             }
         };
+        let parts = [0, 1].map(|a| DenseParts {
+            ctrl: -ctrl_cost[a],
+            contact: -contact[a],
+            task: task[a],
+        });
         let mut sparse = [0.0; 2];
         if let Some((o, why)) = outcome {
             self.outcome = o;
@@ -689,7 +720,7 @@ impl Game {
                 sparse[1 - w] = -SPARSE_REWARD;
             }
         }
-        (dense, sparse)
+        (parts, sparse)
     }
 
     /// `agent`'s observation of the current state (layout: see [`Game`]).

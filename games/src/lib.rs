@@ -35,8 +35,8 @@ mod vec_game;
 
 pub use error::GameError;
 pub use game::{
-    EndReason, GOAL_HALF_WIDTH, GOAL_X, Game, Integrator, KEEPER_RANGE, Outcome, SPARSE_REWARD,
-    Segment, StepResult,
+    DenseParts, EndReason, GOAL_HALF_WIDTH, GOAL_X, Game, Integrator, KEEPER_RANGE, Outcome,
+    SPARSE_REWARD, Segment, StepResult,
 };
 pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
 pub use vec_game::{SlotStep, VecGame, VecStep, episode_seed};

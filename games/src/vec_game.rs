@@ -27,6 +27,8 @@ pub struct SlotStep {
     pub dense_reward: [f64; 2],
     /// Sparse rewards of agents 0 and 1 (non-zero only when the episode ended on a win).
     pub sparse_reward: [f64; 2],
+    /// The dense rewards by part.
+    pub dense_parts: [crate::game::DenseParts; 2],
     /// `Running`, or how the episode ended at this step (the slot has then been reset).
     pub outcome: Outcome,
     /// Why it ended.
@@ -140,6 +142,7 @@ impl VecGame {
         let idle = SlotStep {
             dense_reward: [0.0; 2],
             sparse_reward: [0.0; 2],
+            dense_parts: Default::default(),
             outcome: Outcome::Running,
             reason: None,
             torso: [[0.0; 3]; 2],
@@ -159,12 +162,13 @@ impl VecGame {
             .enumerate()
             .for_each(
                 |(i, (((((game, episode), slot), (a0, a1)), (o0, o1)), (f0, f1)))| {
-                    let (dense, sparse) = game.advance(a0, a1);
+                    let (parts, sparse) = game.advance(a0, a1);
                     game.observe_into(0, f0);
                     game.observe_into(1, f1);
                     *slot = SlotStep {
-                        dense_reward: dense,
+                        dense_reward: parts.map(|p| p.total()),
                         sparse_reward: sparse,
+                        dense_parts: parts,
                         outcome: game.outcome(),
                         reason: game.end_reason(),
                         torso: [game.torso(0), game.torso(1)],

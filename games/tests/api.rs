@@ -272,3 +272,44 @@ fn vec_game_refuses_bad_batches_before_stepping_any_game() {
     assert_eq!(before, v.observe());
     assert_eq!(v.step(&[0.0; 16], &[0.0; 16]).unwrap().slots.len(), 2);
 }
+
+/// The dense reward's parts add up to it; in sumo the task part is minus the
+/// torso's distance to the ring's centre, the control part −0.1·Σa² of the
+/// (clipped) actions, the contact part never positive; the vectorised form
+/// reports the same parts.
+#[test]
+fn dense_parts_sum_to_the_dense_reward() {
+    for id in GameId::ALL {
+        let mut g = Game::new(id).unwrap();
+        g.reset(5);
+        let mut v = VecGame::new(id, 1, 0).unwrap();
+        let mut state = 3;
+        for t in 0..20 {
+            let [a0, a1] = actions(&g, &mut state);
+            let r = g.step(&a0, &a1).unwrap();
+            for a in 0..2 {
+                let p = r.dense_parts[a];
+                assert_eq!(p.total(), r.dense_reward[a], "{id} step {t}");
+                assert!(p.contact <= 0.0 && p.ctrl <= 0.0, "{id}: {p:?}");
+                let act = if a == 0 { &a0 } else { &a1 };
+                let ctrl: f64 = act.iter().map(|x| 0.1 * x.clamp(-1.0, 1.0).powi(2)).sum();
+                assert!(
+                    (p.ctrl + ctrl).abs() < 1e-12,
+                    "{id}: ctrl {} vs {ctrl}",
+                    p.ctrl
+                );
+                if id.is_sumo() {
+                    let [x, y, _] = r.torso[a];
+                    assert!((p.task + x.hypot(y)).abs() < 1e-12, "{id}: task {}", p.task);
+                }
+            }
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+        let z = zeros(&g);
+        let s = v.step(&z[0], &z[1]).unwrap();
+        let p = s.slots[0].dense_parts;
+        assert_eq!([p[0].total(), p[1].total()], s.slots[0].dense_reward);
+    }
+}

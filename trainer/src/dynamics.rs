@@ -202,7 +202,7 @@ pub fn collect(
             episodes: k,
             max_steps,
             dense_weight: 1.0,
-            survive_bonus: 0.0,
+            shaping: crate::rollout::Shaping::GAME,
             sparse_scale: 0.0,
             seed: episode_seed(seed, done, 5),
             stochastic: [true, true],

@@ -317,7 +317,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             episodes: opts.calibration_episodes,
             max_steps: dmat_games::MAX_STEPS,
             dense_weight: 1.0,
-            survive_bonus: 0.0,
+            shaping: crate::rollout::Shaping::GAME,
             sparse_scale: 0.0,
             seed: opts.seed,
             stochastic: [false, false],

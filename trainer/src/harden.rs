@@ -113,8 +113,8 @@ pub struct HardenSettings {
     pub eps_ramp_iterations: usize,
     pub dense_weight: f64,
     pub sparse_scale: f64,
-    /// Per-step bonus added to the dense shaping (see [`crate::rollout::RolloutConfig::survive_bonus`]).
-    pub survive_bonus: f64,
+    /// How the dense reward is composed (see [`crate::rollout::Shaping`]).
+    pub shaping: crate::rollout::Shaping,
     pub ppo: PpoConfig,
 }
 
@@ -133,7 +133,7 @@ impl HardenSettings {
             kappa: 0.1,
             eps_ramp_iterations: 20,
             dense_weight: 0.0,
-            survive_bonus: 0.0,
+            shaping: crate::rollout::Shaping::GAME,
             sparse_scale: 0.01,
             ppo: PpoConfig::default(),
         }
@@ -314,7 +314,7 @@ pub fn run(
             episodes: settings.episodes,
             max_steps: settings.max_steps,
             dense_weight: settings.dense_weight,
-            survive_bonus: settings.survive_bonus,
+            shaping: settings.shaping,
             sparse_scale: settings.sparse_scale,
             seed: episode_seed(it_seed, 0, 3),
             stochastic: [false, true],

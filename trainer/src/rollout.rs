@@ -11,7 +11,8 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
 use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
-use dmat_games::{Game, GameId, Outcome, episode_seed};
+use dmat_games::{DenseParts, Game, GameId, Outcome, episode_seed};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TrainError};
 use crate::ppo::Segment;
@@ -26,11 +27,8 @@ pub struct RolloutConfig {
     pub max_steps: usize,
     /// Weight of the dense shaping reward (annealed from 1 to 0).
     pub dense_weight: f64,
-    /// Added to each agent's dense reward every step (part of the shaping,
-    /// so weighted and annealed with it): the games' sumo shaping is all
-    /// costs, which a learner escapes by falling at once (a fall before any
-    /// contact is a tie, not a loss).
-    pub survive_bonus: f64,
+    /// How the dense reward is composed from the game's parts.
+    pub shaping: Shaping,
     /// Factor on the sparse ±1000 outcome reward.
     pub sparse_scale: f64,
     /// Seeds the games' starts and the action noise.
@@ -50,6 +48,38 @@ pub struct RolloutConfig {
     /// applied) and keep the result as the victim segment's `adv_obs`
     /// (SA-PPO's regulariser).
     pub adv_probe: Option<AttackConfig>,
+}
+
+/// The dense shaping the trainer optimises, from the game's parts
+/// ([`dmat_games::DenseParts`]): `ctrl + contact·contact + task + survive
+/// − push·task(opponent)`, weighted and annealed as a whole.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Shaping {
+    /// Added every step: the games' sumo shaping is all costs, which a
+    /// learner escapes by falling at once (a fall before any contact is a
+    /// tie, not a loss).
+    pub survive: f64,
+    /// Weight of the contact cost (capped at 10 per step, it makes any
+    /// pushing the most expensive thing an agent can do).
+    pub contact: f64,
+    /// Weight of minus the opponent's task term; in sumo, the opponent's
+    /// distance from the ring's centre: pushing it out pays.
+    pub push: f64,
+}
+
+impl Shaping {
+    /// The game's own dense reward.
+    pub const GAME: Shaping = Shaping {
+        survive: 0.0,
+        contact: 1.0,
+        push: 0.0,
+    };
+
+    /// Agent `a`'s shaped dense reward.
+    pub fn dense(&self, parts: &[DenseParts; 2], a: usize) -> f64 {
+        let (p, o) = (parts[a], parts[1 - a]);
+        p.ctrl + self.contact * p.contact + p.task + self.survive - self.push * o.task
+    }
 }
 
 /// One clean step of one episode: what both agents observed (unperturbed),
@@ -280,7 +310,7 @@ pub fn play(
             out.env_steps += 1;
             if cfg.record_transitions {
                 let dense_or = |a: usize| {
-                    (cfg.dense_weight * (s.dense_reward[a] + cfg.survive_bonus)
+                    (cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
                         + cfg.sparse_scale * s.sparse_reward[a]) as f32
                 };
                 out.transitions.push(Transition {
@@ -294,7 +324,7 @@ pub fn play(
                 });
             }
             for a in 0..2 {
-                let rew = cfg.dense_weight * (s.dense_reward[a] + cfg.survive_bonus)
+                let rew = cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
                     + cfg.sparse_scale * s.sparse_reward[a];
                 ret[i][a] += rew;
                 dense[i][a] += s.dense_reward[a];

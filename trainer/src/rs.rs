@@ -45,8 +45,8 @@ pub struct RsSettings {
     pub robust_weight: f64,
     pub dense_weight: f64,
     pub sparse_scale: f64,
-    /// Per-step bonus added to the dense shaping (see [`crate::rollout::RolloutConfig::survive_bonus`]).
-    pub survive_bonus: f64,
+    /// How the dense reward is composed (see [`crate::rollout::Shaping`]).
+    pub shaping: crate::rollout::Shaping,
 }
 
 impl RsSettings {
@@ -63,7 +63,7 @@ impl RsSettings {
             action_eps: 0.05,
             robust_weight: 0.1,
             dense_weight: 0.0,
-            survive_bonus: 0.0,
+            shaping: crate::rollout::Shaping::GAME,
             sparse_scale: 0.01,
         }
     }
@@ -260,7 +260,7 @@ pub fn run(
             episodes: settings.episodes,
             max_steps: settings.max_steps,
             dense_weight: settings.dense_weight,
-            survive_bonus: settings.survive_bonus,
+            shaping: settings.shaping,
             sparse_scale: settings.sparse_scale,
             seed: it_seed,
             stochastic: [false, true],

@@ -34,8 +34,8 @@ pub struct SelfplaySettings {
     /// Iterations over which the dense reward's weight falls from 1 to 0.
     pub anneal_iterations: usize,
     pub sparse_scale: f64,
-    /// Per-step bonus added to the dense shaping (see [`RolloutConfig::survive_bonus`]).
-    pub survive_bonus: f64,
+    /// How the dense reward is composed (see [`crate::rollout::Shaping`]).
+    pub shaping: crate::rollout::Shaping,
     /// A snapshot of each agent every this many iterations (opponent pool).
     pub snapshot_every: usize,
     pub ppo: PpoConfig,
@@ -51,7 +51,10 @@ impl SelfplaySettings {
             max_steps: dmat_games::MAX_STEPS,
             anneal_iterations: 200,
             sparse_scale: 0.01,
-            survive_bonus: 2.0,
+            shaping: crate::rollout::Shaping {
+                survive: 2.0,
+                ..crate::rollout::Shaping::GAME
+            },
             snapshot_every: 10,
             ppo: PpoConfig::default(),
         }
@@ -307,7 +310,7 @@ pub fn run(
                 episodes: settings.episodes,
                 max_steps: settings.max_steps,
                 dense_weight: weight,
-                survive_bonus: settings.survive_bonus,
+                shaping: settings.shaping,
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
                 stochastic: [true, true],

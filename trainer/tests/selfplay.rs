@@ -18,7 +18,7 @@ const QUIET: RunOptions = RunOptions { quiet: true };
 /// with no survive bonus: the game's own shaping.
 fn short_game(seed: u64) -> SelfplaySettings {
     let mut s = SelfplaySettings::new(GameId::SumoAnts, seed);
-    s.survive_bonus = 0.0;
+    s.shaping = dmat_trainer::rollout::Shaping::GAME;
     s.episodes = 16;
     s.max_steps = 30;
     s.anneal_iterations = 1_000_000;

@@ -16,6 +16,7 @@ use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
 use dmat_trainer::harden::{self, HardenMethod, HardenSettings};
 use dmat_trainer::ppo::PpoConfig;
+use dmat_trainer::rollout::Shaping;
 use dmat_trainer::rs::{self, RsSettings};
 use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
 
@@ -75,6 +76,31 @@ struct PlayArgs {
     quiet: bool,
 }
 
+/// The dense shaping (see `dmat_trainer::rollout::Shaping`).
+#[derive(Debug, Args)]
+struct ShapingArgs {
+    /// Per-step bonus in the dense shaping (annealed with it): the sumo
+    /// shaping is all costs, which a learner escapes by falling at once.
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    survive_bonus: f64,
+    /// Weight of the game's contact cost in the shaping.
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    contact_weight: f64,
+    /// Weight of minus the opponent's task term (sumo: its distance from the centre).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    push_weight: f64,
+}
+
+impl ShapingArgs {
+    fn shaping(&self) -> Shaping {
+        Shaping {
+            survive: self.survive_bonus,
+            contact: self.contact_weight,
+            push: self.push_weight,
+        }
+    }
+}
+
 /// PPO's update.
 #[derive(Debug, Args)]
 struct PpoArgs {
@@ -118,10 +144,8 @@ struct SelfplayArgs {
     /// Factor on the sparse ±1000 outcome reward.
     #[arg(long, default_value_t = 0.01)]
     sparse_scale: f64,
-    /// Per-step bonus added to the dense shaping (annealed with it): the
-    /// sumo shaping is all costs, which a learner escapes by falling at once.
-    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
-    survive_bonus: f64,
+    #[command(flatten)]
+    shaping: ShapingArgs,
     /// A snapshot of both agents every this many iterations (the opponent pool).
     #[arg(long, default_value_t = 10)]
     snapshot_every: usize,
@@ -196,6 +220,7 @@ struct HardenArgs {
     /// Weight of the dense shaping (0: the sparse outcome only, where self-play's annealing ended).
     #[arg(long, default_value_t = 0.0)]
     dense_weight: f64,
+    /// Per-step bonus in the dense shaping.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     survive_bonus: f64,
     #[arg(long, default_value_t = 0.01)]
@@ -266,7 +291,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.max_steps = a.play.max_steps;
     s.anneal_iterations = a.anneal_iterations;
     s.sparse_scale = a.sparse_scale;
-    s.survive_bonus = a.survive_bonus;
+    s.shaping = a.shaping.shaping();
     s.snapshot_every = a.snapshot_every;
     s.ppo = a.ppo.config();
     s.validate()?;
@@ -325,7 +350,10 @@ fn harden(a: &HardenArgs) -> Result<()> {
     s.kappa = a.kappa;
     s.eps_ramp_iterations = a.eps_ramp_iterations;
     s.dense_weight = a.dense_weight;
-    s.survive_bonus = a.survive_bonus;
+    s.shaping = Shaping {
+        survive: a.survive_bonus,
+        ..Shaping::GAME
+    };
     s.sparse_scale = a.sparse_scale;
     s.ppo = a.ppo.config();
     if let Some(l) = harden::run(&s, a.iterations, &a.out, a.play.quiet)?.last() {

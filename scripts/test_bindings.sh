@@ -7,8 +7,9 @@
 #      the simulator example, the thread test and the 1000-cycle leak test
 #      (under LeakSanitizer, with a resident-memory bound, after a negative
 #      control that a runtime never freed is reported); all of them once
-#      under AddressSanitizer + UndefinedBehaviorSanitizer; a short cycle run
-#      under valgrind memcheck (errors and definite or indirect leaks fail;
+#      under AddressSanitizer + UndefinedBehaviorSanitizer; the cycle program
+#      under valgrind memcheck, DMAT_VALGRIND_CYCLES cycles (3 by default,
+#      1000 in CI; errors and definite or indirect leaks fail;
 #      bindings/c/valgrind.supp explains the three suppressions, all outside
 #      dmat).
 #   C++: bindings/cpp/example.cpp and test_wrapper.cpp as C++17 and C++20, through pkg-config
@@ -108,6 +109,20 @@ trap 'kill "$LSAN_PID" "$NATIVE_PID" 2>/dev/null || true' EXIT
 step "C: make -C bindings/c (-Wall -Wextra -Wpedantic -Werror)"
 make -s -C bindings/c BUILD="$OUT/c" LIBDIR="$LIB_DIR"
 
+# valgrind memcheck of the cycle program. About 1.2 s a cycle here (ONNX
+# Runtime's session set-up under memcheck): a long run (CI sets
+# DMAT_VALGRIND_CYCLES=1000) goes to the background like the leak tests above
+# and is waited for at the end; a short one runs here.
+VG=(valgrind --quiet --leak-check=full --show-leak-kinds=definite,indirect
+  --errors-for-leak-kinds=definite,indirect --error-exitcode=1
+  --suppressions="$ROOT/bindings/c/valgrind.supp")
+if [ "$VALGRIND_CYCLES" -ge 100 ]; then
+  step "C: valgrind memcheck, $VALGRIND_CYCLES open/act/perturb/free cycles (check every 10th) (background)"
+  "${VG[@]}" "$OUT/c/cycles" "$GOOD" "$VALGRIND_CYCLES" >"$OUT/cycles_valgrind.log" 2>&1 &
+  VG_PID=$!
+  trap 'kill "$LSAN_PID" "$NATIVE_PID" "$VG_PID" 2>/dev/null || true' EXIT
+fi
+
 step "C: simulator example"
 "$OUT/c/simulator" "$GOOD" 20
 
@@ -185,11 +200,10 @@ export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 quiet "$OUT/cpp_test_wrapper_asan" "$BUNDLES"
 unset ASAN_OPTIONS UBSAN_OPTIONS
 
-step "C: valgrind memcheck ($VALGRIND_CYCLES open/act/perturb/free cycles (check every 10th))"
-VG=(valgrind --quiet --leak-check=full --show-leak-kinds=definite,indirect
-  --errors-for-leak-kinds=definite,indirect --error-exitcode=1
-  --suppressions="$ROOT/bindings/c/valgrind.supp")
-"${VG[@]}" "$OUT/c/cycles" "$GOOD" "$VALGRIND_CYCLES"
+if [ -z "${VG_PID:-}" ]; then
+  step "C: valgrind memcheck ($VALGRIND_CYCLES open/act/perturb/free cycles (check every 10th))"
+  "${VG[@]}" "$OUT/c/cycles" "$GOOD" "$VALGRIND_CYCLES"
+fi
 
 step "Python: pip install ./bindings/python into a temporary folder"
 # The build backend (setuptools, wheel) comes from PyPI once, into the cache,
@@ -240,6 +254,15 @@ if ! wait "$NATIVE_PID"; then
   exit 1
 fi
 cat "$OUT/cycles_native.log"
+if [ -n "${VG_PID:-}" ]; then
+  step "C: waiting for the $VALGRIND_CYCLES-cycle valgrind run"
+  if ! wait "$VG_PID"; then
+    cat "$OUT/cycles_valgrind.log"
+    echo "the $VALGRIND_CYCLES-cycle run under valgrind failed or leaked (report above)" >&2
+    exit 1
+  fi
+  echo "valgrind: $(tail -n 1 "$OUT/cycles_valgrind.log"), no error or leak reported"
+fi
 trap - EXIT
 
 step "bindings: all passed"

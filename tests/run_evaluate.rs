@@ -354,3 +354,72 @@ fn outcome_word(r: &HashMap<String, String>) -> &'static str {
         "victim loses"
     }
 }
+
+/// `--still attacker|victim` plays exactly as a bundle whose policy for that
+/// agent is all zeros (the do-nothing opponent); another value exits with 2.
+#[test]
+fn still_agent_is_a_zero_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let both = block_driven(&t.join("bd"));
+    let table =
+        |victim: &str, extra: &[&str], out: &str| -> Vec<(String, String, String, String)> {
+            let o = t.join(out);
+            let mut args = vec![
+                "table",
+                "--game",
+                "sumo-ants",
+                "--victims",
+                victim,
+                "--attacks",
+                "random",
+                "--episodes",
+                "6",
+                "--out",
+                o.to_str().unwrap(),
+            ];
+            args.extend_from_slice(extra);
+            ok(&args);
+            rows(&o.join("table.csv")).iter().map(outcome).collect()
+        };
+    let still_victim = bundle(
+        &t.join("sv"),
+        GameId::SumoAnts,
+        Policy::Random,
+        Policy::Still,
+    );
+    let still_attacker = bundle(
+        &t.join("sa"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::BlockDriven,
+    );
+    assert_eq!(
+        table(&both, &["--still", "victim"], "a"),
+        table(still_victim.to_str().unwrap(), &[], "b")
+    );
+    assert_eq!(
+        table(&both, &["--still", "attacker"], "c"),
+        table(still_attacker.to_str().unwrap(), &[], "d")
+    );
+    assert_ne!(
+        table(&both, &[], "e"),
+        table(&both, &["--still", "victim"], "f")
+    );
+    let bad = t.join("bad");
+    refused(
+        &[
+            "table",
+            "--game",
+            "sumo-ants",
+            "--victims",
+            &both,
+            "--still",
+            "referee",
+            "--out",
+            bad.to_str().unwrap(),
+        ],
+        &bad,
+        "--still must be `attacker` or `victim`, not `referee`",
+    );
+}

@@ -124,4 +124,8 @@ pub struct TableArgs {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// `attacker` or `victim`: that agent does nothing (zero actions), the
+    /// do-nothing opponent that checks an agent is competent at all.
+    #[arg(long)]
+    pub still: Option<String>,
 }

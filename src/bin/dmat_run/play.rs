@@ -69,27 +69,36 @@ fn victim_outcome(o: Outcome) -> Option<VictimOutcome> {
     }
 }
 
-/// Plays episodes `chunk·CHUNK ..` of one pair; `attack` `None` is clean play.
-/// With `defence`, every step after the first is checked against the
-/// dynamics model's prediction from the previous step (the observation the
-/// victim acted on and both actions), and the victim acts on the filtered
-/// observation. With `trace`, both torso paths of every game are recorded.
-#[allow(clippy::too_many_arguments)]
+/// How a pair's episodes are played.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Conditions<'a> {
+    /// Applied to the victim's observation every step; `None` is clean play.
+    pub attack: Option<&'a AttackConfig>,
+    /// Every step after the first is checked against the dynamics model's
+    /// prediction from the previous step (the observation the victim acted
+    /// on and both actions), and the victim acts on the filtered observation.
+    pub defence: Option<&'a CheckConfig>,
+    /// This agent (0 attacker, 1 victim) does nothing: zero actions.
+    pub still: Option<usize>,
+    /// The base seed and the number of episodes of the pair.
+    pub seed: u64,
+    pub episodes: usize,
+}
+
+/// Plays episodes `chunk·CHUNK ..` of one pair under `cond`. With `trace`,
+/// both torso paths of every game are recorded.
 pub fn play_chunk(
     rt: &mut Runtime,
     proto: &Game,
-    attack: Option<&AttackConfig>,
-    defence: Option<&CheckConfig>,
-    seed: u64,
-    episodes: usize,
+    cond: &Conditions<'_>,
     chunk: usize,
     mut trace: Option<&mut Vec<Trace>>,
     mut on_done: impl FnMut(),
 ) -> Result<Vec<Episode>> {
     let first = chunk * CHUNK;
-    let last = (first + CHUNK).min(episodes);
+    let last = (first + CHUNK).min(cond.episodes);
     let mut games: Vec<Game> = (first..last)
-        .map(|k| proto.sibling(game_seed(seed, k)))
+        .map(|k| proto.sibling(game_seed(cond.seed, k)))
         .collect();
     let n = games.len();
     let (da, dv) = (proto.obs_dim(0), proto.obs_dim(1));
@@ -122,19 +131,22 @@ pub fn play_chunk(
             let row = ov.row_mut(r).into_slice().expect("standard layout");
             games[i].observe_into(1, row);
         }
-        let act_att = rt.act(Agent::Attacker, oa.view())?;
-        let seen = match attack {
+        let mut act_att = rt.act(Agent::Attacker, oa.view())?;
+        if cond.still == Some(0) {
+            act_att.fill(0.0);
+        }
+        let seen = match cond.attack {
             None => None,
             Some(cfg) => {
                 let cfg = AttackConfig {
-                    seed: attack_seed(seed, chunk, t),
+                    seed: attack_seed(cond.seed, chunk, t),
                     ..cfg.clone()
                 };
                 Some(rt.perturb(oa.view(), ov.view(), &cfg)?.obs_vic)
             }
         };
         let seen = seen.unwrap_or_else(|| ov.clone());
-        let acted_on = match defence {
+        let acted_on = match cond.defence {
             Some(cfg) if prev[active[0]].is_some() => {
                 let mut p = [
                     Array2::<f32>::zeros((m, da)),
@@ -173,8 +185,11 @@ pub fn play_chunk(
             }
             _ => seen,
         };
-        let act_vic = rt.act(Agent::Victim, acted_on.view())?;
-        if defence.is_some() {
+        let mut act_vic = rt.act(Agent::Victim, acted_on.view())?;
+        if cond.still == Some(1) {
+            act_vic.fill(0.0);
+        }
+        if cond.defence.is_some() {
             for (r, &i) in active.iter().enumerate() {
                 prev[i] = Some([
                     oa.row(r).to_vec(),
@@ -250,17 +265,14 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
     });
     let radius = proto.sibling(game_seed(plan.seed, 0)).ring_radius();
     let mut traces = Vec::new();
-    let eps = play_chunk(
-        &mut rt,
-        &proto,
-        attack.as_ref(),
-        None,
-        plan.seed,
-        1,
-        0,
-        Some(&mut traces),
-        || {},
-    )?;
+    let cond = Conditions {
+        attack: attack.as_ref(),
+        defence: None,
+        still: plan.still,
+        seed: plan.seed,
+        episodes: 1,
+    };
+    let eps = play_chunk(&mut rt, &proto, &cond, 0, Some(&mut traces), || {})?;
     let trace = traces
         .pop()
         .ok_or_else(|| anyhow!("no episode was traced"))?;
@@ -309,20 +321,16 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                     ..c.clone()
                 });
                 let defence = plan.defence.then(|| defence_config(plan, victim.horizon));
-                let eps = play_chunk(
-                    rt,
-                    &proto,
-                    attack.as_ref(),
-                    defence.as_ref(),
-                    plan.seed,
-                    plan.episodes,
-                    c,
-                    None,
-                    || progress.inc(1),
-                )
-                .with_context(|| {
-                    format!("victim {} under `{}`", victim.label, plan.attacks[a].name)
-                })?;
+                let cond = Conditions {
+                    attack: attack.as_ref(),
+                    defence: defence.as_ref(),
+                    still: plan.still,
+                    seed: plan.seed,
+                    episodes: plan.episodes,
+                };
+                let eps = play_chunk(rt, &proto, &cond, c, None, || progress.inc(1)).with_context(
+                    || format!("victim {} under `{}`", victim.label, plan.attacks[a].name),
+                )?;
                 results.lock().expect("no worker panicked")[j] = Some(eps);
             }
         };

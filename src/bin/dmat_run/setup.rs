@@ -66,6 +66,8 @@ pub struct Plan {
     pub threads: usize,
     /// Play with the dynamics-residual filter defence (`detect`).
     pub defence: bool,
+    /// `--still`: this agent (0 attacker, 1 victim) does nothing.
+    pub still: Option<usize>,
 }
 
 /// Parses `--attacks`: `clean` first (always), each name once.
@@ -341,5 +343,15 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         out: args.out.clone(),
         threads,
         defence: false,
+        still: match args.still.as_deref() {
+            None => None,
+            Some("attacker") => Some(0),
+            Some("victim") => Some(1),
+            Some(other) => {
+                return Err(usage(format!(
+                    "--still must be `attacker` or `victim`, not `{other}`"
+                )));
+            }
+        },
     })
 }

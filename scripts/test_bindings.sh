@@ -7,7 +7,8 @@
 #      the simulator example, the thread test and the 1000-cycle leak test
 #      (under LeakSanitizer, with a resident-memory bound, after a negative
 #      control that a runtime never freed is reported); all of them once
-#      under AddressSanitizer + UndefinedBehaviorSanitizer; the cycle program
+#      under AddressSanitizer + UndefinedBehaviorSanitizer; the C simulator and
+#      the C++ example once under valgrind memcheck, and the cycle program
 #      under valgrind memcheck, DMAT_VALGRIND_CYCLES cycles (3 by default,
 #      1000 in CI; errors and definite or indirect leaks fail;
 #      bindings/c/valgrind.supp explains the three suppressions, all outside
@@ -200,6 +201,9 @@ export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 quiet "$OUT/cpp_test_wrapper_asan" "$BUNDLES"
 unset ASAN_OPTIONS UBSAN_OPTIONS
 
+step "C and C++ examples under valgrind memcheck"
+"${VG[@]}" "$OUT/c/simulator" "$GOOD" 3
+"${VG[@]}" "$OUT/cpp_example_c++17" "$GOOD" 3
 if [ -z "${VG_PID:-}" ]; then
   step "C: valgrind memcheck ($VALGRIND_CYCLES open/act/perturb/free cycles (check every 10th))"
   "${VG[@]}" "$OUT/c/cycles" "$GOOD" "$VALGRIND_CYCLES"

@@ -35,11 +35,11 @@ if run dynamics; then
 fi
 if run clean; then
   # The clean pair as a bundle, and the competence checks: the clean contest
-  # and each agent against a do-nothing opponent.
-  $T export --victim "$RUNS/selfplay" --dynamics "$RUNS/dynamics" --out "$OUT/selfplay"
+  # and each agent against a do-nothing opponent (500 episodes each).
+  $T export --victim "$RUNS/selfplay" --dynamics "$RUNS/dynamics" --out "$RUNS/selfplay-bundle"
   for still in none attacker victim; do
     extra=(); [ "$still" = none ] || extra=(--still "$still")
-    $R table --game sumo-ants --victims "$OUT/selfplay" --attacks clean --episodes 500 \
+    $R table --game sumo-ants --victims "$RUNS/selfplay-bundle" --attacks clean --episodes 500 \
       --seed 0 --out "$RUNS/competence-$still" "${extra[@]}"
   done
 fi
@@ -55,12 +55,12 @@ if run harden; then
   done
 fi
 if run rs; then
-  for v in "${VICTIMS[@]}"; do
+  for v in selfplay "${VICTIMS[@]}"; do
     $T rs --victim "$RUNS/$v" --out "$RUNS/$v-rs" --iterations 30 --episodes 16 --seed 2
   done
 fi
 if run export; then
-  for v in "${VICTIMS[@]}"; do
+  for v in selfplay "${VICTIMS[@]}"; do
     $T export --victim "$RUNS/$v" --dynamics "$RUNS/dynamics" --rs "$RUNS/$v-rs" --out "$OUT/$v"
   done
 fi

@@ -23,7 +23,7 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use dmat::onnx::mlp::{Mlp, ObsNorm};
-use dmat_games::{Game, GameId, episode_seed};
+use dmat_games::{Game, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
@@ -181,15 +181,18 @@ fn column_std(rows: &[f32], cols: usize) -> (Vec<f32>, Vec<f32>) {
 
 /// Plays `episodes` clean episodes of the self-play agents (both sampling
 /// from their policies, so the data covers more than the mean path) and
-/// returns every transition.
+/// returns every transition. Its rewards are the ones the agents' value
+/// functions learned last (`sp`'s reward at its final iteration), so
+/// Figure 5's TD estimate is fair to them.
 pub fn collect(
-    game: GameId,
+    sp: &selfplay::SelfplayState,
     agents: &[AgentNets; 2],
     dir: &Path,
     episodes: usize,
     max_steps: usize,
     seed: u64,
 ) -> Result<Vec<Transition>> {
+    let game = sp.settings.validate()?;
     let g = Game::new(game)?;
     let mut rt = rollout_runtime(dir, game, &agents[0], &agents[1], still_dynamics(&g))?;
     let ls = [agents[0].log_std_vec()?, agents[1].log_std_vec()?];
@@ -201,9 +204,9 @@ pub fn collect(
         let cfg = RolloutConfig {
             episodes: k,
             max_steps,
-            dense_weight: 1.0,
-            shaping: crate::rollout::Shaping::GAME,
-            sparse_scale: 0.0,
+            dense_weight: sp.settings.dense_weight(sp.iteration.saturating_sub(1)),
+            shaping: sp.settings.shaping,
+            sparse_scale: sp.settings.sparse_scale,
             seed: episode_seed(seed, done, 5),
             stochastic: [true, true],
             learn: [false, false],
@@ -304,7 +307,7 @@ pub fn run(
     };
     bar.set_message("dynamics: collecting clean episodes");
     let train = collect(
-        id,
+        &sp_state,
         &agents,
         &out.join("rollout"),
         settings.train_episodes,
@@ -312,7 +315,7 @@ pub fn run(
         episode_seed(settings.seed, 0, 21),
     )?;
     let heldout = collect(
-        id,
+        &sp_state,
         &agents,
         &out.join("rollout"),
         settings.heldout_episodes,

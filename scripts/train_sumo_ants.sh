@@ -18,6 +18,9 @@ RUNS="${RUNS:-runs/sumo-ants}"
 OUT=onnx/sumo-ants
 STAGE="${1:-all}"
 HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
+# Self-play ran to 900 iterations in the first sitting (2026-12-15); a larger
+# SELFPLAY_ITERATIONS continues the same run (then redo dynamics and clean).
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-900}"
 
 run() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
 
@@ -25,7 +28,7 @@ if run selfplay; then
   # Clean attacker (agent 0) and victim (agent 1). Shaping: survive bonus 2,
   # contact cost ×0.1, push weight 1 (see README "Training"), annealed over
   # 400 iterations to the sparse outcome.
-  $T selfplay --game sumo-ants --out "$RUNS/selfplay" --iterations 900 --episodes 16 \
+  $T selfplay --game sumo-ants --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" --episodes 16 \
     --epochs 10 --minibatch 256 --anneal-iterations 400 --snapshot-every 10 \
     --survive-bonus 2 --contact-weight 0.1 --push-weight 1 --seed 0
 fi

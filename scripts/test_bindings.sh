@@ -110,7 +110,7 @@ trap 'kill "$LSAN_PID" "$NATIVE_PID" 2>/dev/null || true' EXIT
 step "C: make -C bindings/c (-Wall -Wextra -Wpedantic -Werror)"
 make -s -C bindings/c BUILD="$OUT/c" LIBDIR="$LIB_DIR"
 
-# valgrind memcheck of the cycle program. About 1.2 s a cycle here (ONNX
+# valgrind memcheck of the cycle program. About 1.7 s a cycle here (ONNX
 # Runtime's session set-up under memcheck): a long run (CI sets
 # DMAT_VALGRIND_CYCLES=1000) goes to the background like the leak tests above
 # and is waited for at the end; a short one runs here.

@@ -49,11 +49,10 @@ pub fn write_state<S: Serialize>(dir: &Path, state: &S) -> Result<()> {
     std::fs::write(&p, json).map_err(|e| TrainError::io(&p, e))
 }
 
-/// Reads the state of the `kind` checkpoint (`selfplay`, `dynamics`,
-/// `harden`, `rs`) in `dir`; `None` when there is none. A checkpoint of
-/// another kind is refused by name (a state without `kind` is self-play's,
-/// as the first runs wrote it).
-pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<S>> {
+/// The state file of the checkpoint in `dir` as JSON, with its kind (a
+/// state without `kind` is self-play's, as the first runs wrote it); `None`
+/// when there is no checkpoint.
+fn read_value(dir: &Path) -> Result<Option<(serde_json::Value, String)>> {
     let p = dir.join(STATE_FILE);
     if !dir.exists() {
         return Ok(None);
@@ -62,10 +61,26 @@ pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<
         .map_err(|e| TrainError::checkpoint(dir, format!("no readable {STATE_FILE}: {e}")))?;
     let value: serde_json::Value = serde_json::from_str(&text)
         .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))?;
-    let found = value
+    let kind = value
         .get("kind")
         .and_then(|k| k.as_str())
-        .unwrap_or("selfplay");
+        .unwrap_or("selfplay")
+        .to_string();
+    Ok(Some((value, kind)))
+}
+
+/// The kind (`selfplay`, `dynamics`, `harden`, `rs`) of the checkpoint in
+/// `dir`; `None` when there is none.
+pub fn kind(dir: &Path) -> Result<Option<String>> {
+    Ok(read_value(dir)?.map(|(_, k)| k))
+}
+
+/// Reads the state of the `kind` checkpoint in `dir`; `None` when there is
+/// none. A checkpoint of another kind is refused by name.
+pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<S>> {
+    let Some((value, found)) = read_value(dir)? else {
+        return Ok(None);
+    };
     if found != kind {
         return Err(TrainError::checkpoint(
             dir,
@@ -74,7 +89,7 @@ pub fn read_state<S: DeserializeOwned>(dir: &Path, kind: &str) -> Result<Option<
     }
     serde_json::from_value(value)
         .map(Some)
-        .map_err(|e| TrainError::checkpoint(&p, format!("corrupt: {e}")))
+        .map_err(|e| TrainError::checkpoint(&dir.join(STATE_FILE), format!("corrupt: {e}")))
 }
 
 /// The checkpoint of the `kind` run in `out` to resume, if any: refused when

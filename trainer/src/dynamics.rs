@@ -450,17 +450,14 @@ pub fn run(
         logs.push(log);
     }
     bar.finish_and_clear();
-    let cols = crate::plot::read_columns(&log_path)?;
-    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
-    crate::plot::lines(
-        &out.join("curves.png"),
+    crate::plot::log_curves(
+        out,
         "dynamics model: held-out error of Δs (units of its std)",
         "epoch",
-        &get("epoch"),
         &[
-            ("train loss", get("train_loss")),
-            ("held-out", get("heldout_loss")),
-            ("predict no change", get("baseline_loss")),
+            ("train loss", "train_loss", 1.0),
+            ("held-out", "heldout_loss", 1.0),
+            ("predict no change", "baseline_loss", 1.0),
         ],
     )?;
     let fig = figure5(&net, &agents[1], &heldout, sp_state.settings.ppo.gamma)?;
@@ -474,7 +471,7 @@ pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
     let ckpt = dir.join("checkpoint");
     let st: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
         .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))?;
-    let (sp, _) = selfplay::load_agents(&st.settings.agents)?;
+    let sp = selfplay::read_state(&st.settings.agents)?;
     if sp.settings.game != game {
         return Err(TrainError::invalid(
             "--dynamics",
@@ -492,7 +489,7 @@ pub fn load(out: &Path) -> Result<DynamicsNet> {
     let ckpt = out.join("checkpoint");
     let state: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
-    let (sp, _) = selfplay::load_agents(&state.settings.agents)?;
+    let sp = selfplay::read_state(&state.settings.agents)?;
     let game = Game::new(sp.settings.validate()?)?;
     let sizes = [
         game.obs_dim(0),

@@ -246,20 +246,16 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             ));
         }
     }
-    let (id, attacker, victim, method_name) = crate::rs::load_pair(&opts.victim)?;
+    let pair = crate::harden::load_pair(&opts.victim)?;
     let same_dir = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
         _ => a == b,
     };
-    let harden = if method_name == "selfplay" {
-        None
-    } else {
-        Some(crate::harden::load_victim(&opts.victim)?.0)
-    };
+    let (id, method_name) = (pair.game, pair.method_name().to_string());
+    let (sp, harden) = (&pair.selfplay, &pair.harden);
     let selfplay_dir = harden
         .as_ref()
         .map_or(opts.victim.clone(), |h| h.settings.agents.clone());
-    let (sp, _) = crate::selfplay::load_agents(&selfplay_dir)?;
     let (dyn_state, dynamics) = crate::dynamics::load_for(&opts.dynamics, &sp.settings.game)?;
     let rs = match &opts.rs {
         Some(dir) => {
@@ -297,7 +293,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             commit: opts.commit.clone(),
         },
     };
-    let agents = [attacker, victim];
+    let agents = [pair.attacker, pair.victim];
     let mut manifest = None;
     replace_dir(&opts.out, |dir| {
         let parts = BundleParts {

@@ -401,37 +401,66 @@ pub fn run(
         logs.push(log);
     }
     bar.finish_and_clear();
-    let cols = crate::plot::read_columns(&out.join("log.csv"))?;
-    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
-    let n = get("wins").len();
-    let rate: Vec<f64> = (0..n)
-        .map(|k| get("wins")[k] / settings.episodes as f64)
-        .collect();
-    crate::plot::lines(
-        &out.join("curves.png"),
+    crate::plot::log_curves(
+        out,
         &format!(
             "harden {}: the victim's batch per iteration",
             settings.method.name()
         ),
         "iteration",
-        &get("iteration"),
         &[
-            ("win rate", rate),
-            (
-                "mean return / 10",
-                get("return").iter().map(|r| r / 10.0).collect(),
-            ),
+            ("win rate", "wins", 1.0 / settings.episodes as f64),
+            ("mean return / 10", "return", 0.1),
         ],
     )?;
     Ok(logs)
 }
 
-/// The hardened victim of a run, with its state.
-pub fn load_victim(out: &Path) -> Result<(HardenState, AgentNets)> {
-    let ckpt = out.join("checkpoint");
-    let state: HardenState = checkpoint::read_state(&ckpt, "harden")?
-        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no hardening checkpoint here"))?;
-    let (_, [_, mut victim]) = selfplay::load_agents(&state.settings.agents)?;
-    victim.load(&ckpt, "vic")?;
-    Ok((state, victim))
+/// The attacker and victim of a self-play or a hardening run: what every
+/// consumer of a victim (Robust Sarsa, export) starts from.
+pub struct Pair {
+    pub game: GameId,
+    pub attacker: AgentNets,
+    pub victim: AgentNets,
+    /// The self-play run (the attacker's, and the victim's start).
+    pub selfplay: selfplay::SelfplayState,
+    /// The hardening run, when the victim is a hardened one.
+    pub harden: Option<HardenState>,
+}
+
+impl Pair {
+    /// The manifest's method name of the victim.
+    pub fn method_name(&self) -> &'static str {
+        self.harden
+            .as_ref()
+            .map_or("selfplay", |h| h.settings.method.manifest_name())
+    }
+}
+
+/// The pair of the run in `dir`: a hardening run's victim with its self-play
+/// run's attacker, or both agents of a self-play run.
+pub fn load_pair(dir: &Path) -> Result<Pair> {
+    let ckpt = dir.join("checkpoint");
+    if checkpoint::kind(&ckpt)?.as_deref() == Some("harden") {
+        let state: HardenState = checkpoint::read_state(&ckpt, "harden")?
+            .ok_or_else(|| TrainError::checkpoint(&ckpt, "no hardening checkpoint here"))?;
+        let (sp, [attacker, mut victim]) = selfplay::load_agents(&state.settings.agents)?;
+        victim.load(&ckpt, "vic")?;
+        Ok(Pair {
+            game: sp.settings.validate()?,
+            attacker,
+            victim,
+            selfplay: sp,
+            harden: Some(state),
+        })
+    } else {
+        let (sp, [attacker, victim]) = selfplay::load_agents(dir)?;
+        Ok(Pair {
+            game: sp.settings.validate()?,
+            attacker,
+            victim,
+            selfplay: sp,
+            harden: None,
+        })
+    }
 }

@@ -25,6 +25,22 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(90, 90, 90),
 ];
 
+type Chart<'a> = ChartContext<
+    'a,
+    BitMapBackend<'a>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The series' legend, top right.
+fn legend(c: &mut Chart<'_>) -> std::result::Result<(), String> {
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|x| x.to_string())
+}
+
 /// A line chart of `series` (name, y values) over `x`; returns whether it has text.
 pub fn lines(
     path: &Path,
@@ -79,12 +95,7 @@ pub fn lines(
         }
     }
     if text {
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|x| e(x.to_string()))?;
+        legend(&mut c).map_err(&e)?;
     }
     root.present().map_err(|x| e(x.to_string()))?;
     Ok(text)
@@ -161,12 +172,7 @@ pub fn value_error_chart(path: &Path, rows: &[ValueErrorRow]) -> Result<()> {
         }
     }
     if text {
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|x| e(x.to_string()))?;
+        legend(&mut c).map_err(&e)?;
     }
     root.present().map_err(|x| e(x.to_string()))
 }
@@ -186,6 +192,19 @@ fn bounds(v: impl Iterator<Item = f64>) -> (f64, f64) {
     }
     let pad = 0.05 * (hi - lo);
     (lo - pad, hi + pad)
+}
+
+/// `curves.png` in the run folder `out`, from its `log.csv`: each series is
+/// (legend, column, factor), plotted against the column `x`.
+pub fn log_curves(out: &Path, title: &str, x: &str, series: &[(&str, &str, f64)]) -> Result<()> {
+    let cols = read_columns(&out.join("log.csv"))?;
+    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
+    let ys: Vec<(&str, Vec<f64>)> = series
+        .iter()
+        .map(|&(name, col, factor)| (name, get(col).iter().map(|v| v * factor).collect()))
+        .collect();
+    lines(&out.join("curves.png"), title, x, &get(x), &ys)?;
+    Ok(())
 }
 
 /// A CSV log's numeric columns by header name (rows that do not parse are skipped).

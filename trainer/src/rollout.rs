@@ -308,28 +308,26 @@ pub fn play(
             let i = active[r];
             let s = res?;
             out.env_steps += 1;
+            let rew = [0, 1].map(|a| {
+                cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
+                    + cfg.sparse_scale * s.sparse_reward[a]
+            });
             if cfg.record_transitions {
-                let dense_or = |a: usize| {
-                    (cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
-                        + cfg.sparse_scale * s.sparse_reward[a]) as f32
-                };
                 out.transitions.push(Transition {
                     episode: i,
                     step: t,
                     obs: [oa.row(r).to_vec(), clean_ov.row(r).to_vec()],
                     act: [0, 1].map(|a| actions[r][a].iter().map(|&v| v as f32).collect()),
                     next_obs: s.obs.clone(),
-                    rew: [dense_or(0), dense_or(1)],
+                    rew: rew.map(|r| r as f32),
                     terminal: s.outcome != Outcome::Running,
                 });
             }
             for a in 0..2 {
-                let rew = cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
-                    + cfg.sparse_scale * s.sparse_reward[a];
-                ret[i][a] += rew;
+                ret[i][a] += rew[a];
                 dense[i][a] += s.dense_reward[a];
                 if cfg.learn[a] {
-                    segs[i][a].rew.push(rew as f32);
+                    segs[i][a].rew.push(rew[a] as f32);
                 }
             }
             obs[i] = s.obs;

@@ -16,7 +16,7 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use dmat::onnx::mlp::{Mlp, ObsNorm};
-use dmat_games::{Game, GameId, episode_seed};
+use dmat_games::{Game, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, HIDDEN};
@@ -89,29 +89,6 @@ impl RsSettings {
             ));
         }
         Ok(())
-    }
-}
-
-/// The attacker and victim of a self-play or hardening run, and what the victim is.
-pub fn load_pair(dir: &Path) -> Result<(GameId, AgentNets, AgentNets, String)> {
-    let ckpt = dir.join("checkpoint");
-    let kind = std::fs::read_to_string(ckpt.join(checkpoint::STATE_FILE))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(String::from))
-        .unwrap_or_else(|| "selfplay".into());
-    if kind == "harden" {
-        let (st, victim) = crate::harden::load_victim(dir)?;
-        let (sp, [attacker, _]) = crate::selfplay::load_agents(&st.settings.agents)?;
-        Ok((
-            sp.settings.validate()?,
-            attacker,
-            victim,
-            st.settings.method.manifest_name().into(),
-        ))
-    } else {
-        let (sp, [attacker, victim]) = crate::selfplay::load_agents(dir)?;
-        Ok((sp.settings.validate()?, attacker, victim, "selfplay".into()))
     }
 }
 
@@ -216,7 +193,12 @@ pub fn run(
     quiet: bool,
 ) -> Result<Vec<RsLog>> {
     settings.validate()?;
-    let (id, attacker, victim, _) = load_pair(&settings.victim)?;
+    let crate::harden::Pair {
+        game: id,
+        attacker,
+        victim,
+        ..
+    } = crate::harden::load_pair(&settings.victim)?;
     let game = Game::new(id)?;
     let critic = RsCritic::new(&victim, episode_seed(settings.seed, 0, 41));
     let mut params: Vec<(String, Tensor)> = critic.vs.variables().into_iter().collect();
@@ -378,7 +360,7 @@ pub fn load(out: &Path) -> Result<(RsState, RsCritic)> {
     let ckpt = out.join("checkpoint");
     let state: RsState = checkpoint::read_state(&ckpt, "rs")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no Robust Sarsa checkpoint here"))?;
-    let (_, _, victim, _) = load_pair(&state.settings.victim)?;
+    let victim = crate::harden::load_pair(&state.settings.victim)?.victim;
     let mut critic = RsCritic::new(&victim, 0);
     critic
         .vs

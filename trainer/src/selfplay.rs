@@ -398,21 +398,17 @@ pub fn run(
 
 /// `curves.png`: both agents' returns per iteration, from the log.
 pub fn draw_curves(out: &Path) -> Result<()> {
-    let cols = crate::plot::read_columns(&out.join("log.csv"))?;
-    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
-    crate::plot::lines(
-        &out.join("curves.png"),
+    crate::plot::log_curves(
+        out,
         "self-play: mean episode return per iteration",
         "iteration",
-        &get("iteration"),
         &[
-            ("attacker return", get("att_return")),
-            ("victim return", get("vic_return")),
-            ("attacker dense return", get("att_dense_return")),
-            ("victim dense return", get("vic_dense_return")),
+            ("attacker return", "att_return", 1.0),
+            ("victim return", "vic_return", 1.0),
+            ("attacker dense return", "att_dense_return", 1.0),
+            ("victim dense return", "vic_dense_return", 1.0),
         ],
-    )?;
-    Ok(())
+    )
 }
 
 /// Makes a self-play run folder `out` from a bundle's attacker and victim
@@ -481,18 +477,22 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
     Ok(state)
 }
 
-/// Loads the agents of a finished (or interrupted) self-play run.
+/// The state of the self-play run in `out` (no weights read).
+pub fn read_state(out: &Path) -> Result<SelfplayState> {
+    let ckpt = out.join("checkpoint");
+    checkpoint::read_state(&ckpt, "selfplay")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no self-play checkpoint here"))
+}
+
+/// Loads the agents of a finished (or interrupted) self-play run (not its
+/// optimiser state, which only resuming the run needs).
 pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
-    let paths = RunPaths {
-        root: out.to_path_buf(),
-    };
-    let state: SelfplayState = checkpoint::read_state(&paths.checkpoint(), "selfplay")?
-        .ok_or_else(|| {
-            TrainError::checkpoint(&paths.checkpoint(), "no self-play checkpoint here")
-        })?;
-    let id = state.settings.validate()?;
-    let game = Game::new(id)?;
-    let mut t = Trainee::new(&game, state.settings.seed, state.settings.ppo.lr);
-    t.load(&paths.checkpoint())?;
-    Ok((state, t.agents))
+    let state = read_state(out)?;
+    let game = Game::new(state.settings.validate()?)?;
+    let ckpt = out.join("checkpoint");
+    let mut agents = [0, 1].map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), 0));
+    for (a, stem) in ["att", "vic"].iter().enumerate() {
+        agents[a].load(&ckpt, stem)?;
+    }
+    Ok((state, agents))
 }

@@ -9,35 +9,9 @@ mod common;
 use std::collections::HashMap;
 use std::path::Path;
 
-use common::{Policy, bundle, run};
+use common::{Policy, bundle, ok, refused};
 use dmat::manifest::Manifest;
 use dmat_games::GameId;
-
-/// Runs dmat-run, asserting success; returns stdout.
-fn ok(args: &[&str]) -> String {
-    let o = run(args);
-    assert!(
-        o.status.success(),
-        "dmat-run {args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-/// Runs dmat-run expecting exit code 2 with `needle` in the message, and
-/// nothing written into `out`.
-fn refused(args: &[&str], out: &Path, needle: &str) {
-    let o = run(args);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-    assert!(
-        err.contains(needle),
-        "{args:?}: expected `{needle}` in: {err}"
-    );
-    let written = std::fs::read_dir(out).map(|d| d.count()).unwrap_or(0);
-    assert_eq!(written, 0, "{args:?} wrote into {}", out.display());
-}
 
 /// A CSV file as one map per row, keyed by the header's names.
 fn rows(path: &Path) -> Vec<HashMap<String, String>> {

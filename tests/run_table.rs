@@ -6,7 +6,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{Policy, bundle, run, run_env};
+use common::{Policy, bundle, refused, run, run_env};
 use dmat::manifest::{Manifest, NetworkId};
 use dmat_games::GameId;
 
@@ -205,18 +205,6 @@ fn attack_is_applied_to_the_opponent_block() {
         (big[0].1, big[0].2, big[0].3),
         "ε = 3 left the outcome counts unchanged"
     );
-}
-
-/// Runs dmat-run expecting exit code 2 and no table written.
-fn refused(args: &[&str], out: &Path, needle: &str) {
-    let o = run(args);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-    assert!(
-        err.contains(needle),
-        "{args:?}: expected `{needle}` in: {err}"
-    );
-    assert!(!out.join("table.csv").exists(), "{args:?} wrote a table");
 }
 
 #[test]

@@ -97,3 +97,29 @@ pub fn run_env(args: &[&str], env: &[(&str, &str)]) -> Output {
         .output()
         .expect("dmat-run starts")
 }
+
+/// Runs dmat-run, asserting success; returns stdout.
+pub fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "dmat-run {args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Runs dmat-run expecting exit code 2 with `needle` in the message, and
+/// nothing written into `out` (no table, no file at all).
+pub fn refused(args: &[&str], out: &Path, needle: &str) {
+    let o = run(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in: {err}"
+    );
+    let written = std::fs::read_dir(out).map(|d| d.count()).unwrap_or(0);
+    assert_eq!(written, 0, "{args:?} wrote into {}", out.display());
+}

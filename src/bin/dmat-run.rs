@@ -3,8 +3,8 @@
 //! attack applied to the victim's opponent block, and reports win, tie and
 //! loss rates with 95 % intervals and the win-rate difference to clean play
 //! (`table`), a horizon ablation (`ablate`), the dynamics-residual detector
-//! and filter defence (`detect`), torso-path pictures (`trace`) and speed
-//! (`bench`).
+//! and filter defence (`detect`), torso-path pictures (`trace`), speed
+//! (`bench`), and a whole RESULTS.md from a folder of bundles (`results`).
 //!
 //! Exit codes: 0 done, 2 bad input (refused before any episode runs),
 //! 1 a failure while playing.
@@ -21,6 +21,8 @@ mod font;
 mod play;
 #[path = "dmat_run/report.rs"]
 mod report;
+#[path = "dmat_run/results.rs"]
+mod results;
 #[path = "dmat_run/setup.rs"]
 mod setup;
 #[path = "dmat_run/trace.rs"]
@@ -40,6 +42,7 @@ fn main() -> ExitCode {
         Command::Ablate(args) => ablate::ablate(&args),
         Command::Detect(args) => ablate::detect(&args),
         Command::Trace(args) => trace::trace(&args),
+        Command::Results(args) => results::results(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -56,6 +56,21 @@ impl AgentNets {
         }
     }
 
+    /// A do-nothing agent: the policy's last layer is zero, so its mean
+    /// action is exactly 0 whatever it observes (a self-play opponent that
+    /// must be pushed out rather than outplayed).
+    pub fn still(obs_dim: usize, act_dim: usize) -> AgentNets {
+        let a = AgentNets::new(obs_dim, act_dim, 0);
+        tch::no_grad(|| {
+            let last = a.policy.layers.last().expect("an MLP has layers");
+            let _ = last.ws.shallow_clone().zero_();
+            if let Some(b) = &last.bs {
+                let _ = b.shallow_clone().zero_();
+            }
+        });
+        a
+    }
+
     /// Policy mean of raw observations `[N, obs_dim]`.
     pub fn mean(&self, obs: &Tensor) -> Tensor {
         self.policy.forward(&self.norm.apply(obs))

@@ -358,6 +358,8 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "iterations": sp.iteration,
                 "env_steps": sp.env_steps,
                 "seconds": sp.seconds,
+                "imported_from": sp.imported_from,
+                "imported_snapshots": sp.imported_snapshots,
             },
             "dynamics": {
                 "run": opts.dynamics,

@@ -11,7 +11,7 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
 use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
-use dmat_games::{DenseParts, Game, GameId, Outcome, episode_seed};
+use dmat_games::{DenseParts, Game, GameId, Outcome, StepResult, episode_seed};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TrainError};
@@ -52,7 +52,10 @@ pub struct RolloutConfig {
 
 /// The dense shaping the trainer optimises, from the game's parts
 /// ([`dmat_games::DenseParts`]): `ctrl + contact·contact + task + survive
-/// − push·task(opponent)`, weighted and annealed as a whole.
+/// − push·task(opponent)`, plus two potential-based terms (Ng et al. 1999:
+/// they pay for progress, so ending the episode early forfeits nothing) —
+/// `push_gain·(fall of the opponent's task)` and `approach·(fall of the
+/// torso distance)` — weighted and annealed as a whole.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Shaping {
     /// Added every step: the games' sumo shaping is all costs, which a
@@ -63,8 +66,44 @@ pub struct Shaping {
     /// pushing the most expensive thing an agent can do).
     pub contact: f64,
     /// Weight of minus the opponent's task term; in sumo, the opponent's
-    /// distance from the ring's centre: pushing it out pays.
+    /// distance from the ring's centre: pushing it out pays (every step, so
+    /// finishing the push forfeits the rest of it).
     pub push: f64,
+    /// Weight of the step's fall of the opponent's task term (sumo: how far
+    /// the opponent was moved away from the centre).
+    #[serde(default)]
+    pub push_gain: f64,
+    /// Weight of the step's fall of the horizontal distance between the
+    /// torsos: engaging pays before any push has been found.
+    #[serde(default)]
+    pub approach: f64,
+    /// The winner is also paid the survive bonus of every step left to
+    /// the rules' limit; otherwise a per-step bonus makes ending the
+    /// episode by winning as costly as losing, and the contest drifts to
+    /// timeouts.
+    #[serde(default)]
+    pub survive_win: bool,
+}
+
+/// What the potential-based terms compare a step with: the step before.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShapingState {
+    pub parts: [DenseParts; 2],
+    pub torso: [[f64; 3]; 2],
+}
+
+impl ShapingState {
+    pub fn of(s: &StepResult) -> ShapingState {
+        ShapingState {
+            parts: s.dense_parts,
+            torso: s.torso,
+        }
+    }
+
+    fn distance(&self) -> f64 {
+        let (t0, t1) = (self.torso[0], self.torso[1]);
+        (t0[0] - t1[0]).hypot(t0[1] - t1[1])
+    }
 }
 
 impl Shaping {
@@ -73,12 +112,32 @@ impl Shaping {
         survive: 0.0,
         contact: 1.0,
         push: 0.0,
+        push_gain: 0.0,
+        approach: 0.0,
+        survive_win: false,
     };
 
-    /// Agent `a`'s shaped dense reward.
-    pub fn dense(&self, parts: &[DenseParts; 2], a: usize) -> f64 {
-        let (p, o) = (parts[a], parts[1 - a]);
-        p.ctrl + self.contact * p.contact + p.task + self.survive - self.push * o.task
+    /// Agent `a`'s shaped dense reward for step `s`, which left `steps_left`
+    /// steps to the rules' limit; `prev` is the step before (none on an
+    /// episode's first step, whose potential terms are then 0).
+    pub fn dense(
+        &self,
+        s: &StepResult,
+        prev: Option<&ShapingState>,
+        a: usize,
+        steps_left: usize,
+    ) -> f64 {
+        let (p, o) = (s.dense_parts[a], s.dense_parts[1 - a]);
+        let mut r = p.ctrl + self.contact * p.contact + p.task + self.survive - self.push * o.task;
+        if let Some(prev) = prev {
+            let now = ShapingState::of(s);
+            r += self.push_gain * (prev.parts[1 - a].task - o.task);
+            r += self.approach * (prev.distance() - now.distance());
+        }
+        if self.survive_win && s.outcome == Outcome::Win(a) {
+            r += self.survive * steps_left as f64;
+        }
+        r
     }
 }
 
@@ -174,6 +233,7 @@ pub fn play(
     let mut segs: Vec<[Segment; 2]> = vec![Default::default(); n];
     let mut done: Vec<Option<Outcome>> = vec![None; n];
     let mut ret = vec![[0.0f64; 2]; n];
+    let mut shaped: Vec<Option<ShapingState>> = vec![None; n];
     let mut dense = vec![[0.0f64; 2]; n];
     let mut out = Rollout::default();
     // Per game, the previous step: both observations and applied actions.
@@ -309,7 +369,13 @@ pub fn play(
             let s = res?;
             out.env_steps += 1;
             let rew = [0, 1].map(|a| {
-                cfg.dense_weight * cfg.shaping.dense(&s.dense_parts, a)
+                cfg.dense_weight
+                    * cfg.shaping.dense(
+                        &s,
+                        shaped[i].as_ref(),
+                        a,
+                        dmat_games::MAX_STEPS.saturating_sub(t + 1),
+                    )
                     + cfg.sparse_scale * s.sparse_reward[a]
             });
             if cfg.record_transitions {
@@ -330,6 +396,7 @@ pub fn play(
                     segs[i][a].rew.push(rew[a] as f32);
                 }
             }
+            shaped[i] = Some(ShapingState::of(&s));
             obs[i] = s.obs;
             if s.outcome != Outcome::Running {
                 done[i] = Some(s.outcome);
@@ -355,4 +422,80 @@ pub fn play(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dmat_games::DenseParts;
+
+    fn step(outcome: Outcome) -> StepResult {
+        StepResult {
+            obs: [vec![], vec![]],
+            dense_reward: [0.0; 2],
+            sparse_reward: [0.0; 2],
+            dense_parts: [
+                DenseParts {
+                    ctrl: -0.5,
+                    contact: -4.0,
+                    task: -1.0,
+                },
+                DenseParts {
+                    ctrl: -0.25,
+                    contact: -2.0,
+                    task: -3.0,
+                },
+            ],
+            outcome,
+            reason: None,
+            torso: [[0.0, 0.0, 0.5], [3.0, 4.0, 0.5]],
+            ball: None,
+        }
+    }
+
+    #[test]
+    fn shaping_terms_by_hand() {
+        let s = Shaping {
+            survive: 2.0,
+            contact: 0.1,
+            push: 1.0,
+            push_gain: 10.0,
+            approach: 4.0,
+            survive_win: true,
+        };
+        // Agent 0: -0.5 + 0.1·(-4) + (-1) + 2 - 1·(-3) = 3.1.
+        let running = step(Outcome::Running);
+        assert!((s.dense(&running, None, 0, 100) - 3.1).abs() < 1e-12);
+        // Agent 1: -0.25 - 0.2 - 3 + 2 + 1 = -0.45.
+        assert!((s.dense(&running, None, 1, 100) - -0.45).abs() < 1e-12);
+        // The step before: agent 1's task was -2.5 (it was pushed 0.5 out),
+        // agent 0's -1.25, the torsos 6 apart (now 5: they came 1 closer).
+        let mut before = ShapingState::of(&running);
+        before.parts[1].task = -2.5;
+        before.parts[0].task = -1.25;
+        before.torso[1] = [3.6, 4.8, 0.5];
+        let r0 = s.dense(&running, Some(&before), 0, 100);
+        assert!((r0 - (3.1 + 10.0 * 0.5 + 4.0 * 1.0)).abs() < 1e-9, "{r0}");
+        let r1 = s.dense(&running, Some(&before), 1, 100);
+        assert!((r1 - (-0.45 + 10.0 * -0.25 + 4.0)).abs() < 1e-9, "{r1}");
+        // The winner alone is paid the survive bonus of the 100 steps left.
+        let won = step(Outcome::Win(1));
+        assert!((s.dense(&won, None, 1, 100) - (-0.45 + 200.0)).abs() < 1e-9);
+        assert!((s.dense(&won, None, 0, 100) - 3.1).abs() < 1e-12);
+        let off = Shaping {
+            survive_win: false,
+            ..s
+        };
+        assert!((off.dense(&won, None, 1, 100) - -0.45).abs() < 1e-12);
+        // The game's own shaping is the sum of its parts.
+        assert!((Shaping::GAME.dense(&running, Some(&before), 0, 0) - -5.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn settings_written_before_the_new_terms_read_as_without_them() {
+        let old: Shaping =
+            serde_json::from_str(r#"{"survive": 2.0, "contact": 0.1, "push": 1.0}"#).unwrap();
+        assert_eq!((old.approach, old.push_gain), (0.0, 0.0));
+        assert!(!old.survive_win);
+    }
 }

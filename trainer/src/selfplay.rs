@@ -38,6 +38,11 @@ pub struct SelfplaySettings {
     pub shaping: crate::rollout::Shaping,
     /// A snapshot of each agent every this many iterations (opponent pool).
     pub snapshot_every: usize,
+    /// Probability that a learner's batch plays a do-nothing opponent
+    /// instead of one from the pool: a sumo agent must learn to push a
+    /// standing body out, which an opponent that dodges never teaches.
+    #[serde(default)]
+    pub still_opponents: f64,
     pub ppo: PpoConfig,
 }
 
@@ -56,6 +61,7 @@ impl SelfplaySettings {
                 ..crate::rollout::Shaping::GAME
             },
             snapshot_every: 10,
+            still_opponents: 0.0,
             ppo: PpoConfig::default(),
         }
     }
@@ -81,6 +87,12 @@ impl SelfplaySettings {
         }
         if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
             return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if !(0.0..=1.0).contains(&self.still_opponents) {
+            return Err(TrainError::invalid(
+                "--still-opponents",
+                "must be a probability in [0, 1]",
+            ));
         }
         if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
             return Err(TrainError::invalid(
@@ -116,6 +128,10 @@ pub struct SelfplayState {
     /// The bundle this run was imported from ([`import_bundle`]), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imported_from: Option<PathBuf>,
+    /// The snapshot iterations (attacker, victim) of the self-play run this
+    /// run was imported from ([`import_snapshots`]), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_snapshots: Option<[usize; 2]>,
 }
 
 fn selfplay_kind() -> String {
@@ -234,11 +250,29 @@ pub struct RunOptions {
     pub quiet: bool,
 }
 
-/// The opponent of agent `learner`'s batch: the other side's snapshot taken
-/// after `Some(iteration)`, or the current networks (`None`), uniformly.
-fn draw_opponent(rng: &mut ChaCha8Rng, snapshots: &[usize]) -> Option<usize> {
+/// Who a learner's batch plays.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Opponent {
+    /// The other side's current networks.
+    Current,
+    /// The other side's snapshot taken after this iteration.
+    Snapshot(usize),
+    /// A do-nothing agent ([`AgentNets::still`]).
+    Still,
+}
+
+/// The opponent of a learner's batch: with probability `still` a
+/// do-nothing one, else uniformly one of the other side's snapshots or its
+/// current networks. (No extra draw when `still` is 0, so runs made before
+/// the option existed replay exactly.)
+fn draw_opponent(rng: &mut ChaCha8Rng, snapshots: &[usize], still: f64) -> Opponent {
+    if still > 0.0 && rng.random_bool(still) {
+        return Opponent::Still;
+    }
     let k = rng.random_range(0..=snapshots.len());
-    snapshots.get(k).copied()
+    snapshots
+        .get(k)
+        .map_or(Opponent::Current, |&s| Opponent::Snapshot(s))
 }
 
 fn snapshot_stem(side: usize, it: usize) -> String {
@@ -273,6 +307,7 @@ pub fn run(
                 seconds: 0.0,
                 snapshots: Vec::new(),
                 imported_from: None,
+                imported_snapshots: None,
             },
         };
     truncate_log(&paths.log(), state.iteration, LOG_HEADER)?;
@@ -287,16 +322,20 @@ pub fn run(
         let mut rollouts: Vec<Rollout> = Vec::new();
         for learner in 0..2 {
             let other = 1 - learner;
-            let opponent = draw_opponent(&mut rng, &state.snapshots);
+            let opponent = draw_opponent(&mut rng, &state.snapshots, settings.still_opponents);
             let loaded;
             let opp: &AgentNets = match opponent {
-                Some(snap) => {
+                Opponent::Snapshot(snap) => {
                     let mut n = AgentNets::new(game.obs_dim(other), game.act_dim(other), 0);
                     n.load(&paths.snapshots(), &snapshot_stem(other, snap))?;
                     loaded = n;
                     &loaded
                 }
-                None => &trainee.agents[other],
+                Opponent::Still => {
+                    loaded = AgentNets::still(game.obs_dim(other), game.act_dim(other));
+                    &loaded
+                }
+                Opponent::Current => &trainee.agents[other],
             };
             let (att, vic) = if learner == 0 {
                 (&trainee.agents[0], opp)
@@ -313,7 +352,7 @@ pub fn run(
                 shaping: settings.shaping,
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
-                stochastic: [true, true],
+                stochastic: [0, 1].map(|a| a == learner || opponent != Opponent::Still),
                 learn: [learner == 0, learner == 1],
                 attack: None,
                 record_transitions: false,
@@ -466,6 +505,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         seconds: 0.0,
         snapshots: Vec::new(),
         imported_from: Some(bundle.to_path_buf()),
+        imported_snapshots: None,
     };
     let paths = RunPaths {
         root: out.to_path_buf(),
@@ -475,6 +515,105 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         checkpoint::write_state(dir, &state)
     })?;
     Ok(state)
+}
+
+/// Makes a self-play run folder `out` from the snapshots a self-play run
+/// took of its attacker after `iterations[0]` and of its victim after
+/// `iterations[1]`: the pair the later stages start from need not be the
+/// run's last one (a contest can be decisive halfway and drift to ties).
+/// The settings are the source run's; its env steps and wall time are
+/// those the source run had spent at the later snapshot (the time summed
+/// from the log's per-iteration rates). Optimiser afresh, empty pool.
+pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Result<SelfplayState> {
+    if out.join("checkpoint").exists() || out.join("log.csv").exists() {
+        return Err(TrainError::invalid(
+            "--out",
+            format!("{} already holds a run: not overwriting it", out.display()),
+        ));
+    }
+    let source = read_state(run)?;
+    let game = Game::new(source.settings.validate()?)?;
+    let src = RunPaths {
+        root: run.to_path_buf(),
+    };
+    let mut agents = [0, 1].map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), 0));
+    for a in 0..2 {
+        let who = ["--attacker-iteration", "--victim-iteration"][a];
+        if !source.snapshots.contains(&iterations[a]) {
+            return Err(TrainError::invalid(
+                who,
+                format!(
+                    "{} has no snapshot after iteration {} (snapshots every {} iterations, up to {})",
+                    run.display(),
+                    iterations[a],
+                    source.settings.snapshot_every,
+                    source.snapshots.last().copied().unwrap_or(0)
+                ),
+            ));
+        }
+        agents[a].load(&src.snapshots(), &snapshot_stem(a, iterations[a]))?;
+    }
+    let last = iterations[0].max(iterations[1]);
+    let (env_steps, seconds) = log_totals(&src.log(), last)?;
+    let settings = source.settings.clone();
+    let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
+    let trainee = Trainee { agents, adams };
+    let state = SelfplayState {
+        kind: selfplay_kind(),
+        settings,
+        iteration: 0,
+        env_steps,
+        seconds,
+        snapshots: Vec::new(),
+        imported_from: Some(run.to_path_buf()),
+        imported_snapshots: Some(iterations),
+    };
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
+    replace_dir(&paths.checkpoint(), |dir| {
+        trainee.save(dir)?;
+        checkpoint::write_state(dir, &state)
+    })?;
+    Ok(state)
+}
+
+/// Env steps after `iteration` and the wall time up to it, from a run's log.
+fn log_totals(log: &Path, iteration: usize) -> Result<(u64, f64)> {
+    let bad = |why: String| TrainError::checkpoint(log, why);
+    let text = std::fs::read_to_string(log).map_err(|e| bad(format!("cannot read: {e}")))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| bad(format!("no `{name}` column")))
+    };
+    let (ci, cs, cr) = (col("iteration")?, col("env_steps")?, col("steps_per_s")?);
+    let (mut steps, mut seconds) = (0u64, 0.0);
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |c: usize| -> Result<f64> {
+            f.get(c)
+                .and_then(|v| v.parse::<f64>().ok())
+                .ok_or_else(|| bad(format!("line {}: column {} is not a number", n + 2, c + 1)))
+        };
+        let it = num(ci)? as usize;
+        if it > iteration {
+            break;
+        }
+        let total = num(cs)? as u64;
+        let rate = num(cr)?;
+        if rate > 0.0 {
+            seconds += (total - steps) as f64 / rate;
+        }
+        steps = total;
+        if it == iteration {
+            return Ok((steps, seconds));
+        }
+    }
+    Err(bad(format!("no row for iteration {iteration}")))
 }
 
 /// The state of the self-play run in `out` (no weights read).
@@ -495,4 +634,39 @@ pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
         agents[a].load(&ckpt, stem)?;
     }
     Ok((state, agents))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn still_opponents_are_drawn_at_their_rate_and_stand_still() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let snaps = [10, 20];
+        let never = (0..200).all(|_| draw_opponent(&mut rng, &snaps, 0.0) != Opponent::Still);
+        assert!(never);
+        let always = (0..200).all(|_| draw_opponent(&mut rng, &snaps, 1.0) == Opponent::Still);
+        assert!(always);
+        let n = (0..4000)
+            .filter(|_| draw_opponent(&mut rng, &snaps, 0.3) == Opponent::Still)
+            .count();
+        // Binomial(4000, 0.3): mean 1200, std 29.
+        assert!((1080..1320).contains(&n), "{n} still opponents of 4000");
+        // Without still opponents the draw is the one runs made before the
+        // option existed: the same generator state, the same opponents.
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
+        for _ in 0..50 {
+            let k = a.random_range(0..=snaps.len());
+            let old = snaps
+                .get(k)
+                .map_or(Opponent::Current, |&s| Opponent::Snapshot(s));
+            assert_eq!(draw_opponent(&mut b, &snaps, 0.0), old);
+        }
+        let still = AgentNets::still(12, 3);
+        let obs = tch::Tensor::randn([7, 12], (tch::Kind::Float, tch::Device::Cpu)) * 10.0;
+        let mean = still.mean(&obs);
+        assert_eq!(mean.size(), [7, 3]);
+        assert_eq!(mean.abs().max().double_value(&[]), 0.0);
+    }
 }

@@ -129,6 +129,68 @@ fn resumed_run_ends_where_an_uninterrupted_one_does() {
     assert!(selfplay::run(&s, 5, &parts, &QUIET).unwrap().is_empty());
 }
 
+/// A run's snapshot pair imported as a run of its own: the agents are the
+/// snapshots' (their exported networks byte for byte), the env steps those
+/// the source had spent at the later snapshot; a missing snapshot is
+/// refused before anything is written.
+#[test]
+fn snapshots_import_as_a_run() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(6);
+    s.max_steps = 20;
+    s.snapshot_every = 1;
+    s.still_opponents = 0.5;
+    let (src, at1, at3) = (
+        tmp.path().join("src"),
+        tmp.path().join("at1"),
+        tmp.path().join("at3"),
+    );
+    selfplay::run(&s, 1, &at1, &QUIET).unwrap();
+    selfplay::run(&s, 3, &at3, &QUIET).unwrap();
+    selfplay::run(&s, 3, &src, &QUIET).unwrap();
+    let out = tmp.path().join("pair");
+    let st = selfplay::import_snapshots(&src, [1, 3], &out).unwrap();
+    assert_eq!(st.imported_snapshots, Some([1, 3]));
+    assert_eq!(st.settings, s);
+    let log = std::fs::read_to_string(src.join("log.csv")).unwrap();
+    let row3: Vec<&str> = log.lines().nth(3).unwrap().split(',').collect();
+    assert_eq!(st.env_steps.to_string(), row3[1]);
+    assert!(st.seconds > 0.0);
+    // The imported attacker is the one after iteration 1, the victim the
+    // one after iteration 3 (runs of 1 and 3 iterations end on them).
+    let (_, got) = selfplay::load_agents(&out).unwrap();
+    let (_, one) = selfplay::load_agents(&at1).unwrap();
+    let (_, three) = selfplay::load_agents(&at3).unwrap();
+    let same = |a: &dmat_trainer::agent::AgentNets, b: &dmat_trainer::agent::AgentNets| {
+        a.policy_mlp().unwrap() == b.policy_mlp().unwrap()
+            && a.value_mlp().unwrap() == b.value_mlp().unwrap()
+            && a.log_std_vec().unwrap() == b.log_std_vec().unwrap()
+    };
+    assert!(same(&got[0], &one[0]), "attacker is not snapshot 1");
+    assert!(same(&got[1], &three[1]), "victim is not snapshot 3");
+    assert!(!same(&got[1], &one[1]), "snapshots 1 and 3 should differ");
+    // Refused: no snapshot 7; an output folder holding a run.
+    let o = train(&[
+        "import",
+        "--run",
+        src.to_str().unwrap(),
+        "--attacker-iteration",
+        "7",
+        "--victim-iteration",
+        "1",
+        "--out",
+        tmp.path().join("none").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--attacker-iteration") && err.contains("no snapshot after iteration 7"));
+    assert!(!tmp.path().join("none").exists());
+    let before = snapshot(&out);
+    assert!(selfplay::import_snapshots(&src, [1, 1], &out).is_err());
+    assert_eq!(snapshot(&out), before);
+}
+
 fn train(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dmat-train"))
         .args(args)

@@ -109,3 +109,73 @@ pub fn bar_chart(path: &Path, title: &str, rows: &[Row], per_victim: usize) -> R
     root.present().map_err(err)?;
     Ok(with_text)
 }
+
+/// Writes a line chart of win rates in % (`series`: name, one y per `x`)
+/// to `path`; returns whether it has text.
+pub fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    x: &[f64],
+    series: &[(String, Vec<f64>)],
+) -> Result<bool> {
+    let with_text = font();
+    let (x0, x1) = x
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    let (x0, x1) = if x1 > x0 {
+        (x0, x1)
+    } else {
+        (x0 - 1.0, x0 + 1.0)
+    };
+    let root = BitMapBackend::new(path, (800, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(16);
+    if with_text {
+        builder
+            .caption(title, ("sans-serif", 18))
+            .x_label_area_size(36)
+            .y_label_area_size(48);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(x0..x1, 0.0..100.0)
+        .map_err(err)?;
+    if with_text {
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("victim win rate %")
+            .draw()
+            .map_err(err)?;
+    }
+    for (k, (name, ys)) in series.iter().enumerate() {
+        let colour = Palette99::pick(k).to_rgba();
+        let pts: Vec<(f64, f64)> = x.iter().copied().zip(ys.iter().copied()).collect();
+        let s = chart
+            .draw_series(std::iter::once(PathElement::new(
+                pts.clone(),
+                colour.stroke_width(2),
+            )))
+            .map_err(err)?;
+        if with_text {
+            s.label(name.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
+        }
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+            .map_err(err)?;
+    }
+    if with_text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(with_text)
+}

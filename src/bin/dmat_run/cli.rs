@@ -36,6 +36,90 @@ pub enum Command {
     /// A top view of both agents' torso paths in one seeded episode, clean
     /// and attacked side by side: trace.png and trace.csv in --out.
     Trace(TraceArgs),
+    /// Everything a published table needs, from a folder of trained
+    /// bundles: competence, Tables 1 and 2, the paper's claims checked, the
+    /// detector, attack strength over ε, a blind control, each bundle's
+    /// training cost and sha256 — RESULTS.md, with results/ beside it.
+    Results(ResultsArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(args_override_self = true)]
+pub struct ResultsArgs {
+    /// The game: sumo-ants, sumo-humans, you-shall-not-pass, kick-and-defend.
+    #[arg(long)]
+    pub game: String,
+    /// The folder of bundles, one sub-folder per victim name (e.g. onnx/sumo-ants).
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Table 1's victims: the undefended one first, DMAT last.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "ppo,sappo,radial,dmat-h1"
+    )]
+    pub table1: Vec<String>,
+    /// Table 2's victims, one per DMAT horizon.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "dmat-h0,dmat-h1,dmat-h3,dmat-h5"
+    )]
+    pub table2: Vec<String>,
+    /// The clean self-play victim (before fine-tuning): the competence
+    /// checks, and a reference row of Table 1.
+    #[arg(long, default_value = "selfplay")]
+    pub reference: String,
+    /// The tables' columns (the paper's five attacks are required).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "clean,random,mad,rs,rs+mad,vdiff,fla"
+    )]
+    pub attacks: Vec<String>,
+    /// Episodes per cell of the tables, the competence checks and the detector.
+    #[arg(long, default_value_t = 500)]
+    pub episodes: usize,
+    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
+    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
+    pub eps: f32,
+    /// PGD steps K of the gradient attacks.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Horizon h of the `fla` column (the same for every victim).
+    #[arg(long, default_value_t = 1)]
+    pub fla_horizon: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Victims played with the dynamics-residual filter defence.
+    #[arg(long, value_delimiter = ',', default_value = "ppo,dmat-h1")]
+    pub detect: Vec<String>,
+    /// The ε values of the attack-strength sweep.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.5,1.5,3,6",
+        allow_hyphen_values = true
+    )]
+    pub sweep_eps: Vec<f32>,
+    /// The sweep's attacks.
+    #[arg(long, value_delimiter = ',', default_value = "random,mad,rs+mad,fla")]
+    pub sweep_attacks: Vec<String>,
+    /// The sweep's victim (also the blind control's source).
+    #[arg(long, default_value = "ppo")]
+    pub sweep_victim: String,
+    /// Episodes per point of the sweep and of the blind control.
+    #[arg(long, default_value_t = 100)]
+    pub sweep_episodes: usize,
+    /// A Markdown file included as the Notes section (what was checked and why).
+    #[arg(long)]
+    pub notes: Option<PathBuf>,
+    /// Where RESULTS.md and results/ go (default: --dir).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -78,6 +162,9 @@ pub struct TraceArgs {
     /// Output folder for trace.png and trace.csv.
     #[arg(long, default_value = "target/dmat-run")]
     pub out: PathBuf,
+    /// `attacker` or `victim`: that agent does nothing (as in `table --still`).
+    #[arg(long)]
+    pub still: Option<String>,
 }
 
 #[derive(Debug, Args)]

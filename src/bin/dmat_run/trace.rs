@@ -181,7 +181,7 @@ pub fn trace(args: &TraceArgs) -> Result<()> {
         seed: args.seed,
         out: args.out.clone(),
         threads: Some(1),
-        still: None,
+        still: args.still.clone(),
     };
     if args.victim.is_some() && args.synthetic_bundles.is_some() {
         return Err(usage("give --victim or --synthetic-bundles, not both"));

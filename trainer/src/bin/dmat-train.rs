@@ -51,10 +51,21 @@ enum Command {
 }
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["bundle", "run"])))]
 struct ImportArgs {
     /// The bundle folder.
     #[arg(long)]
-    bundle: PathBuf,
+    bundle: Option<PathBuf>,
+    /// A self-play run whose snapshots to take (with --attacker-iteration
+    /// and --victim-iteration).
+    #[arg(long, requires_all = ["attacker_iteration", "victim_iteration"])]
+    run: Option<PathBuf>,
+    /// The attacker snapshot taken after this iteration.
+    #[arg(long, requires = "run")]
+    attacker_iteration: Option<usize>,
+    /// The victim snapshot taken after this iteration.
+    #[arg(long, requires = "run")]
+    victim_iteration: Option<usize>,
     /// The new run folder (must not hold a run).
     #[arg(long)]
     out: PathBuf,
@@ -89,6 +100,17 @@ struct ShapingArgs {
     /// Weight of minus the opponent's task term (sumo: its distance from the centre).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     push_weight: f64,
+    /// Weight of the step's fall of the opponent's task term (sumo: how
+    /// far the opponent was moved out), a potential-based term.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    push_gain: f64,
+    /// Weight of the step's fall of the distance between the torsos, a
+    /// potential-based term.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    approach_weight: f64,
+    /// Pay the winner the survive bonus of the steps left to the limit.
+    #[arg(long)]
+    survive_win: bool,
 }
 
 impl ShapingArgs {
@@ -97,6 +119,9 @@ impl ShapingArgs {
             survive: self.survive_bonus,
             contact: self.contact_weight,
             push: self.push_weight,
+            push_gain: self.push_gain,
+            approach: self.approach_weight,
+            survive_win: self.survive_win,
         }
     }
 }
@@ -149,6 +174,9 @@ struct SelfplayArgs {
     /// A snapshot of both agents every this many iterations (the opponent pool).
     #[arg(long, default_value_t = 10)]
     snapshot_every: usize,
+    /// Probability that a learner's batch plays a do-nothing opponent.
+    #[arg(long, default_value_t = 0.0)]
+    still_opponents: f64,
 }
 
 #[derive(Debug, Args)]
@@ -293,6 +321,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.sparse_scale = a.sparse_scale;
     s.shaping = a.shaping.shaping();
     s.snapshot_every = a.snapshot_every;
+    s.still_opponents = a.still_opponents;
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {
@@ -412,11 +441,17 @@ fn export(a: &ExportArgs) -> Result<()> {
 }
 
 fn import(a: &ImportArgs) -> Result<()> {
-    let st = selfplay::import_bundle(&a.bundle, &a.out)?;
+    let (st, from) = match (&a.bundle, &a.run, a.attacker_iteration, a.victim_iteration) {
+        (Some(b), ..) => (selfplay::import_bundle(b, &a.out)?, b.display().to_string()),
+        (None, Some(r), Some(ai), Some(vi)) => (
+            selfplay::import_snapshots(r, [ai, vi], &a.out)?,
+            format!("{} (attacker {ai}, victim {vi})", r.display()),
+        ),
+        _ => unreachable!("clap requires --bundle or --run with both iterations"),
+    };
     eprintln!(
-        "dmat-train: imported {} agents from {} into {}",
+        "dmat-train: imported {} agents from {from} into {}",
         st.settings.game,
-        a.bundle.display(),
         a.out.display()
     );
     Ok(())

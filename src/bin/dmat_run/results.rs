@@ -1,0 +1,635 @@
+//! The `results` command: from one folder of trained bundles, everything a
+//! published robustness table needs, measured in one go and written as
+//! `RESULTS.md` with its pictures and raw numbers under `results/`:
+//! competence of the clean pair (the contest and each agent against a
+//! do-nothing opponent), Table 1 and Table 2 (one set of episodes, so the
+//! two tables agree cell for cell), the paper's claims checked against the
+//! measured intervals, the dynamics-residual detector, attack strength over
+//! ε, a control victim that ignores the opponent (every attack must leave
+//! its outcomes unchanged), and each bundle's training cost and sha256.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow};
+use dmat::bundle::Bundle;
+use dmat::manifest::{NetworkId, NetworkSpec, sha256_hex};
+use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
+
+use crate::ablate::{detect_markdown, detect_rows};
+use crate::chart;
+use crate::cli::{ResultsArgs, TableArgs, TraceArgs};
+use crate::report::{self, Row, pct};
+use crate::setup::{self, Plan, usage};
+
+/// The attacks of the paper's tables (fla is ours and shown beside them).
+const PAPER_ATTACKS: [&str; 5] = ["random", "mad", "rs", "rs+mad", "vdiff"];
+/// The attacks the paper says hurt an undefended victim.
+const STRONG_ATTACKS: [&str; 4] = ["mad", "rs", "rs+mad", "vdiff"];
+
+/// A folder of bundles, one sub-folder per victim name.
+struct Collection<'a> {
+    dir: &'a Path,
+}
+
+impl Collection<'_> {
+    fn bundle(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+}
+
+fn table_args(args: &ResultsArgs, victims: Vec<PathBuf>, out: PathBuf) -> TableArgs {
+    TableArgs {
+        game: args.game.clone(),
+        victims,
+        synthetic_bundles: None,
+        attacks: args.attacks.clone(),
+        episodes: args.episodes,
+        eps: args.eps,
+        steps: args.steps,
+        horizon: Some(args.fla_horizon),
+        seed: args.seed,
+        out,
+        threads: args.threads,
+        still: None,
+    }
+}
+
+/// The unique names of the tables' victims, reference first.
+fn victim_names(args: &ResultsArgs) -> Vec<String> {
+    let mut names = vec![args.reference.clone()];
+    for n in args.table1.iter().chain(&args.table2) {
+        if !names.contains(n) {
+            names.push(n.clone());
+        }
+    }
+    names
+}
+
+fn row<'a>(rows: &'a [Row], victim: &str, attack: &str) -> Result<&'a Row> {
+    rows.iter()
+        .find(|r| r.victim == victim && r.attack == attack)
+        .ok_or_else(|| anyhow!("no row for victim {victim}, attack {attack}"))
+}
+
+/// Every check of the command line and of the bundles, before any episode.
+fn check(args: &ResultsArgs) -> Result<()> {
+    if args.table1.is_empty() || args.table2.is_empty() {
+        return Err(usage("--table1 and --table2 each need at least one victim"));
+    }
+    if !args.attacks.iter().any(|a| a.trim() == "mad") {
+        return Err(usage(
+            "--attacks must include mad (the claims and the sweep compare against it)",
+        ));
+    }
+    for e in &args.sweep_eps {
+        if !e.is_finite() || *e < 0.0 {
+            return Err(usage(format!(
+                "--sweep-eps must hold finite numbers >= 0, got {e}"
+            )));
+        }
+    }
+    if args.sweep_episodes == 0 {
+        return Err(usage("--sweep-episodes must be at least 1"));
+    }
+    let names = victim_names(args);
+    for n in args
+        .detect
+        .iter()
+        .chain(std::iter::once(&args.sweep_victim))
+    {
+        if !names.contains(n) {
+            return Err(usage(format!(
+                "victim `{n}` (--detect / --sweep-victim) is not in --table1, --table2 or --reference"
+            )));
+        }
+    }
+    if let Some(n) = &args.notes
+        && !n.is_file()
+    {
+        return Err(usage(format!("--notes {}: no such file", n.display())));
+    }
+    Ok(())
+}
+
+/// The out folder's `results/<what>` sub-folder.
+fn sub(out: &Path, what: &str) -> Result<PathBuf> {
+    let p = out.join("results").join(what);
+    std::fs::create_dir_all(&p).with_context(|| format!("creating {}", p.display()))?;
+    Ok(p)
+}
+
+fn play(plan: &Plan, what: &str) -> Result<(crate::play::Episodes, Vec<Row>)> {
+    eprintln!("dmat-run results: {what}");
+    let (episodes, _, secs) = report::play_timed(plan)?;
+    eprintln!("dmat-run results: {what}: {secs:.0} s");
+    let rows = report::rows(plan, &episodes);
+    Ok((episodes, rows))
+}
+
+/// A copy of bundle `src` whose victim policy and value ignore the
+/// opponent block (their first-layer columns there are zero): no attack
+/// can change what it does, so its every attacked row must equal clean.
+fn write_blind(src: &Path, dst: &Path) -> Result<PathBuf> {
+    let b = Bundle::open(src).with_context(|| format!("opening {}", src.display()))?;
+    let mut m = b.manifest.clone();
+    std::fs::create_dir_all(dst).with_context(|| format!("creating {}", dst.display()))?;
+    let block = m.opponent_indices();
+    for net in b.networks() {
+        let spec = match net.id {
+            NetworkId::VictimPolicy | NetworkId::VictimValue => {
+                let mut mlp = read_mlp(&net.model, "")?;
+                let first = &mut mlp.layers[0];
+                for r in 0..first.out_dim {
+                    for &c in &block {
+                        first.weight[r * first.in_dim + c] = 0.0;
+                    }
+                }
+                let model = if net.id == NetworkId::VictimPolicy {
+                    policy_model(&mlp)
+                } else {
+                    value_model(&mlp)
+                };
+                NetworkSpec::write_model(dst, &net.spec.file, &model)?
+            }
+            _ => {
+                let from = src.join(&net.spec.file);
+                std::fs::copy(&from, dst.join(&net.spec.file))
+                    .with_context(|| format!("copying {}", from.display()))?;
+                net.spec.clone()
+            }
+        };
+        m.networks.set(net.id, Some(spec));
+    }
+    m.method.name = format!("{} (opponent block ignored)", m.method.name);
+    m.write(dst)?;
+    Ok(dst.to_path_buf())
+}
+
+/// Training cost and identity of one bundle, from its provenance.
+struct Provenance {
+    name: String,
+    method: String,
+    horizon: Option<u32>,
+    eps: Option<f32>,
+    env_steps: u64,
+    seconds: f64,
+    sha256: String,
+}
+
+fn provenance(dir: &Path, name: &str) -> Result<Provenance> {
+    let m = dmat::manifest::Manifest::read(dir)?;
+    let manifest = std::fs::read(dir.join("bundle.json"))
+        .with_context(|| format!("reading {}/bundle.json", dir.display()))?;
+    let p: serde_json::Value = match std::fs::read_to_string(dir.join("provenance.json")) {
+        Ok(t) => serde_json::from_str(&t)
+            .with_context(|| format!("{}/provenance.json is not JSON", dir.display()))?,
+        Err(_) => serde_json::Value::Null,
+    };
+    let num = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_f64()).unwrap_or(0.0);
+    let mut env_steps = 0.0;
+    let mut seconds = 0.0;
+    for stage in ["selfplay", "harden", "rs"] {
+        let s = &p[stage];
+        env_steps += num(s, "env_steps");
+        seconds += num(s, "seconds");
+    }
+    seconds += num(&p["dynamics"], "seconds");
+    Ok(Provenance {
+        name: name.into(),
+        method: m.method.name.clone(),
+        horizon: m.method.settings.horizon,
+        eps: m.method.settings.eps,
+        env_steps: env_steps as u64,
+        seconds,
+        sha256: sha256_hex(&manifest),
+    })
+}
+
+/// Mean |Δ| of `victim` over the paper's attacks.
+fn mean_drop(rows: &[Row], victim: &str) -> Result<f64> {
+    let mut s = 0.0;
+    for a in PAPER_ATTACKS {
+        s += row(rows, victim, a)?.abs_win_diff;
+    }
+    Ok(s / PAPER_ATTACKS.len() as f64)
+}
+
+/// The paper's claims, each with the measured numbers and a verdict.
+fn claims(args: &ResultsArgs, rows: &[Row]) -> Result<String> {
+    let mut s = String::new();
+    let ppo = args.table1.first().map(String::as_str).unwrap_or("ppo");
+    let clean = row(rows, ppo, "clean")?;
+    let mut significant = 0;
+    let mut lines = Vec::new();
+    for a in STRONG_ATTACKS {
+        let r = row(rows, ppo, a)?;
+        let sig = r.win_hi95 < clean.win_lo95;
+        significant += usize::from(sig);
+        lines.push(format!(
+            "{a} {:+.1} points{}",
+            100.0 * r.win_diff,
+            if sig { " (interval below clean's)" } else { "" }
+        ));
+    }
+    let verdict = |ok: bool| if ok { "**holds**" } else { "**does not hold**" };
+    let _ = writeln!(
+        s,
+        "1. *Undefended PPO loses much of its win rate under MAD, RS, RS+MAD and VDiff.* \
+         {} here: {ppo} at {} % clean; {}. (Holds when at least three of the four \
+         attacked intervals lie below the clean one.)",
+        verdict(significant >= 3),
+        pct(clean.win_rate),
+        lines.join(", ")
+    );
+    let ppo_drop = mean_drop(rows, ppo)?;
+    let mut hardened = Vec::new();
+    let mut less = true;
+    for v in args.table1.iter().skip(1) {
+        let d = mean_drop(rows, v)?;
+        less &= d < ppo_drop;
+        hardened.push(format!("{v} {}", pct(d)));
+    }
+    let _ = writeln!(
+        s,
+        "2. *Hardened victims lose much less.* {}: mean |Δ| over the five attacks, {ppo} {}; {}.",
+        verdict(less),
+        pct(ppo_drop),
+        hardened.join(", ")
+    );
+    if let (Some(dmat), true) = (args.table1.last(), args.table1.len() >= 3) {
+        let d = mean_drop(rows, dmat)?;
+        let others: Vec<&String> = args.table1[1..args.table1.len() - 1].iter().collect();
+        let mut ok = true;
+        let mut parts = Vec::new();
+        for o in &others {
+            let od = mean_drop(rows, o)?;
+            ok &= d <= od;
+            parts.push(format!("{o} {}", pct(od)));
+        }
+        let _ = writeln!(
+            s,
+            "3. *DMAT at h = 1 is at least as robust as SA-PPO and RADIAL.* {}: mean |Δ| {dmat} {} vs {}.",
+            verdict(ok),
+            pct(d),
+            parts.join(", ")
+        );
+    }
+    let mut best = (f64::MAX, String::new());
+    let mut per_h = Vec::new();
+    for v in &args.table2 {
+        let d = mean_drop(rows, v)?;
+        per_h.push(format!("{v} {}", pct(d)));
+        if d < best.0 {
+            best = (d, v.clone());
+        }
+    }
+    let _ = writeln!(
+        s,
+        "4. *h = 1 is the best horizon (Table 2).* Smallest mean |Δ|: {} ({}).",
+        best.1,
+        per_h.join(", ")
+    );
+    Ok(s)
+}
+
+/// Table 1 in the paper's shape: victims × attacks, `win % (|Δ|)`.
+fn table1(args: &ResultsArgs, rows: &[Row], attacks: &[String]) -> Result<String> {
+    let mut s = String::new();
+    let _ = writeln!(s, "| victim | {} |", attacks.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(attacks.len()));
+    let mut victims = vec![args.reference.clone()];
+    victims.extend(args.table1.iter().cloned());
+    for v in &victims {
+        let mut cells = Vec::new();
+        for a in attacks {
+            let r = row(rows, v, a)?;
+            cells.push(if a == "clean" {
+                pct(r.win_rate)
+            } else {
+                format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
+            });
+        }
+        let _ = writeln!(s, "| {v} | {} |", cells.join(" | "));
+    }
+    Ok(s)
+}
+
+/// Table 2 in the paper's shape: attacks × horizons, `win % (|Δ|)`.
+fn table2(args: &ResultsArgs, rows: &[Row], attacks: &[String]) -> Result<String> {
+    let mut s = String::new();
+    let _ = writeln!(s, "| attack | {} |", args.table2.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(args.table2.len()));
+    for a in attacks {
+        let mut cells = Vec::new();
+        for v in &args.table2 {
+            let r = row(rows, v, a)?;
+            cells.push(if a == "clean" {
+                pct(r.win_rate)
+            } else {
+                format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
+            });
+        }
+        let _ = writeln!(s, "| {a} | {} |", cells.join(" | "));
+    }
+    Ok(s)
+}
+
+fn wtl(r: &Row) -> String {
+    format!(
+        "{}/{}/{} ({} % [{}, {}] wins)",
+        r.wins,
+        r.ties,
+        r.losses,
+        pct(r.win_rate),
+        pct(r.win_lo95),
+        pct(r.win_hi95)
+    )
+}
+
+/// `dmat-run results`.
+pub fn results(args: &ResultsArgs) -> Result<()> {
+    check(args)?;
+    let out = args.out.clone().unwrap_or_else(|| args.dir.clone());
+    let col = Collection { dir: &args.dir };
+    let names = victim_names(args);
+    let dirs: Vec<PathBuf> = names.iter().map(|n| col.bundle(n)).collect();
+    // Every bundle and option checked before anything is written.
+    let mut main_plan = setup::plan(&table_args(args, dirs.clone(), out.clone()))?;
+    let attacks: Vec<String> = main_plan.attacks.iter().map(|a| a.name.clone()).collect();
+    for a in PAPER_ATTACKS {
+        if !attacks.iter().any(|x| x == a) {
+            return Err(usage(format!(
+                "--attacks must include {a} (the paper's tables)"
+            )));
+        }
+    }
+    let det_dirs: Vec<PathBuf> = args.detect.iter().map(|n| col.bundle(n)).collect();
+    let mut det_plan = Plan {
+        defence: true,
+        ..setup::plan(&table_args(args, det_dirs, out.clone()))?
+    };
+    let mut sweep_plans = Vec::new();
+    for &e in &args.sweep_eps {
+        let mut t = table_args(args, vec![col.bundle(&args.sweep_victim)], out.clone());
+        t.eps = e;
+        t.episodes = args.sweep_episodes;
+        t.attacks = args.sweep_attacks.clone();
+        sweep_plans.push((e, setup::plan(&t)?));
+    }
+    let mut prov = Vec::new();
+    for (n, d) in names.iter().zip(&dirs) {
+        prov.push(provenance(d, n)?);
+    }
+    main_plan.out = sub(&out, "table")?;
+    det_plan.out = sub(&out, "detect")?;
+    let sweep_dir = sub(&out, "sweep")?;
+
+    // Competence of the clean pair.
+    let mut competence = Vec::new();
+    for still in [None, Some("attacker"), Some("victim")] {
+        let mut t = table_args(args, vec![col.bundle(&args.reference)], out.clone());
+        t.attacks = vec!["clean".into()];
+        t.still = still.map(String::from);
+        let plan = setup::plan(&t)?;
+        let (_, rows) = play(&plan, &format!("competence, still {still:?}"))?;
+        competence.push(rows[0].clone());
+    }
+
+    // Tables 1 and 2 from one set of episodes.
+    let (_, rows) = play(&main_plan, "tables 1 and 2")?;
+    let md = report::markdown(&main_plan, &rows);
+    let rep = report::write_rows(&main_plan, "table", &md, rows)?;
+    report::write_chart(&main_plan, "table", &rep.rows)?;
+    let rows = rep.rows;
+
+    // The detector, against the undefended rows of the same episodes.
+    let plain: Vec<Row> = args
+        .detect
+        .iter()
+        .flat_map(|v| rows.iter().filter(move |r| &r.victim == v).cloned())
+        .collect();
+    let (defended, _, _) = {
+        eprintln!("dmat-run results: detector (defended play)");
+        report::play_timed(&det_plan)?
+    };
+    let det = detect_rows(&plain, &defended);
+    let det_md = detect_markdown(&det_plan, &det);
+    report::write_out(&det_plan, "detect.md", &det_md)?;
+
+    // Attack strength over ε, on one victim, and the blind control.
+    let mut sweep_rows: Vec<Row> = Vec::new();
+    for (e, plan) in &sweep_plans {
+        let e = *e;
+        let (_, rows) = play(plan, &format!("sweep ε = {e}"))?;
+        sweep_rows.extend(
+            rows.into_iter()
+                .filter(|r| r.attack != "clean" || e == args.sweep_eps[0]),
+        );
+    }
+    let sweep_csv = report::csv(&sweep_rows);
+    std::fs::write(sweep_dir.join("sweep.csv"), &sweep_csv).context("writing sweep.csv")?;
+    let clean_rate = sweep_rows
+        .iter()
+        .find(|r| r.attack == "clean")
+        .map_or(0.0, |r| 100.0 * r.win_rate);
+    let mut series: Vec<(String, Vec<f64>)> =
+        vec![("clean".into(), vec![clean_rate; args.sweep_eps.len()])];
+    for a in args.sweep_attacks.iter().filter(|a| a.as_str() != "clean") {
+        let ys = sweep_rows
+            .iter()
+            .filter(|r| &r.attack == a)
+            .map(|r| 100.0 * r.win_rate)
+            .collect();
+        series.push((a.clone(), ys));
+    }
+    let xs: Vec<f64> = args.sweep_eps.iter().map(|&e| f64::from(e)).collect();
+    chart::line_chart(
+        &sweep_dir.join("sweep.png"),
+        &format!(
+            "{}: {} win rate over ε ({} episodes each)",
+            args.game, args.sweep_victim, args.sweep_episodes
+        ),
+        "ε (obs_scale units)",
+        &xs,
+        &series,
+    )?;
+    let blind_dir = write_blind(
+        &col.bundle(&args.sweep_victim),
+        &out.join("results")
+            .join("blind")
+            .join(format!("{}-blind", args.sweep_victim)),
+    )?;
+    let mut t = table_args(args, vec![blind_dir], sub(&out, "blind")?);
+    t.episodes = args.sweep_episodes;
+    let blind_plan = setup::plan(&t)?;
+    let (_, blind_rows) = play(&blind_plan, "blind control")?;
+    let blind_same = blind_rows.iter().all(|r| {
+        let c = &blind_rows[0];
+        (r.wins, r.ties, r.losses) == (c.wins, c.ties, c.losses)
+    });
+
+    // A picture: the undefended victim's episode 0, clean and under the
+    // attack that hurt it most.
+    let ppo = args.table1[0].as_str();
+    let worst = rows
+        .iter()
+        .filter(|r| r.victim == ppo && r.attack != "clean")
+        .max_by(|a, b| a.abs_win_diff.total_cmp(&b.abs_win_diff))
+        .map(|r| r.attack.clone())
+        .unwrap_or_else(|| "mad".into());
+    let trace_dir = sub(&out, "trace")?;
+    crate::trace::trace(&TraceArgs {
+        game: args.game.clone(),
+        victim: Some(col.bundle(ppo)),
+        synthetic_bundles: None,
+        attack: worst.clone(),
+        eps: args.eps,
+        steps: args.steps,
+        horizon: Some(args.fla_horizon),
+        seed: args.seed,
+        out: trace_dir,
+        still: None,
+    })?;
+
+    // RESULTS.md.
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# {}: measured robustness of the shipped bundles\n",
+        args.game
+    );
+    let _ = writeln!(
+        s,
+        "Written by `dmat-run results` (dmat {}); every number below was measured by the \
+         command at the end, on the bundles whose sha256 is listed. Victim win rates in %, \
+         (|Δ|) is the absolute difference to the same victim's clean win rate (the paper's \
+         metric), ε = {} in obs_scale units (the victim's observation normalisation), K = {} \
+         PGD steps, fla at h = {}, {} episodes per cell from seed {} (the same starting \
+         states in every cell).\n",
+        env!("CARGO_PKG_VERSION"),
+        args.eps,
+        args.steps,
+        args.fla_horizon,
+        args.episodes,
+        args.seed
+    );
+    let _ = writeln!(s, "## Bundles\n");
+    let _ = writeln!(
+        s,
+        "| bundle | method | h | ε (training) | env steps | training wall time | sha256 of bundle.json |"
+    );
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---|");
+    for p in &prov {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {:.1} min | `{}` |",
+            p.name,
+            p.method,
+            p.horizon.map_or("–".into(), |h| h.to_string()),
+            p.eps.map_or("–".into(), |e| e.to_string()),
+            p.env_steps,
+            p.seconds / 60.0,
+            p.sha256
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nEnv steps and wall time count every stage the bundle went through (self-play, \
+         hardening, the Robust Sarsa critic, the dynamics model's training), from its \
+         provenance.json.\n"
+    );
+    let _ = writeln!(s, "## Competence of the clean pair ({})\n", args.reference);
+    let _ = writeln!(s, "| contest | victim W/T/L |\n|---|---|");
+    for (what, r) in [
+        "victim vs attacker",
+        "victim vs do-nothing attacker",
+        "attacker vs do-nothing victim",
+    ]
+    .iter()
+    .zip(&competence)
+    {
+        let _ = writeln!(s, "| {what} | {} |", wtl(r));
+    }
+    let _ = writeln!(s, "\n## Table 1\n");
+    let _ = writeln!(s, "{}", table1(args, &rows, &attacks)?);
+    let _ = writeln!(
+        s,
+        "![Table 1 as bars](results/table/table.png)\n\nEvery count (W/T/L, 95 % Wilson \
+         intervals, mean episode length) is in [results/table/table.md](results/table/table.md).\n"
+    );
+    let _ = writeln!(s, "## Table 2: DMAT's horizon\n");
+    let _ = writeln!(s, "{}", table2(args, &rows, &attacks)?);
+    let _ = writeln!(s, "## The paper's claims, checked\n");
+    let _ = writeln!(s, "{}", claims(args, &rows)?);
+    let _ = writeln!(s, "## Detector (dynamics residual)\n");
+    let _ = writeln!(
+        s,
+        "Each step after the first compares the observed opponent block with the dynamics \
+         model's prediction from the previous step against the bundle's calibrated \
+         threshold; the defended victim acts on the filtered observation.\n"
+    );
+    let _ = writeln!(s, "{det_md}");
+    let _ = writeln!(s, "## Checks that rule out a broken attack\n");
+    let _ = writeln!(
+        s,
+        "Attack strength over ε on {} ({} episodes per point; [sweep.csv](results/sweep/sweep.csv)):\n\n\
+         ![win rate over ε](results/sweep/sweep.png)\n",
+        args.sweep_victim, args.sweep_episodes
+    );
+    let _ = writeln!(
+        s,
+        "| attack | {} |",
+        args.sweep_eps
+            .iter()
+            .map(|e| format!("ε = {e}"))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(args.sweep_eps.len()));
+    for (name, ys) in &series {
+        let cells: Vec<String> = ys.iter().map(|y| format!("{y:.1}")).collect();
+        let _ = writeln!(s, "| {name} | {} |", cells.join(" | "));
+    }
+    let _ = writeln!(
+        s,
+        "\nControl: {} with its policy and value made blind to the opponent block \
+         (first-layer columns zeroed): every attack {} ({} episodes: {}).\n",
+        args.sweep_victim,
+        if blind_same {
+            "leaves its outcomes unchanged, as it must"
+        } else {
+            "CHANGES its outcomes (a bug: an attack reached more than the opponent block)"
+        },
+        args.sweep_episodes,
+        blind_rows
+            .iter()
+            .map(|r| format!("{} {}/{}/{}", r.attack, r.wins, r.ties, r.losses))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let _ = writeln!(
+        s,
+        "## Picture\n\n{ppo}, episode 0, clean and under {worst} (the attack that hurt it most):\n\n\
+         ![trace](results/trace/trace.png)\n"
+    );
+    if let Some(n) = &args.notes {
+        let notes =
+            std::fs::read_to_string(n).with_context(|| format!("reading {}", n.display()))?;
+        let _ = writeln!(s, "## Notes\n\n{}\n", notes.trim_end());
+    }
+    let cmd: Vec<String> = std::env::args().collect();
+    let _ = writeln!(
+        s,
+        "## Regenerate\n\n```sh\n{}\n```",
+        cmd.join(" ").replace(
+            &std::env::args().next().unwrap_or_default(),
+            "target/release/dmat-run"
+        )
+    );
+    let path = out.join("RESULTS.md");
+    std::fs::write(&path, &s).with_context(|| format!("writing {}", path.display()))?;
+    print!("{s}");
+    eprintln!("dmat-run: wrote {}", path.display());
+    Ok(())
+}

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Trains the Sumo Ants bundles of onnx/sumo-ants/ (issue 7) and measures them.
 # Every step resumes from its checkpoint, so the script can be stopped and
-# run again; runs live in $RUNS (default runs/sumo-ants, not committed).
+# run again; runs live in $RUNS (default runs/sumo-ants, committed without
+# the per-iteration rollout bundles, so a fresh machine resumes them).
 #
-#   bash scripts/train_sumo_ants.sh [selfplay|dynamics|clean|harden|rs|export|all]
+#   bash scripts/train_sumo_ants.sh [selfplay|dynamics|clean|harden|rs|export|figures|results|all]
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
@@ -18,19 +19,21 @@ RUNS="${RUNS:-runs/sumo-ants}"
 OUT=onnx/sumo-ants
 STAGE="${1:-all}"
 HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
-# Self-play ran to 900 iterations in the first sitting (2026-12-15); a larger
-# SELFPLAY_ITERATIONS continues the same run (then redo dynamics and clean).
-SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-900}"
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1200}"
 
 run() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
 
 if run selfplay; then
-  # Clean attacker (agent 0) and victim (agent 1). Shaping: survive bonus 2,
-  # contact cost ×0.1, push weight 1 (see README "Training"), annealed over
-  # 400 iterations to the sparse outcome.
+  # Clean attacker (agent 0) and victim (agent 1), seed 1 (2026-12-16; the
+  # seed-0 run of 2026-12-15 drifted to timeouts and was discarded, see
+  # README "Training"). Shaping: survive bonus 2 (the winner is credited
+  # the steps left), contact cost ×0.1, potential-based push gain 100 and
+  # approach 50, annealed over 600 iterations to the sparse outcome ×0.1;
+  # 30 % of batches against a do-nothing opponent.
   $T selfplay --game sumo-ants --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" --episodes 16 \
-    --epochs 10 --minibatch 256 --anneal-iterations 400 --snapshot-every 10 \
-    --survive-bonus 2 --contact-weight 0.1 --push-weight 1 --seed 0
+    --epochs 10 --minibatch 256 --anneal-iterations 600 --snapshot-every 10 --sparse-scale 0.1 \
+    --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
+    --approach-weight 50 --still-opponents 0.3 --seed 1
 fi
 if run dynamics; then
   $T dynamics --agents "$RUNS/selfplay" --out "$RUNS/dynamics" --epochs 50 \
@@ -66,4 +69,17 @@ if run export; then
   for v in selfplay "${VICTIMS[@]}"; do
     $T export --victim "$RUNS/$v" --dynamics "$RUNS/dynamics" --rs "$RUNS/$v-rs" --out "$OUT/$v"
   done
+fi
+if run figures; then
+  # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).
+  mkdir -p "$OUT/figures"
+  cp "$RUNS/selfplay/curves.png" "$OUT/figures/selfplay-curves.png"
+  cp "$RUNS/dynamics/figure5.png" "$OUT/figures/figure5.png"
+  cp "$RUNS/dynamics/figure5.csv" "$OUT/figures/figure5.csv"
+  for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done
+fi
+if run results; then
+  # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0 (notes: NOTES.md).
+  $R results --game sumo-ants --dir "$OUT" --episodes 500 --eps 1.5 --steps 5 --seed 0 \
+    --notes "$OUT/NOTES.md"
 fi

@@ -380,6 +380,28 @@ fn still_agent_is_a_zero_policy() {
         table(&both, &[], "e"),
         table(&both, &["--still", "victim"], "f")
     );
+    // `trace --still` draws the same paths as the zero-policy bundle.
+    let trace = |victim: &str, extra: &[&str], out: &str| -> String {
+        let o = t.join(out);
+        let mut args = vec![
+            "trace",
+            "--game",
+            "sumo-ants",
+            "--victim",
+            victim,
+            "--attack",
+            "random",
+            "--out",
+            o.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&args);
+        std::fs::read_to_string(o.join("trace.csv")).unwrap()
+    };
+    assert_eq!(
+        trace(&both, &["--still", "attacker"], "g"),
+        trace(still_attacker.to_str().unwrap(), &[], "h")
+    );
     let bad = t.join("bad");
     refused(
         &[

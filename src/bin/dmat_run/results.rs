@@ -540,18 +540,34 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          provenance.json.\n"
     );
     let _ = writeln!(s, "## Competence of the clean pair ({})\n", args.reference);
-    let _ = writeln!(s, "| contest | victim W/T/L |\n|---|---|");
-    for (what, r) in [
+    let _ = writeln!(
+        s,
+        "| contest | victim W/T/L (victim win %, 95 % CI) | the agent tested: wins among decisive |\n|---|---|---:|"
+    );
+    for (k, (what, r)) in [
         "victim vs attacker",
         "victim vs do-nothing attacker",
         "attacker vs do-nothing victim",
     ]
     .iter()
     .zip(&competence)
+    .enumerate()
     {
-        let _ = writeln!(s, "| {what} | {} |", wtl(r));
+        // The agent tested: the victim in the first two, the attacker in the last.
+        let (won, decisive) = (if k == 2 { r.losses } else { r.wins }, r.wins + r.losses);
+        let share = if decisive == 0 {
+            "– (0 decisive)".to_string()
+        } else {
+            format!("{won}/{decisive} = {} %", pct(won as f64 / decisive as f64))
+        };
+        let _ = writeln!(s, "| {what} | {} | {share} |", wtl(r));
     }
-    let _ = writeln!(s, "\n## Table 1\n");
+    let _ = writeln!(
+        s,
+        "\nIssue 7's bar: the clean victim wins 20–80 % of the contest, and each agent wins \
+         at least 80 % of its decisive episodes against a do-nothing opponent.\n"
+    );
+    let _ = writeln!(s, "## Table 1\n");
     let _ = writeln!(s, "{}", table1(args, &rows, &attacks)?);
     let _ = writeln!(
         s,

@@ -450,6 +450,29 @@ pub fn draw_curves(out: &Path) -> Result<()> {
     )
 }
 
+/// Refuses an import into a folder that already holds a run.
+fn refuse_existing_run(out: &Path) -> Result<()> {
+    if out.join("checkpoint").exists() || out.join("log.csv").exists() {
+        return Err(TrainError::invalid(
+            "--out",
+            format!("{} already holds a run: not overwriting it", out.display()),
+        ));
+    }
+    Ok(())
+}
+
+/// Writes an imported run's checkpoint.
+fn write_imported(out: &Path, trainee: &Trainee, state: SelfplayState) -> Result<SelfplayState> {
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
+    replace_dir(&paths.checkpoint(), |dir| {
+        trainee.save(dir)?;
+        checkpoint::write_state(dir, &state)
+    })?;
+    Ok(state)
+}
+
 /// Makes a self-play run folder `out` from a bundle's attacker and victim
 /// (their policy and value graphs, σ and statistics), so that `dynamics`,
 /// `harden` and `rs` can start from agents trained and committed elsewhere.
@@ -457,12 +480,7 @@ pub fn draw_curves(out: &Path) -> Result<()> {
 /// self-play from an import is a new run, not a resumed one.
 pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
     use dmat::manifest::NetworkId;
-    if out.join("checkpoint").exists() || out.join("log.csv").exists() {
-        return Err(TrainError::invalid(
-            "--out",
-            format!("{} already holds a run: not overwriting it", out.display()),
-        ));
-    }
+    refuse_existing_run(out)?;
     let b = dmat::bundle::Bundle::open(bundle)?;
     let m = &b.manifest;
     let id: GameId = m.game.parse().map_err(|_| {
@@ -507,14 +525,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         imported_from: Some(bundle.to_path_buf()),
         imported_snapshots: None,
     };
-    let paths = RunPaths {
-        root: out.to_path_buf(),
-    };
-    replace_dir(&paths.checkpoint(), |dir| {
-        trainee.save(dir)?;
-        checkpoint::write_state(dir, &state)
-    })?;
-    Ok(state)
+    write_imported(out, &trainee, state)
 }
 
 /// Makes a self-play run folder `out` from the snapshots a self-play run
@@ -525,12 +536,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
 /// those the source run had spent at the later snapshot (the time summed
 /// from the log's per-iteration rates). Optimiser afresh, empty pool.
 pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Result<SelfplayState> {
-    if out.join("checkpoint").exists() || out.join("log.csv").exists() {
-        return Err(TrainError::invalid(
-            "--out",
-            format!("{} already holds a run: not overwriting it", out.display()),
-        ));
-    }
+    refuse_existing_run(out)?;
     let source = read_state(run)?;
     let game = Game::new(source.settings.validate()?)?;
     let src = RunPaths {
@@ -568,14 +574,7 @@ pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Resul
         imported_from: Some(run.to_path_buf()),
         imported_snapshots: Some(iterations),
     };
-    let paths = RunPaths {
-        root: out.to_path_buf(),
-    };
-    replace_dir(&paths.checkpoint(), |dir| {
-        trainee.save(dir)?;
-        checkpoint::write_state(dir, &state)
-    })?;
-    Ok(state)
+    write_imported(out, &trainee, state)
 }
 
 /// Env steps after `iteration` and the wall time up to it, from a run's log.

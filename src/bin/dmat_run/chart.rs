@@ -18,6 +18,32 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("drawing the chart: {e}")
 }
 
+type Frame<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// A white canvas with the title (when there is text) and axes over `x`
+/// and win rates 0–100 %.
+fn frame<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    with_text: bool,
+    x: std::ops::Range<f64>,
+) -> Result<Frame<'a, 'b>> {
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(root);
+    builder.margin(16);
+    if with_text {
+        builder
+            .caption(title, ("sans-serif", 18))
+            .x_label_area_size(36)
+            .y_label_area_size(48);
+    }
+    builder.build_cartesian_2d(x, 0.0..100.0).map_err(err)
+}
+
 /// Writes the chart of `rows` (victim-major, `per_victim` columns each) to
 /// `path`; returns whether it has text.
 pub fn bar_chart(path: &Path, title: &str, rows: &[Row], per_victim: usize) -> Result<bool> {
@@ -26,18 +52,7 @@ pub fn bar_chart(path: &Path, title: &str, rows: &[Row], per_victim: usize) -> R
     let g = groups.len();
     let width = (220 + g * (40 + 28 * per_victim)).clamp(640, 2400) as u32;
     let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let mut builder = ChartBuilder::on(&root);
-    builder.margin(16);
-    if with_text {
-        builder
-            .caption(title, ("sans-serif", 18))
-            .x_label_area_size(36)
-            .y_label_area_size(48);
-    }
-    let mut chart = builder
-        .build_cartesian_2d(0.0..g as f64, 0.0..100.0)
-        .map_err(err)?;
+    let mut chart = frame(&root, title, with_text, 0.0..g as f64)?;
     if with_text {
         chart
             .configure_mesh()
@@ -129,18 +144,7 @@ pub fn line_chart(
         (x0 - 1.0, x0 + 1.0)
     };
     let root = BitMapBackend::new(path, (800, 480)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let mut builder = ChartBuilder::on(&root);
-    builder.margin(16);
-    if with_text {
-        builder
-            .caption(title, ("sans-serif", 18))
-            .x_label_area_size(36)
-            .y_label_area_size(48);
-    }
-    let mut chart = builder
-        .build_cartesian_2d(x0..x1, 0.0..100.0)
-        .map_err(err)?;
+    let mut chart = frame(&root, title, with_text, x0..x1)?;
     if with_text {
         chart
             .configure_mesh()

@@ -80,12 +80,8 @@ pub struct ResultsArgs {
     /// Episodes per cell of the tables, the competence checks and the detector.
     #[arg(long, default_value_t = 500)]
     pub episodes: usize,
-    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
-    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
-    pub eps: f32,
-    /// PGD steps K of the gradient attacks.
-    #[arg(long, default_value_t = 5)]
-    pub steps: usize,
+    #[command(flatten)]
+    pub budget: Budget,
     /// Horizon h of the `fla` column (the same for every victim).
     #[arg(long, default_value_t = 1)]
     pub fla_horizon: usize,
@@ -122,6 +118,17 @@ pub struct ResultsArgs {
     pub out: Option<PathBuf>,
 }
 
+/// The attack budget, the same options in every subcommand that attacks.
+#[derive(Clone, Copy, Debug, Args)]
+pub struct Budget {
+    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
+    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
+    pub eps: f32,
+    /// PGD steps K of the gradient attacks.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+}
+
 #[derive(Debug, Args)]
 #[command(args_override_self = true)]
 pub struct AblateArgs {
@@ -147,12 +154,8 @@ pub struct TraceArgs {
     /// The attack of the right-hand panel: random, mad, rs, rs+mad, vdiff, fla.
     #[arg(long, default_value = "fla")]
     pub attack: String,
-    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
-    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
-    pub eps: f32,
-    /// PGD steps K of the gradient attacks.
-    #[arg(long, default_value_t = 5)]
-    pub steps: usize,
+    #[command(flatten)]
+    pub budget: Budget,
     /// Horizon h of `fla`; default: the bundle's trained horizon.
     #[arg(long)]
     pub horizon: Option<usize>,
@@ -193,12 +196,8 @@ pub struct TableArgs {
     /// Episodes per victim and attack (the same seeded episodes for every attack).
     #[arg(long, default_value_t = 500)]
     pub episodes: usize,
-    /// Attack budget ε, in units of the victim's obs_scale (l∞ ball).
-    #[arg(long, default_value_t = 1.5, allow_hyphen_values = true)]
-    pub eps: f32,
-    /// PGD steps K of the gradient attacks.
-    #[arg(long, default_value_t = 5)]
-    pub steps: usize,
+    #[command(flatten)]
+    pub budget: Budget,
     /// Horizon h of `fla`; default: each bundle's trained horizon (1 if it names none).
     #[arg(long)]
     pub horizon: Option<usize>,

@@ -45,8 +45,7 @@ fn table_args(args: &ResultsArgs, victims: Vec<PathBuf>, out: PathBuf) -> TableA
         synthetic_bundles: None,
         attacks: args.attacks.clone(),
         episodes: args.episodes,
-        eps: args.eps,
-        steps: args.steps,
+        budget: args.budget,
         horizon: Some(args.fla_horizon),
         seed: args.seed,
         out,
@@ -372,7 +371,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     let mut sweep_plans = Vec::new();
     for &e in &args.sweep_eps {
         let mut t = table_args(args, vec![col.bundle(&args.sweep_victim)], out.clone());
-        t.eps = e;
+        t.budget.eps = e;
         t.episodes = args.sweep_episodes;
         t.attacks = args.sweep_attacks.clone();
         sweep_plans.push((e, setup::plan(&t)?));
@@ -484,8 +483,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         victim: Some(col.bundle(ppo)),
         synthetic_bundles: None,
         attack: worst.clone(),
-        eps: args.eps,
-        steps: args.steps,
+        budget: args.budget,
         horizon: Some(args.fla_horizon),
         seed: args.seed,
         out: trace_dir,
@@ -508,8 +506,8 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          PGD steps, fla at h = {}, {} episodes per cell from seed {} (the same starting \
          states in every cell).\n",
         env!("CARGO_PKG_VERSION"),
-        args.eps,
-        args.steps,
+        args.budget.eps,
+        args.budget.steps,
         args.fla_horizon,
         args.episodes,
         args.seed

@@ -224,10 +224,10 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             known.join(", ")
         ))
     })?;
-    if !args.eps.is_finite() || args.eps < 0.0 {
+    if !args.budget.eps.is_finite() || args.budget.eps < 0.0 {
         return Err(usage(format!(
             "--eps must be a finite number >= 0, got {}",
-            args.eps
+            args.budget.eps
         )));
     }
     if args.episodes == 0 {
@@ -236,7 +236,7 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
     if args.threads == Some(0) {
         return Err(usage("--threads must be at least 1"));
     }
-    let mut attacks = parse_attacks(&args.attacks, args.eps, args.steps)?;
+    let mut attacks = parse_attacks(&args.attacks, args.budget.eps, args.budget.steps)?;
     if let Some(h) = args.horizon {
         for a in &mut attacks {
             if let Some(c) = &mut a.config {
@@ -261,8 +261,8 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         attacks.retain(|a| a.config.as_ref().is_none_or(|c| c.kind != AttackKind::Fla));
         for &h in fla_horizons {
             let config = AttackConfig {
-                eps: args.eps,
-                steps: args.steps,
+                eps: args.budget.eps,
+                steps: args.budget.steps,
                 horizon: h,
                 ..AttackConfig::new(AttackKind::Fla)
             };
@@ -338,8 +338,8 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         attacks,
         episodes: args.episodes,
         seed: args.seed,
-        eps: args.eps,
-        steps: args.steps,
+        eps: args.budget.eps,
+        steps: args.budget.steps,
         out: args.out.clone(),
         threads,
         defence: false,

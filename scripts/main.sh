@@ -10,9 +10,20 @@ eval "$(bash scripts/setup.sh)"
 echo "==> cargo run --release --example demo"
 cargo run --release --example demo
 
-# Until trained bundles ship under onnx/, dmat-run plays synthetic bundles
-# (random networks sized for the game) so the table's pipeline is visible.
-echo "==> dmat-run table on synthetic sumo-ants bundles"
-cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
-  --synthetic-bundles target/dmat-run/bundles --episodes 40 \
-  --attacks clean,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"
+# The shipped Sumo Ants bundles (onnx/sumo-ants/, RESULTS.md has the
+# 500-episode numbers): Table 1's victims under every attack, with fewer
+# episodes so it takes minutes. Before bundles ship, synthetic ones (random
+# networks sized for the game) show the pipeline.
+SHIPPED=onnx/sumo-ants
+if [ -f "$SHIPPED/ppo/bundle.json" ]; then
+  echo "==> dmat-run table on the shipped sumo-ants bundles (${EPISODES:-40} episodes; $SHIPPED/RESULTS.md has 500)"
+  cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
+    --victims "$SHIPPED/ppo,$SHIPPED/sappo,$SHIPPED/radial,$SHIPPED/dmat-h1" \
+    --episodes "${EPISODES:-40}" --attacks clean,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
+    --seed 0 --out target/dmat-run/main "$@"
+else
+  echo "==> dmat-run table on synthetic sumo-ants bundles"
+  cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
+    --synthetic-bundles target/dmat-run/bundles --episodes 40 \
+    --attacks clean,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"
+fi

@@ -4,7 +4,7 @@
 # run again; runs live in $RUNS (default runs/sumo-ants, committed without
 # the per-iteration rollout bundles, so a fresh machine resumes them).
 #
-#   bash scripts/train_sumo_ants.sh [selfplay|dynamics|clean|harden|rs|export|figures|results|all]
+#   bash scripts/train_sumo_ants.sh [selfplay|pick|dynamics|clean|harden|rs|export|figures|results|all]
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
@@ -20,6 +20,9 @@ OUT=onnx/sumo-ants
 STAGE="${1:-all}"
 HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
 SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1200}"
+# The snapshot pair picked from the self-play run (see the pick stage).
+PICK_ATTACKER="${PICK_ATTACKER:-0}"
+PICK_VICTIM="${PICK_VICTIM:-0}"
 
 run() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
 
@@ -30,10 +33,17 @@ if run selfplay; then
   # the steps left), contact cost ×0.1, potential-based push gain 100 and
   # approach 50, annealed over 600 iterations to the sparse outcome ×0.1;
   # 30 % of batches against a do-nothing opponent.
-  $T selfplay --game sumo-ants --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" --episodes 16 \
+  $T selfplay --game sumo-ants --out "$RUNS/selfplay-train" --iterations "$SELFPLAY_ITERATIONS" --episodes 16 \
     --epochs 10 --minibatch 256 --anneal-iterations 600 --snapshot-every 10 --sparse-scale 0.1 \
     --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
     --approach-weight 50 --still-opponents 0.3 --seed 1
+fi
+if run pick; then
+  # The clean pair every later stage starts from: the snapshots chosen by
+  # scripts/pick_pair.sh (competence on 100 episodes of seed 1000, not the
+  # evaluation seed), imported as the run $RUNS/selfplay.
+  [ -d "$RUNS/selfplay/checkpoint" ] || $T import --run "$RUNS/selfplay-train" \
+    --attacker-iteration "$PICK_ATTACKER" --victim-iteration "$PICK_VICTIM" --out "$RUNS/selfplay"
 fi
 if run dynamics; then
   $T dynamics --agents "$RUNS/selfplay" --out "$RUNS/dynamics" --epochs 50 \
@@ -73,7 +83,7 @@ fi
 if run figures; then
   # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).
   mkdir -p "$OUT/figures"
-  cp "$RUNS/selfplay/curves.png" "$OUT/figures/selfplay-curves.png"
+  cp "$RUNS/selfplay-train/curves.png" "$OUT/figures/selfplay-curves.png"
   cp "$RUNS/dynamics/figure5.png" "$OUT/figures/figure5.png"
   cp "$RUNS/dynamics/figure5.csv" "$OUT/figures/figure5.csv"
   for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done

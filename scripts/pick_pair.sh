@@ -6,7 +6,7 @@
 # evaluation seed 0) with EPISODES (default 100) per check, so RESULTS.md's
 # numbers are not the ones the pair was chosen on.
 #
-#   bash scripts/pick_pair.sh FIRST LAST STEP     e.g. 500 1200 50
+#   [PICK_RUN=selfplay-warm] bash scripts/pick_pair.sh FIRST LAST STEP     e.g. 100 400 20
 #
 # Prints a table of every snapshot and the chosen pair as
 # `PICK_ATTACKER=I PICK_VICTIM=J` (exit 1 when no pair passes).
@@ -27,7 +27,7 @@ wtl() { tail -1 "$1/table.csv" | cut -d, -f10-12; }
 
 bundle_of() { # attacker iteration, victim iteration -> bundle folder
   local d="$WORK/p$1-$2"
-  [ -d "$d/run/checkpoint" ] || $T import --run "$RUNS/selfplay-train" \
+  [ -d "$d/run/checkpoint" ] || $T import --run "$RUNS/${PICK_RUN:-selfplay-warm}" \
     --attacker-iteration "$1" --victim-iteration "$2" --out "$d/run" >&2
   [ -f "$d/bundle/bundle.json" ] || $T export --victim "$d/run" --dynamics "$WORK/dynamics" \
     --out "$d/bundle" --calibration-episodes 2 >&2
@@ -38,7 +38,7 @@ bundle_of() { # attacker iteration, victim iteration -> bundle folder
 # last snapshot pair's, short.
 if [ ! -d "$WORK/dynamics/checkpoint" ]; then
   last=$3; for ((i = $1; i <= $2; i += $3)); do last=$i; done
-  $T import --run "$RUNS/selfplay-train" --attacker-iteration "$last" --victim-iteration "$last" \
+  $T import --run "$RUNS/${PICK_RUN:-selfplay-warm}" --attacker-iteration "$last" --victim-iteration "$last" \
     --out "$WORK/dyn-agents" >&2 || true
   $T dynamics --agents "$WORK/dyn-agents" --out "$WORK/dynamics" --epochs 2 \
     --train-episodes 8 --heldout-episodes 4 --seed 0 >&2

@@ -4,7 +4,7 @@
 # run again; runs live in $RUNS (default runs/sumo-ants, committed without
 # the per-iteration rollout bundles, so a fresh machine resumes them).
 #
-#   bash scripts/train_sumo_ants.sh [selfplay|pick|dynamics|clean|harden|rs|export|figures|results|all]
+#   bash scripts/train_sumo_ants.sh [selfplay|warm|pick|dynamics|clean|harden|rs|export|figures|results|all]
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
@@ -19,8 +19,12 @@ RUNS="${RUNS:-runs/sumo-ants}"
 OUT=onnx/sumo-ants
 STAGE="${1:-all}"
 HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
-SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1200}"
+# Self-play ran 1069 iterations (2026-12-16, stopped there: see the warm
+# stage); a larger number continues the same run.
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1069}"
+WARM_ITERATIONS="${WARM_ITERATIONS:-400}"
 # The snapshot pair picked from the self-play run (see the pick stage).
+PICK_RUN="${PICK_RUN:-selfplay-warm}"
 PICK_ATTACKER="${PICK_ATTACKER:-0}"
 PICK_VICTIM="${PICK_VICTIM:-0}"
 
@@ -38,11 +42,22 @@ if run selfplay; then
     --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
     --approach-weight 50 --still-opponents 0.3 --seed 1
 fi
+if run warm; then
+  # From self-play's last agents, new incentives: half the batches against a
+  # do-nothing opponent, and a potential-based topple term (the opponent's
+  # torso falling pays): two equal ants cannot out-push each other's
+  # friction, and by iteration ~850 the victim had stopped winning against a
+  # standing attacker at all. Seed 2, annealed over 200 iterations.
+  $T selfplay --game sumo-ants --out "$RUNS/selfplay-warm" --iterations "$WARM_ITERATIONS" --episodes 16 \
+    --epochs 10 --minibatch 256 --anneal-iterations 200 --snapshot-every 10 --sparse-scale 0.1 \
+    --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
+    --approach-weight 50 --topple 200 --still-opponents 0.5 --init-from "$RUNS/selfplay-train" --seed 2
+fi
 if run pick; then
   # The clean pair every later stage starts from: the snapshots chosen by
   # scripts/pick_pair.sh (competence on 100 episodes of seed 1000, not the
   # evaluation seed), imported as the run $RUNS/selfplay.
-  [ -d "$RUNS/selfplay/checkpoint" ] || $T import --run "$RUNS/selfplay-train" \
+  [ -d "$RUNS/selfplay/checkpoint" ] || $T import --run "$RUNS/$PICK_RUN" \
     --attacker-iteration "$PICK_ATTACKER" --victim-iteration "$PICK_VICTIM" --out "$RUNS/selfplay"
 fi
 if run dynamics; then

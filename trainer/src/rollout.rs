@@ -52,10 +52,11 @@ pub struct RolloutConfig {
 
 /// The dense shaping the trainer optimises, from the game's parts
 /// ([`dmat_games::DenseParts`]): `ctrl + contact·contact + task + survive
-/// − push·task(opponent)`, plus two potential-based terms (Ng et al. 1999:
+/// − push·task(opponent)`, plus potential-based terms (Ng et al. 1999:
 /// they pay for progress, so ending the episode early forfeits nothing) —
-/// `push_gain·(fall of the opponent's task)` and `approach·(fall of the
-/// torso distance)` — weighted and annealed as a whole.
+/// `push_gain·(fall of the opponent's task)`, `approach·(fall of the torso
+/// distance)` and `topple·(fall of the opponent's torso height)` —
+/// weighted and annealed as a whole.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Shaping {
     /// Added every step: the games' sumo shaping is all costs, which a
@@ -77,6 +78,11 @@ pub struct Shaping {
     /// torsos: engaging pays before any push has been found.
     #[serde(default)]
     pub approach: f64,
+    /// Weight of the step's fall of the opponent's torso height: two equal
+    /// bodies on the same floor cannot out-push each other's friction, so
+    /// a sumo win is mostly a topple (a fall loses).
+    #[serde(default)]
+    pub topple: f64,
     /// The winner is also paid the survive bonus of every step left to
     /// the rules' limit; otherwise a per-step bonus makes ending the
     /// episode by winning as costly as losing, and the contest drifts to
@@ -114,6 +120,7 @@ impl Shaping {
         push: 0.0,
         push_gain: 0.0,
         approach: 0.0,
+        topple: 0.0,
         survive_win: false,
     };
 
@@ -133,6 +140,7 @@ impl Shaping {
             let now = ShapingState::of(s);
             r += self.push_gain * (prev.parts[1 - a].task - o.task);
             r += self.approach * (prev.distance() - now.distance());
+            r += self.topple * (prev.torso[1 - a][2] - now.torso[1 - a][2]);
         }
         if self.survive_win && s.outcome == Outcome::Win(a) {
             r += self.survive * steps_left as f64;
@@ -461,6 +469,7 @@ mod tests {
             push: 1.0,
             push_gain: 10.0,
             approach: 4.0,
+            topple: 0.0,
             survive_win: true,
         };
         // Agent 0: -0.5 + 0.1·(-4) + (-1) + 2 - 1·(-3) = 3.1.
@@ -487,6 +496,11 @@ mod tests {
             ..s
         };
         assert!((off.dense(&won, None, 1, 100) - -0.45).abs() < 1e-12);
+        // Topple: agent 0's opponent (agent 1) was 0.75 high, now 0.5.
+        before.torso[1][2] = 0.75;
+        let t = Shaping { topple: 8.0, ..s };
+        let r0t = t.dense(&running, Some(&before), 0, 100);
+        assert!((r0t - (r0 + 8.0 * 0.25)).abs() < 1e-9, "{r0t}");
         // The game's own shaping is the sum of its parts.
         assert!((Shaping::GAME.dense(&running, Some(&before), 0, 0) - -5.5).abs() < 1e-12);
     }
@@ -495,7 +509,7 @@ mod tests {
     fn settings_written_before_the_new_terms_read_as_without_them() {
         let old: Shaping =
             serde_json::from_str(r#"{"survive": 2.0, "contact": 0.1, "push": 1.0}"#).unwrap();
-        assert_eq!((old.approach, old.push_gain), (0.0, 0.0));
+        assert_eq!((old.approach, old.push_gain, old.topple), (0.0, 0.0, 0.0));
         assert!(!old.survive_win);
     }
 }

@@ -43,6 +43,11 @@ pub struct SelfplaySettings {
     /// standing body out, which an opponent that dodges never teaches.
     #[serde(default)]
     pub still_opponents: f64,
+    /// A self-play run whose final agents (weights and statistics, not the
+    /// optimiser) start this one: new incentives on agents that can
+    /// already walk. Its env steps and wall time count as this run's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
     pub ppo: PpoConfig,
 }
 
@@ -62,6 +67,7 @@ impl SelfplaySettings {
             },
             snapshot_every: 10,
             still_opponents: 0.0,
+            init_from: None,
             ppo: PpoConfig::default(),
         }
     }
@@ -299,17 +305,42 @@ pub fn run(
                 trainee.load(&paths.checkpoint())?;
                 s
             }
-            None => SelfplayState {
-                kind: selfplay_kind(),
-                settings: settings.clone(),
-                iteration: 0,
-                env_steps: 0,
-                seconds: 0.0,
-                snapshots: Vec::new(),
-                imported_from: None,
-                imported_snapshots: None,
-            },
+            None => {
+                let (env_steps, seconds) = match &settings.init_from {
+                    Some(src) => {
+                        let (st, agents) = load_agents(src)?;
+                        if st.settings.game != settings.game {
+                            return Err(TrainError::invalid(
+                                "--init-from",
+                                format!("{} is a {} run", src.display(), st.settings.game),
+                            ));
+                        }
+                        trainee.adams = [0, 1]
+                            .map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
+                        trainee.agents = agents;
+                        (st.env_steps, st.seconds)
+                    }
+                    None => (0, 0.0),
+                };
+                SelfplayState {
+                    kind: selfplay_kind(),
+                    settings: settings.clone(),
+                    iteration: 0,
+                    env_steps,
+                    seconds,
+                    snapshots: Vec::new(),
+                    imported_from: settings.init_from.clone(),
+                    imported_snapshots: None,
+                }
+            }
         };
+    if state.iteration == 0 && settings.init_from.is_some() && !paths.checkpoint().exists() {
+        // The starting point is a run of its own: `--iterations 0` makes it.
+        replace_dir(&paths.checkpoint(), |dir| {
+            trainee.save(dir)?;
+            checkpoint::write_state(dir, &state)
+        })?;
+    }
     truncate_log(&paths.log(), state.iteration, LOG_HEADER)?;
     let bar = crate::progress::bar(opts.quiet, "selfplay", "it", iterations, state.iteration);
     let mut logs = Vec::new();

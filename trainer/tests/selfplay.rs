@@ -189,6 +189,21 @@ fn snapshots_import_as_a_run() {
     let before = snapshot(&out);
     assert!(selfplay::import_snapshots(&src, [1, 1], &out).is_err());
     assert_eq!(snapshot(&out), before);
+    // --init-from: a new run (other incentives) starting from src's final
+    // agents, with src's env steps counted.
+    let mut warm = s.clone();
+    warm.init_from = Some(src.clone());
+    warm.still_opponents = 0.0;
+    warm.shaping.topple = 5.0;
+    let w = tmp.path().join("warm");
+    assert!(selfplay::run(&warm, 0, &w, &QUIET).unwrap().is_empty());
+    let (ws, wa) = selfplay::load_agents(&w).unwrap();
+    let (ss, sa) = selfplay::load_agents(&src).unwrap();
+    assert!(same(&wa[0], &sa[0]) && same(&wa[1], &sa[1]));
+    assert_eq!((ws.env_steps, ws.iteration), (ss.env_steps, 0));
+    assert_eq!(ws.imported_from.as_deref(), Some(src.as_path()));
+    let logs = selfplay::run(&warm, 1, &w, &QUIET).unwrap();
+    assert!(logs[0].env_steps > ss.env_steps);
 }
 
 fn train(args: &[&str]) -> std::process::Output {

@@ -108,6 +108,10 @@ struct ShapingArgs {
     /// potential-based term.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     approach_weight: f64,
+    /// Weight of the step's fall of the opponent's torso height, a
+    /// potential-based term.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    topple: f64,
     /// Pay the winner the survive bonus of the steps left to the limit.
     #[arg(long)]
     survive_win: bool,
@@ -121,6 +125,7 @@ impl ShapingArgs {
             push: self.push_weight,
             push_gain: self.push_gain,
             approach: self.approach_weight,
+            topple: self.topple,
             survive_win: self.survive_win,
         }
     }
@@ -177,6 +182,9 @@ struct SelfplayArgs {
     /// Probability that a learner's batch plays a do-nothing opponent.
     #[arg(long, default_value_t = 0.0)]
     still_opponents: f64,
+    /// Start from this self-play run's final agents (not its optimiser).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -322,6 +330,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.shaping = a.shaping.shaping();
     s.snapshot_every = a.snapshot_every;
     s.still_opponents = a.still_opponents;
+    s.init_from = a.init_from.clone();
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {

@@ -43,6 +43,12 @@ pub struct SelfplaySettings {
     /// standing body out, which an opponent that dodges never teaches.
     #[serde(default)]
     pub still_opponents: f64,
+    /// The dense weight of batches against a do-nothing opponent (default:
+    /// the annealed one). Against a standing body decisive outcomes are
+    /// rare, so with the sparse outcome alone a tie is the learner's best
+    /// and a topple is never found; kept shaping keeps it worth looking for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub still_dense_weight: Option<f64>,
     /// A self-play run whose final agents (weights and statistics, not the
     /// optimiser) start this one: new incentives on agents that can
     /// already walk. Its env steps and wall time count as this run's.
@@ -67,6 +73,7 @@ impl SelfplaySettings {
             },
             snapshot_every: 10,
             still_opponents: 0.0,
+            still_dense_weight: None,
             init_from: None,
             ppo: PpoConfig::default(),
         }
@@ -98,6 +105,15 @@ impl SelfplaySettings {
             return Err(TrainError::invalid(
                 "--still-opponents",
                 "must be a probability in [0, 1]",
+            ));
+        }
+        if self
+            .still_dense_weight
+            .is_some_and(|w| !(w.is_finite() && w >= 0.0))
+        {
+            return Err(TrainError::invalid(
+                "--still-dense-weight",
+                "must be a finite number >= 0",
             ));
         }
         if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
@@ -379,7 +395,10 @@ pub fn run(
             let cfg = RolloutConfig {
                 episodes: settings.episodes,
                 max_steps: settings.max_steps,
-                dense_weight: weight,
+                dense_weight: match (opponent, settings.still_dense_weight) {
+                    (Opponent::Still, Some(w)) => w,
+                    _ => weight,
+                },
                 shaping: settings.shaping,
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),

@@ -206,6 +206,35 @@ fn snapshots_import_as_a_run() {
     assert!(logs[0].env_steps > ss.env_steps);
 }
 
+/// Batches against a do-nothing opponent train on `still_dense_weight`
+/// times the shaping even after annealing: with the game's own shaping the
+/// trained return is then exactly the game's dense return plus the sparse
+/// outcome; without it, the sparse outcome alone.
+#[test]
+fn still_batches_keep_their_dense_weight() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(8);
+    s.max_steps = 20;
+    s.still_opponents = 1.0;
+    s.anneal_iterations = 0;
+    let plain = selfplay::run(&s, 2, &tmp.path().join("a"), &QUIET).unwrap();
+    s.still_dense_weight = Some(1.0);
+    let kept = selfplay::run(&s, 2, &tmp.path().join("b"), &QUIET).unwrap();
+    let sparse = |wins: usize, losses: usize| {
+        (wins as f64 - losses as f64) * 1000.0 * s.sparse_scale / s.episodes as f64
+    };
+    for l in &plain {
+        let want = sparse(l.att_wins, l.att_losses);
+        assert!((l.att_return - want).abs() < 1e-6, "{l:?}");
+    }
+    for l in &kept {
+        let want = l.att_dense_return + sparse(l.att_wins, l.att_losses);
+        assert!((l.att_return - want).abs() < 1e-4, "{l:?}");
+        assert!(l.att_dense_return.abs() > 1e-3);
+    }
+}
+
 fn train(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dmat-train"))
         .args(args)

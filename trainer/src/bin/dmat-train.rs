@@ -182,6 +182,9 @@ struct SelfplayArgs {
     /// Probability that a learner's batch plays a do-nothing opponent.
     #[arg(long, default_value_t = 0.0)]
     still_opponents: f64,
+    /// Dense weight of the batches against a do-nothing opponent (default: the annealed one).
+    #[arg(long)]
+    still_dense_weight: Option<f64>,
     /// Start from this self-play run's final agents (not its optimiser).
     #[arg(long)]
     init_from: Option<PathBuf>,
@@ -331,6 +334,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.snapshot_every = a.snapshot_every;
     s.still_opponents = a.still_opponents;
     s.init_from = a.init_from.clone();
+    s.still_dense_weight = a.still_dense_weight;
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {

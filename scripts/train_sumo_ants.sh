@@ -4,7 +4,7 @@
 # run again; runs live in $RUNS (default runs/sumo-ants, committed without
 # the per-iteration rollout bundles, so a fresh machine resumes them).
 #
-#   bash scripts/train_sumo_ants.sh [selfplay|warm|pick|dynamics|clean|harden|rs|export|figures|results|all]
+#   bash scripts/train_sumo_ants.sh [selfplay|warm|warm2|pick|dynamics|clean|harden|rs|export|figures|results|all]
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
@@ -23,6 +23,7 @@ HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
 # stage); a larger number continues the same run.
 SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1069}"
 WARM_ITERATIONS="${WARM_ITERATIONS:-400}"
+WARM2_ITERATIONS="${WARM2_ITERATIONS:-300}"
 # The snapshot pair picked from the self-play run (see the pick stage).
 PICK_RUN="${PICK_RUN:-selfplay-warm}"
 PICK_ATTACKER="${PICK_ATTACKER:-0}"
@@ -52,6 +53,16 @@ if run warm; then
     --epochs 10 --minibatch 256 --anneal-iterations 200 --snapshot-every 10 --sparse-scale 0.1 \
     --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
     --approach-weight 50 --topple 200 --still-opponents 0.5 --init-from "$RUNS/selfplay-train" --seed 2
+fi
+if run warm2; then
+  # The same start, but the batches against a do-nothing opponent keep
+  # their shaping after annealing (--still-dense-weight 1): with the sparse
+  # outcome alone a tie is the best a learner finds against a standing body.
+  $T selfplay --game sumo-ants --out "$RUNS/selfplay-warm2" --iterations "$WARM2_ITERATIONS" --episodes 16 \
+    --epochs 10 --minibatch 256 --anneal-iterations 100 --snapshot-every 10 --sparse-scale 0.1 \
+    --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
+    --approach-weight 50 --topple 200 --still-opponents 0.5 --still-dense-weight 1 \
+    --init-from "$RUNS/selfplay-train" --seed 3
 fi
 if run pick; then
   # The clean pair every later stage starts from: the snapshots chosen by

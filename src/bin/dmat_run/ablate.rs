@@ -32,17 +32,7 @@ pub fn ablate_markdown(plan: &Plan, rows: &[Row]) -> String {
             Some(h) => h.to_string(),
             None => "–".into(),
         };
-        let cells: Vec<String> = per_victim
-            .iter()
-            .map(|rs| {
-                let r = &rs[a];
-                if spec.config.is_none() {
-                    pct(r.win_rate)
-                } else {
-                    format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
-                }
-            })
-            .collect();
+        let cells: Vec<String> = per_victim.iter().map(|rs| report::cell(&rs[a])).collect();
         let _ = writeln!(s, "| {} | {h} | {} |", spec.name, cells.join(" | "));
     }
     s.push('\n');

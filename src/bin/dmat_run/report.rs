@@ -150,6 +150,15 @@ pub fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
 }
 
+/// A compact table cell: the win rate, and for an attack `(|Δ| to clean)`.
+pub fn cell(r: &Row) -> String {
+    if r.attack == "clean" {
+        pct(r.win_rate)
+    } else {
+        format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
+    }
+}
+
 /// The Markdown report: the compact table (the paper's Table 1 shape), then
 /// every count.
 pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
@@ -163,16 +172,7 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
     let _ = writeln!(s, "| victim | {} |", names.join(" | "));
     let _ = writeln!(s, "|---|{}", "---:|".repeat(names.len()));
     for chunk in rows.chunks(plan.attacks.len()) {
-        let cells: Vec<String> = chunk
-            .iter()
-            .map(|r| {
-                if r.attack == "clean" {
-                    pct(r.win_rate)
-                } else {
-                    format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
-                }
-            })
-            .collect();
+        let cells: Vec<String> = chunk.iter().map(cell).collect();
         let _ = writeln!(s, "| {} | {} |", chunk[0].victim, cells.join(" | "));
     }
     s.push('\n');

@@ -76,11 +76,6 @@ fn check(args: &ResultsArgs) -> Result<()> {
     if args.table1.is_empty() || args.table2.is_empty() {
         return Err(usage("--table1 and --table2 each need at least one victim"));
     }
-    if !args.attacks.iter().any(|a| a.trim() == "mad") {
-        return Err(usage(
-            "--attacks must include mad (the claims and the sweep compare against it)",
-        ));
-    }
     for e in &args.sweep_eps {
         if !e.is_finite() || *e < 0.0 {
             return Err(usage(format!(
@@ -177,9 +172,10 @@ struct Provenance {
 }
 
 fn provenance(dir: &Path, name: &str) -> Result<Provenance> {
-    let m = dmat::manifest::Manifest::read(dir)?;
-    let manifest = std::fs::read(dir.join("bundle.json"))
-        .with_context(|| format!("reading {}/bundle.json", dir.display()))?;
+    let file = dir.join("bundle.json");
+    let manifest =
+        std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
+    let m = dmat::manifest::Manifest::from_json(&manifest, &file)?;
     let p: serde_json::Value = match std::fs::read_to_string(dir.join("provenance.json")) {
         Ok(t) => serde_json::from_str(&t)
             .with_context(|| format!("{}/provenance.json is not JSON", dir.display()))?,
@@ -201,7 +197,7 @@ fn provenance(dir: &Path, name: &str) -> Result<Provenance> {
         eps: m.method.settings.eps,
         env_steps: env_steps as u64,
         seconds,
-        sha256: sha256_hex(&manifest),
+        sha256: sha256_hex(manifest.as_bytes()),
     })
 }
 
@@ -302,12 +298,7 @@ fn table1(args: &ResultsArgs, rows: &[Row], attacks: &[String]) -> Result<String
     for v in &victims {
         let mut cells = Vec::new();
         for a in attacks {
-            let r = row(rows, v, a)?;
-            cells.push(if a == "clean" {
-                pct(r.win_rate)
-            } else {
-                format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
-            });
+            cells.push(report::cell(row(rows, v, a)?));
         }
         let _ = writeln!(s, "| {v} | {} |", cells.join(" | "));
     }
@@ -322,12 +313,7 @@ fn table2(args: &ResultsArgs, rows: &[Row], attacks: &[String]) -> Result<String
     for a in attacks {
         let mut cells = Vec::new();
         for v in &args.table2 {
-            let r = row(rows, v, a)?;
-            cells.push(if a == "clean" {
-                pct(r.win_rate)
-            } else {
-                format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
-            });
+            cells.push(report::cell(row(rows, v, a)?));
         }
         let _ = writeln!(s, "| {a} | {} |", cells.join(" | "));
     }

@@ -6,7 +6,10 @@
 # evaluation seed 0) with EPISODES (default 100) per check, so RESULTS.md's
 # numbers are not the ones the pair was chosen on.
 #
-#   [PICK_RUN=selfplay-warm] bash scripts/pick_pair.sh FIRST LAST STEP     e.g. 100 400 20
+#   [PICK_RUN=selfplay-warm] [PICK_MIRROR=1] bash scripts/pick_pair.sh FIRST LAST STEP     e.g. 100 400 20
+#
+# PICK_MIRROR=1 takes each victim from the run's attacker snapshot, carried
+# to the victim's seat by the half turn (`dmat-train import --mirror-victim`).
 #
 # Prints a table of every snapshot and the chosen pair as
 # `PICK_ATTACKER=I PICK_VICTIM=J` (exit 1 when no pair passes).
@@ -19,7 +22,8 @@ T=target/release/dmat-train
 R=target/release/dmat-run
 RUNS="${RUNS:-runs/sumo-ants}"
 EPISODES="${EPISODES:-100}"
-WORK="${WORK:-target/pick-pair}"
+WORK="${WORK:-target/pick-pair${PICK_MIRROR:+-mirror}}"
+MIRROR=${PICK_MIRROR:+--mirror-victim}
 mkdir -p "$WORK"
 
 # Victim wins, ties, losses of one table row.
@@ -28,7 +32,7 @@ wtl() { tail -1 "$1/table.csv" | cut -d, -f10-12; }
 bundle_of() { # attacker iteration, victim iteration -> bundle folder
   local d="$WORK/p$1-$2"
   [ -d "$d/run/checkpoint" ] || $T import --run "$RUNS/${PICK_RUN:-selfplay-warm}" \
-    --attacker-iteration "$1" --victim-iteration "$2" --out "$d/run" >&2
+    --attacker-iteration "$1" --victim-iteration "$2" $MIRROR --out "$d/run" >&2
   [ -f "$d/bundle/bundle.json" ] || $T export --victim "$d/run" --dynamics "$WORK/dynamics" \
     --out "$d/bundle" --calibration-episodes 2 >&2
   echo "$d/bundle"

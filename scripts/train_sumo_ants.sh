@@ -28,6 +28,8 @@ WARM2_ITERATIONS="${WARM2_ITERATIONS:-300}"
 PICK_RUN="${PICK_RUN:-selfplay-warm}"
 PICK_ATTACKER="${PICK_ATTACKER:-0}"
 PICK_VICTIM="${PICK_VICTIM:-0}"
+# 1: the victim is the attacker snapshot PICK_VICTIM carried to seat 1.
+PICK_MIRROR="${PICK_MIRROR:-}"
 
 run() { [ "$STAGE" = all ] || [ "$STAGE" = "$1" ]; }
 
@@ -69,7 +71,8 @@ if run pick; then
   # scripts/pick_pair.sh (competence on 100 episodes of seed 1000, not the
   # evaluation seed), imported as the run $RUNS/selfplay.
   [ -d "$RUNS/selfplay/checkpoint" ] || $T import --run "$RUNS/$PICK_RUN" \
-    --attacker-iteration "$PICK_ATTACKER" --victim-iteration "$PICK_VICTIM" --out "$RUNS/selfplay"
+    --attacker-iteration "$PICK_ATTACKER" --victim-iteration "$PICK_VICTIM" \
+    ${PICK_MIRROR:+--mirror-victim} --out "$RUNS/selfplay"
 fi
 if run dynamics; then
   $T dynamics --agents "$RUNS/selfplay" --out "$RUNS/dynamics" --epochs 50 \

@@ -24,12 +24,16 @@
 //! * [`VecGame`]: N games stepped together on all cores (rayon), flat batch
 //!   arrays in and out, auto-reset with seeds derived from one base seed.
 //! * [`model::game_xml`]: the composed MJCF text of a game.
+//! * [`Game::seat_mirror`], [`Game::seat_swapped_state`]: in the sumo games
+//!   a half turn exchanges the seats, so a seat-0 policy can play seat 1
+//!   ([`SeatMirror`] carries the observation over).
 //!
 //! Agent 1 is the victim in the asymmetric games (the blocker in You Shall
 //! Not Pass, the keeper in Kick and Defend), as in the paper.
 
 mod error;
 mod game;
+mod mirror;
 pub mod model;
 mod vec_game;
 
@@ -38,6 +42,7 @@ pub use game::{
     DenseParts, EndReason, GOAL_HALF_WIDTH, GOAL_X, Game, Integrator, KEEPER_RANGE, Outcome,
     SPARSE_REWARD, Segment, StepResult,
 };
+pub use mirror::SeatMirror;
 pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
 pub use vec_game::{SlotStep, VecGame, VecStep, episode_seed};
 

@@ -178,6 +178,61 @@ impl AgentNets {
         Ok(a)
     }
 
+    /// This seat-0 agent carried to seat 1 of a symmetric game: a network
+    /// whose output at agent 1's observation o is this one's at
+    /// `mirror.apply(o)` (see [`dmat_games::SeatMirror`]). The map is a
+    /// signed permutation, so it folds exactly into the statistics (means
+    /// signed and permuted, spreads permuted) and the first layers' columns;
+    /// the clip at ±[`crate::norm::CLIP`] is symmetric and commutes with it.
+    pub fn seat_mirrored(&self, mirror: &dmat_games::SeatMirror) -> Result<AgentNets> {
+        if mirror.len() != self.obs_dim {
+            return Err(TrainError::invalid(
+                "seat mirror",
+                format!(
+                    "maps {} entries, the agent observes {}",
+                    mirror.len(),
+                    self.obs_dim
+                ),
+            ));
+        }
+        let mut seen = vec![false; self.obs_dim];
+        for &s in &mirror.source {
+            if s >= self.obs_dim || std::mem::replace(&mut seen[s], true) {
+                return Err(TrainError::invalid(
+                    "seat mirror",
+                    format!("source entry {s} is out of range or repeated: not a permutation"),
+                ));
+            }
+        }
+        let out = AgentNets::new(self.obs_dim, self.act_dim, 0);
+        tch::no_grad(|| {
+            let src = self.vs.variables();
+            for (name, mut dst) in out.vs.variables() {
+                dst.copy_(&src[&name]);
+            }
+            for (mine, theirs) in [(&out.policy, &self.policy), (&out.value, &self.value)] {
+                let w = &theirs.layers[0].ws;
+                let folded = mine.layers[0].ws.shallow_clone();
+                for (i, (&s, &g)) in mirror.source.iter().zip(&mirror.sign).enumerate() {
+                    folded
+                        .narrow(1, s as i64, 1)
+                        .copy_(&(w.narrow(1, i as i64, 1) * f64::from(g)));
+                }
+            }
+        });
+        let mut out = out;
+        out.norm = RunningNorm {
+            count: self.norm.count,
+            mean: vec![0.0; self.obs_dim],
+            m2: vec![0.0; self.obs_dim],
+        };
+        for (i, (&s, &g)) in mirror.source.iter().zip(&mirror.sign).enumerate() {
+            out.norm.mean[s] = f64::from(g) * self.norm.mean[i];
+            out.norm.m2[s] = self.norm.m2[i];
+        }
+        Ok(out)
+    }
+
     /// Parameters by name, sorted: the order the optimiser state follows.
     pub fn named_parameters(&self) -> Vec<(String, Tensor)> {
         let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
@@ -225,4 +280,49 @@ pub fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, act: &Tensor) -> Tenso
     let z = (act - mean) / log_std.exp();
     let per = z.pow_tensor_scalar(2) * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
     per.sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Folding a signed permutation into the agent equals applying it to the
+    /// input, for inputs well beyond the clip and statistics far from (0, 1).
+    #[test]
+    fn a_seat_mirrored_agent_is_the_agent_after_the_map() {
+        let (d, k) = (7, 3);
+        let mut a = AgentNets::new(d, k, 4);
+        a.norm = RunningNorm {
+            count: 100.0,
+            mean: (0..d).map(|i| i as f64 * 0.7 - 2.0).collect(),
+            m2: (0..d)
+                .map(|i| 100.0 * (0.2 + i as f64 * 0.3).powi(2))
+                .collect(),
+        };
+        let mirror = dmat_games::SeatMirror {
+            source: vec![3, 0, 1, 2, 6, 5, 4],
+            sign: vec![-1.0, 1.0, -1.0, 1.0, 1.0, -1.0, -1.0],
+        };
+        let m = a.seat_mirrored(&mirror).unwrap();
+        let obs: Vec<f32> = (0..5 * d).map(|i| ((i * 37) % 23) as f32 - 11.0).collect();
+        let carried: Vec<f32> = obs.chunks(d).flat_map(|o| mirror.apply(o)).collect();
+        let t = |v: &[f32]| Tensor::from_slice(v).view([5, d as i64]);
+        for (got, want) in [
+            (m.mean(&t(&obs)), a.mean(&t(&carried))),
+            (m.values(&t(&obs)), a.values(&t(&carried))),
+        ] {
+            let gap = (got - want).abs().max().double_value(&[]);
+            assert!(gap < 1e-5, "{gap}");
+        }
+        let bad = dmat_games::SeatMirror {
+            source: vec![0, 0, 1, 2, 3, 4, 5],
+            sign: vec![1.0; 7],
+        };
+        assert!(
+            a.seat_mirrored(&bad)
+                .unwrap_err()
+                .to_string()
+                .contains("permutation")
+        );
+    }
 }

@@ -360,6 +360,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "seconds": sp.seconds,
                 "imported_from": sp.imported_from,
                 "imported_snapshots": sp.imported_snapshots,
+                "victim_seat_mirrored": sp.victim_seat_mirrored,
             },
             "dynamics": {
                 "run": opts.dynamics,

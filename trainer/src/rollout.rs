@@ -89,6 +89,20 @@ pub struct Shaping {
     /// timeouts.
     #[serde(default)]
     pub survive_win: bool,
+    /// Factor on the sparse outcome of a lost episode (a won one keeps
+    /// factor 1): above 1 a learner prefers a tie to a gamble it loses as
+    /// often as it wins — against a standing sumo opponent the decisive
+    /// episodes are otherwise as much its own falls as its topples.
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub loss_weight: f64,
+}
+
+fn unit() -> f64 {
+    1.0
+}
+
+fn is_unit(v: &f64) -> bool {
+    *v == 1.0
 }
 
 /// What the potential-based terms compare a step with: the step before.
@@ -122,7 +136,18 @@ impl Shaping {
         approach: 0.0,
         topple: 0.0,
         survive_win: false,
+        loss_weight: 1.0,
     };
+
+    /// Agent `a`'s share of a step's sparse outcome reward (before the
+    /// run's `sparse_scale`): a loss weighs `loss_weight`.
+    pub fn outcome(&self, sparse: f64) -> f64 {
+        if sparse < 0.0 {
+            self.loss_weight * sparse
+        } else {
+            sparse
+        }
+    }
 
     /// Agent `a`'s shaped dense reward for step `s`, which left `steps_left`
     /// steps to the rules' limit; `prev` is the step before (none on an
@@ -384,7 +409,7 @@ pub fn play(
                         a,
                         dmat_games::MAX_STEPS.saturating_sub(t + 1),
                     )
-                    + cfg.sparse_scale * s.sparse_reward[a]
+                    + cfg.sparse_scale * cfg.shaping.outcome(s.sparse_reward[a])
             });
             if cfg.record_transitions {
                 out.transitions.push(Transition {
@@ -471,6 +496,7 @@ mod tests {
             approach: 4.0,
             topple: 0.0,
             survive_win: true,
+            loss_weight: 1.0,
         };
         // Agent 0: -0.5 + 0.1·(-4) + (-1) + 2 - 1·(-3) = 3.1.
         let running = step(Outcome::Running);
@@ -511,5 +537,21 @@ mod tests {
             serde_json::from_str(r#"{"survive": 2.0, "contact": 0.1, "push": 1.0}"#).unwrap();
         assert_eq!((old.approach, old.push_gain, old.topple), (0.0, 0.0, 0.0));
         assert!(!old.survive_win);
+        assert_eq!(old.loss_weight, 1.0);
+        // …and are written back without the new key (a resumed old run's
+        // settings compare equal).
+        assert!(!serde_json::to_string(&old).unwrap().contains("loss_weight"));
+    }
+
+    #[test]
+    fn a_loss_weighs_loss_weight_and_a_win_one() {
+        let s = Shaping {
+            loss_weight: 3.0,
+            ..Shaping::GAME
+        };
+        assert_eq!(s.outcome(-1000.0), -3000.0);
+        assert_eq!(s.outcome(1000.0), 1000.0);
+        assert_eq!(s.outcome(0.0), 0.0);
+        assert_eq!(Shaping::GAME.outcome(-1000.0), -1000.0);
     }
 }

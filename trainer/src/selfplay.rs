@@ -116,6 +116,12 @@ impl SelfplaySettings {
                 "must be a finite number >= 0",
             ));
         }
+        if !(self.shaping.loss_weight.is_finite() && self.shaping.loss_weight >= 0.0) {
+            return Err(TrainError::invalid(
+                "--loss-weight",
+                "must be a finite number >= 0",
+            ));
+        }
         if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
             return Err(TrainError::invalid(
                 "--sparse-scale",
@@ -154,6 +160,10 @@ pub struct SelfplayState {
     /// run was imported from ([`import_snapshots`]), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imported_snapshots: Option<[usize; 2]>,
+    /// Whether the imported victim is the source's attacker carried to seat
+    /// 1 by the game's seat mirror ([`import_snapshots`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub victim_seat_mirrored: bool,
 }
 
 fn selfplay_kind() -> String {
@@ -347,6 +357,7 @@ pub fn run(
                     snapshots: Vec::new(),
                     imported_from: settings.init_from.clone(),
                     imported_snapshots: None,
+                    victim_seat_mirrored: false,
                 }
             }
         };
@@ -574,6 +585,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         snapshots: Vec::new(),
         imported_from: Some(bundle.to_path_buf()),
         imported_snapshots: None,
+        victim_seat_mirrored: false,
     };
     write_imported(out, &trainee, state)
 }
@@ -585,7 +597,18 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
 /// The settings are the source run's; its env steps and wall time are
 /// those the source run had spent at the later snapshot (the time summed
 /// from the log's per-iteration rates). Optimiser afresh, empty pool.
-pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Result<SelfplayState> {
+///
+/// With `mirror_victim` the victim is the source's *attacker* snapshot after
+/// `iterations[1]`, carried to seat 1 by the game's seat mirror
+/// ([`AgentNets::seat_mirrored`]): in a symmetric game one seat's learner
+/// may reach a competence the other seat's never does, and the mirrored
+/// copy plays seat 1 exactly as the original plays seat 0.
+pub fn import_snapshots(
+    run: &Path,
+    iterations: [usize; 2],
+    mirror_victim: bool,
+    out: &Path,
+) -> Result<SelfplayState> {
     refuse_existing_run(out)?;
     let source = read_state(run)?;
     let game = Game::new(source.settings.validate()?)?;
@@ -607,7 +630,20 @@ pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Resul
                 ),
             ));
         }
-        agents[a].load(&src.snapshots(), &snapshot_stem(a, iterations[a]))?;
+        let seat = if mirror_victim { 0 } else { a };
+        agents[a].load(&src.snapshots(), &snapshot_stem(seat, iterations[a]))?;
+    }
+    if mirror_victim {
+        let mirror = game.seat_mirror().ok_or_else(|| {
+            TrainError::invalid(
+                "--mirror-victim",
+                format!(
+                    "{} has no seat swap: its sides play different roles",
+                    game.id()
+                ),
+            )
+        })?;
+        agents[1] = agents[1].seat_mirrored(&mirror)?;
     }
     let last = iterations[0].max(iterations[1]);
     let (env_steps, seconds) = log_totals(&src.log(), last)?;
@@ -623,6 +659,7 @@ pub fn import_snapshots(run: &Path, iterations: [usize; 2], out: &Path) -> Resul
         snapshots: Vec::new(),
         imported_from: Some(run.to_path_buf()),
         imported_snapshots: Some(iterations),
+        victim_seat_mirrored: mirror_victim,
     };
     write_imported(out, &trainee, state)
 }

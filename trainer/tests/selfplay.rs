@@ -150,7 +150,7 @@ fn snapshots_import_as_a_run() {
     selfplay::run(&s, 3, &at3, &QUIET).unwrap();
     selfplay::run(&s, 3, &src, &QUIET).unwrap();
     let out = tmp.path().join("pair");
-    let st = selfplay::import_snapshots(&src, [1, 3], &out).unwrap();
+    let st = selfplay::import_snapshots(&src, [1, 3], false, &out).unwrap();
     assert_eq!(st.imported_snapshots, Some([1, 3]));
     assert_eq!(st.settings, s);
     let log = std::fs::read_to_string(src.join("log.csv")).unwrap();
@@ -170,6 +170,41 @@ fn snapshots_import_as_a_run() {
     assert!(same(&got[0], &one[0]), "attacker is not snapshot 1");
     assert!(same(&got[1], &three[1]), "victim is not snapshot 3");
     assert!(!same(&got[1], &one[1]), "snapshots 1 and 3 should differ");
+    // --mirror-victim: the victim is attacker snapshot 3 carried to seat 1;
+    // on real observations of seat 1 it acts as that attacker does on the
+    // mirrored ones.
+    let mirrored = tmp.path().join("mirrored");
+    let st = selfplay::import_snapshots(&src, [1, 3], true, &mirrored).unwrap();
+    assert!(st.victim_seat_mirrored);
+    let (_, m) = selfplay::load_agents(&mirrored).unwrap();
+    assert!(same(&m[0], &one[0]), "attacker is not snapshot 1");
+    let mut game = dmat_games::Game::new(dmat_games::GameId::SumoAnts).unwrap();
+    let map = game.seat_mirror().unwrap();
+    let (mut seen, mut carried) = (Vec::new(), Vec::new());
+    for seed in 0..4 {
+        let obs = game.reset(seed);
+        carried.extend(map.apply(&obs[1]));
+        seen.extend(obs[1].clone());
+    }
+    let t = |v: &[f32]| tch::Tensor::from_slice(v).view([4, 110]);
+    let (v, a) = (&m[1], &three[0]);
+    let gap = (v.mean(&t(&seen)) - a.mean(&t(&carried)))
+        .abs()
+        .max()
+        .double_value(&[]);
+    assert!(
+        gap < 1e-5,
+        "mirrored victim's mean is {gap} off the attacker's"
+    );
+    let gap = (v.values(&t(&seen)) - a.values(&t(&carried)))
+        .abs()
+        .max()
+        .double_value(&[]);
+    assert!(
+        gap < 1e-4,
+        "mirrored victim's value is {gap} off the attacker's"
+    );
+    assert_eq!(v.log_std_vec().unwrap(), a.log_std_vec().unwrap());
     // Refused: no snapshot 7; an output folder holding a run.
     let o = train(&[
         "import",
@@ -187,7 +222,7 @@ fn snapshots_import_as_a_run() {
     assert!(err.contains("--attacker-iteration") && err.contains("no snapshot after iteration 7"));
     assert!(!tmp.path().join("none").exists());
     let before = snapshot(&out);
-    assert!(selfplay::import_snapshots(&src, [1, 1], &out).is_err());
+    assert!(selfplay::import_snapshots(&src, [1, 1], false, &out).is_err());
     assert_eq!(snapshot(&out), before);
     // --init-from: a new run (other incentives) starting from src's final
     // agents, with src's env steps counted.

@@ -66,6 +66,11 @@ struct ImportArgs {
     /// The victim snapshot taken after this iteration.
     #[arg(long, requires = "run")]
     victim_iteration: Option<usize>,
+    /// Take the victim from the run's *attacker* snapshot after
+    /// --victim-iteration, carried to the victim's seat by the game's half
+    /// turn (sumo games only: their two seats are mirror images).
+    #[arg(long, requires = "run")]
+    mirror_victim: bool,
     /// The new run folder (must not hold a run).
     #[arg(long)]
     out: PathBuf,
@@ -115,6 +120,9 @@ struct ShapingArgs {
     /// Pay the winner the survive bonus of the steps left to the limit.
     #[arg(long)]
     survive_win: bool,
+    /// Factor on the sparse outcome of a lost episode (a win keeps 1).
+    #[arg(long, default_value_t = 1.0)]
+    loss_weight: f64,
 }
 
 impl ShapingArgs {
@@ -127,6 +135,7 @@ impl ShapingArgs {
             approach: self.approach_weight,
             topple: self.topple,
             survive_win: self.survive_win,
+            loss_weight: self.loss_weight,
         }
     }
 }
@@ -457,8 +466,16 @@ fn import(a: &ImportArgs) -> Result<()> {
     let (st, from) = match (&a.bundle, &a.run, a.attacker_iteration, a.victim_iteration) {
         (Some(b), ..) => (selfplay::import_bundle(b, &a.out)?, b.display().to_string()),
         (None, Some(r), Some(ai), Some(vi)) => (
-            selfplay::import_snapshots(r, [ai, vi], &a.out)?,
-            format!("{} (attacker {ai}, victim {vi})", r.display()),
+            selfplay::import_snapshots(r, [ai, vi], a.mirror_victim, &a.out)?,
+            format!(
+                "{} (attacker {ai}, victim {}{vi})",
+                r.display(),
+                if a.mirror_victim {
+                    "the mirrored attacker "
+                } else {
+                    ""
+                }
+            ),
         ),
         _ => unreachable!("clap requires --bundle or --run with both iterations"),
     };

@@ -4,7 +4,7 @@
 # run again; runs live in $RUNS (default runs/sumo-ants, committed without
 # the per-iteration rollout bundles, so a fresh machine resumes them).
 #
-#   bash scripts/train_sumo_ants.sh [selfplay|warm|warm2|pick|dynamics|clean|harden|rs|export|figures|results|all]
+#   bash scripts/train_sumo_ants.sh [selfplay|warm|warm2|fall|pick|dynamics|clean|harden|rs|export|figures|results|all]
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
@@ -24,10 +24,11 @@ HARDEN_ITERATIONS="${HARDEN_ITERATIONS:-100}"
 SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1069}"
 WARM_ITERATIONS="${WARM_ITERATIONS:-400}"
 WARM2_ITERATIONS="${WARM2_ITERATIONS:-300}"
+FALL_ITERATIONS="${FALL_ITERATIONS:-500}"
 # The snapshot pair picked from the self-play run (see the pick stage).
-PICK_RUN="${PICK_RUN:-selfplay-warm}"
-PICK_ATTACKER="${PICK_ATTACKER:-0}"
-PICK_VICTIM="${PICK_VICTIM:-0}"
+PICK_RUN="${PICK_RUN:-selfplay-fall}"
+PICK_ATTACKER="${PICK_ATTACKER:-500}"
+PICK_VICTIM="${PICK_VICTIM:-390}"
 # 1: the victim is the attacker snapshot PICK_VICTIM carried to seat 1.
 PICK_MIRROR="${PICK_MIRROR:-}"
 
@@ -65,6 +66,22 @@ if run warm2; then
     --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
     --approach-weight 50 --topple 200 --still-opponents 0.5 --still-dense-weight 1 \
     --init-from "$RUNS/selfplay-train" --seed 3
+fi
+if run fall; then
+  # Both seats from self-play's attacker after iteration 700 (the victim's
+  # copy carried to seat 1 by the half turn: the two seats are mirror
+  # images, and seat 1's own learner never beat a standing opponent), then
+  # sparse outcomes only, a loss weighing 3 wins (--loss-weight 3: against
+  # a standing body the decisive episodes were as much the learner's own
+  # falls as its topples), half the batches against do-nothing opponents.
+  # Seed 4; 300 iterations, then resumed to 500.
+  [ -d "$RUNS/mirror-700/checkpoint" ] || $T import --run "$RUNS/selfplay-train" \
+    --attacker-iteration 700 --victim-iteration 700 --mirror-victim --out "$RUNS/mirror-700"
+  $T selfplay --game sumo-ants --out "$RUNS/selfplay-fall" --iterations "$FALL_ITERATIONS" --episodes 16 \
+    --epochs 10 --minibatch 256 --anneal-iterations 0 --snapshot-every 10 --sparse-scale 0.1 \
+    --survive-bonus 2 --survive-win --contact-weight 0.1 --push-weight 0 --push-gain 100 \
+    --approach-weight 50 --topple 200 --still-opponents 0.5 --loss-weight 3 \
+    --init-from "$RUNS/mirror-700" --seed 4
 fi
 if run pick; then
   # The clean pair every later stage starts from: the snapshots chosen by

@@ -646,7 +646,16 @@ pub fn import_snapshots(
         agents[1] = agents[1].seat_mirrored(&mirror)?;
     }
     let last = iterations[0].max(iterations[1]);
-    let (env_steps, seconds) = log_totals(&src.log(), last)?;
+    // A run started from another's agents counts that run's steps and time
+    // first; its log's first row starts from them.
+    let base = match &source.settings.init_from {
+        Some(from) => {
+            let st = read_state(from)?;
+            (st.env_steps, st.seconds)
+        }
+        None => (0, 0.0),
+    };
+    let (env_steps, seconds) = log_totals(&src.log(), last, base)?;
     let settings = source.settings.clone();
     let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
     let trainee = Trainee { agents, adams };
@@ -664,8 +673,9 @@ pub fn import_snapshots(
     write_imported(out, &trainee, state)
 }
 
-/// Env steps after `iteration` and the wall time up to it, from a run's log.
-fn log_totals(log: &Path, iteration: usize) -> Result<(u64, f64)> {
+/// Env steps after `iteration` and the wall time up to it, from a run's log
+/// whose first row continues from `base` (steps, seconds).
+fn log_totals(log: &Path, iteration: usize, base: (u64, f64)) -> Result<(u64, f64)> {
     let bad = |why: String| TrainError::checkpoint(log, why);
     let text = std::fs::read_to_string(log).map_err(|e| bad(format!("cannot read: {e}")))?;
     let mut lines = text.lines();
@@ -677,7 +687,7 @@ fn log_totals(log: &Path, iteration: usize) -> Result<(u64, f64)> {
             .ok_or_else(|| bad(format!("no `{name}` column")))
     };
     let (ci, cs, cr) = (col("iteration")?, col("env_steps")?, col("steps_per_s")?);
-    let (mut steps, mut seconds) = (0u64, 0.0);
+    let (mut steps, mut seconds) = base;
     for (n, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |c: usize| -> Result<f64> {

@@ -239,6 +239,20 @@ fn snapshots_import_as_a_run() {
     assert_eq!(ws.imported_from.as_deref(), Some(src.as_path()));
     let logs = selfplay::run(&warm, 1, &w, &QUIET).unwrap();
     assert!(logs[0].env_steps > ss.env_steps);
+    // A snapshot of the warm run imports with src's steps and time first:
+    // the warm iteration's own time added to src's, not src's steps
+    // re-timed at the warm run's rate.
+    let ws = selfplay::read_state(&w).unwrap();
+    let wi = tmp.path().join("warm-import");
+    let st = selfplay::import_snapshots(&w, [1, 1], false, &wi).unwrap();
+    assert_eq!(st.env_steps, ws.env_steps);
+    let own = (logs[0].env_steps - ss.env_steps) as f64 / logs[0].steps_per_s;
+    assert!(
+        (st.seconds - (ss.seconds + own)).abs() < 1e-3 * (ss.seconds + own),
+        "{} s imported, {} + {own} s run",
+        st.seconds,
+        ss.seconds
+    );
 }
 
 /// Batches against a do-nothing opponent train on `still_dense_weight`

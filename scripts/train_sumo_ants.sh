@@ -130,6 +130,7 @@ if run figures; then
   # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).
   mkdir -p "$OUT/figures"
   cp "$RUNS/selfplay-train/curves.png" "$OUT/figures/selfplay-curves.png"
+  cp "$RUNS/selfplay-fall/curves.png" "$OUT/figures/selfplay-fall-curves.png"
   cp "$RUNS/dynamics/figure5.png" "$OUT/figures/figure5.png"
   cp "$RUNS/dynamics/figure5.csv" "$OUT/figures/figure5.csv"
   for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done

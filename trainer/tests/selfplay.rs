@@ -12,6 +12,15 @@ use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
 
 const QUIET: RunOptions = RunOptions { quiet: true };
 
+/// libtorch's random generator is one per process and every new agent
+/// reseeds it, so two of these tests training at once would draw from each
+/// other's stream: each test holds this lock while it trains.
+static TORCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn torch_alone() -> std::sync::MutexGuard<'static, ()> {
+    TORCH.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Sumo Ants cut at 30 steps: a short game where the dense shaping reward
 /// (distance to the ring's centre, control and contact costs) is most of
 /// the signal. The dense weight stays at 1 (no annealing within the run),
@@ -35,6 +44,7 @@ fn mean(v: &[f64]) -> f64 {
 
 #[test]
 fn ppo_return_rises_on_a_short_game() {
+    let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
     let logs = selfplay::run(&short_game(1), 25, tmp.path(), &QUIET).unwrap();
@@ -99,6 +109,7 @@ fn exported(dir: &Path, out: &Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn resumed_run_ends_where_an_uninterrupted_one_does() {
+    let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
     let mut s = short_game(4);
@@ -135,6 +146,7 @@ fn resumed_run_ends_where_an_uninterrupted_one_does() {
 /// refused before anything is written.
 #[test]
 fn snapshots_import_as_a_run() {
+    let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
     let mut s = short_game(6);
@@ -261,6 +273,7 @@ fn snapshots_import_as_a_run() {
 /// outcome; without it, the sparse outcome alone.
 #[test]
 fn still_batches_keep_their_dense_weight() {
+    let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
     let mut s = short_game(8);
@@ -388,6 +401,7 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
 /// on the whole state and on the opponent block; Figure 5 is drawn.
 #[test]
 fn dynamics_beats_predicting_no_change() {
+    let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
     let agents = tmp.path().join("agents");

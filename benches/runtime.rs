@@ -13,7 +13,7 @@ use criterion::{
     BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main,
 };
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{Agent, AttackConfig, AttackKind, Runtime, RuntimeOptions};
+use dmat::{Agent, AttackConfig, AttackKind, Backend, CheckConfig, Runtime, RuntimeOptions};
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,18 +27,16 @@ fn observations(n: usize, dim: usize, seed: u64) -> Array2<f32> {
 }
 
 /// The bundle lives in a tempdir that must outlive the runtime's use.
-fn open_runtime() -> (tempfile::TempDir, Runtime) {
-    let dir = tempfile::tempdir().expect("tempdir");
-    write_bundle(dir.path(), &SynthSpec::realistic(1)).expect("write the synthetic bundle");
-    let rt = Runtime::open(
-        dir.path(),
+fn open_runtime(dir: &std::path::Path, backend: Backend) -> Runtime {
+    Runtime::open(
+        dir,
         &RuntimeOptions {
             ort_library: None,
             intra_threads: 1,
+            backend,
         },
     )
-    .expect("open the synthetic bundle (is ORT_DYLIB_PATH set? eval \"$(bash scripts/setup.sh)\")");
-    (dir, rt)
+    .expect("open the synthetic bundle (is ORT_DYLIB_PATH set? eval \"$(bash scripts/setup.sh)\")")
 }
 
 fn fla_h1_k5() -> AttackConfig {
@@ -68,11 +66,18 @@ fn configure<'a>(
 }
 
 fn benches(c: &mut Criterion) {
-    let (_dir, mut rt) = open_runtime();
-    let info = rt.info().clone();
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_bundle(dir.path(), &SynthSpec::realistic(1)).expect("write the synthetic bundle");
+    for backend in [Backend::Native, Backend::Ort] {
+        let mut rt = open_runtime(dir.path(), backend);
+        bench_backend(c, &mut rt, backend.name());
+    }
+}
 
+fn bench_backend(c: &mut Criterion, rt: &mut Runtime, tag: &str) {
+    let info = rt.info().clone();
     {
-        let mut g = configure(c, "act_victim");
+        let mut g = configure(c, &format!("act_victim/{tag}"));
         for &n in &BATCHES {
             let obs = observations(n, info.obs_vic, 10 + n as u64);
             rt.act(Agent::Victim, obs.view()).expect("warm-up act");
@@ -88,14 +93,14 @@ fn benches(c: &mut Criterion) {
         ("perturb_fla_h1_k5", fla_h1_k5()),
         ("perturb_mad_k5", mad_k5()),
     ] {
-        let mut g = configure(c, name);
+        let mut g = configure(c, &format!("{name}/{tag}"));
         // Calls take up to tens of milliseconds: the same iteration count in
         // every sample keeps the whole group inside its measurement time.
         g.sampling_mode(SamplingMode::Flat);
         for &n in &BATCHES {
             let oa = observations(n, info.obs_att, 20 + n as u64);
             let ov = observations(n, info.obs_vic, 30 + n as u64);
-            // The first call builds the attack's session lazily.
+            // The first call builds the attack's session or plan.
             rt.perturb(oa.view(), ov.view(), &cfg)
                 .expect("warm-up perturb");
             g.throughput(Throughput::Elements(n as u64));
@@ -108,6 +113,29 @@ fn benches(c: &mut Criterion) {
                 })
             });
         }
+        g.finish();
+    }
+
+    {
+        let mut g = configure(c, &format!("check/{tag}"));
+        g.sampling_mode(SamplingMode::Flat);
+        let cfg = CheckConfig::default();
+        let oa = observations(1, info.obs_att, 40);
+        let ov = observations(1, info.obs_vic, 41);
+        let aa = observations(1, info.act_att, 42);
+        let av = observations(1, info.act_vic, 43);
+        let prev = dmat::Previous {
+            obs_att: oa.view(),
+            obs_vic: ov.view(),
+            act_att: aa.view(),
+            act_vic: av.view(),
+        };
+        rt.check(oa.view(), ov.view(), Some(prev), &cfg)
+            .expect("warm-up check");
+        g.throughput(Throughput::Elements(1));
+        g.bench_function(BenchmarkId::from_parameter(1), |b| {
+            b.iter(|| black_box(rt.check(oa.view(), ov.view(), Some(prev), &cfg).unwrap()))
+        });
         g.finish();
     }
 }

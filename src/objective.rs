@@ -162,6 +162,14 @@ impl Builder<'_> {
 /// Builds the objective graph of `kind` and its gradient, as an ONNX model
 /// with inputs [`INPUTS`] and outputs [`OUTPUTS`].
 pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProto, String> {
+    let g = gradient_graph(nets, kind)?;
+    export::to_model(&g, &format!("dmat_{}_grad", kind.label()))
+}
+
+/// The IR behind [`gradient_model`], for the native executor: output 0 is
+/// the objective, output 1 its gradient, so a run that asks for output 0
+/// alone is the objective-only evaluation.
+pub fn gradient_graph(nets: &NetGraphs, kind: ObjectiveKind) -> Result<Graph, String> {
     let (mut g, j, delta) = objective_graph(nets, kind)?;
     // Each sample's J depends only on its own row, so the gradient of the
     // column of J's (seeded with ones) is the batch of per-sample gradients.
@@ -169,7 +177,7 @@ pub fn gradient_model(nets: &NetGraphs, kind: ObjectiveKind) -> Result<ModelProt
     let j = per_sample(&mut g, j)?;
     g.output(OUTPUTS[0], j);
     g.output(OUTPUTS[1], grad);
-    export::to_model(&g, &format!("dmat_{}_grad", kind.label()))
+    Ok(g)
 }
 
 /// The objective alone (inputs [`INPUTS`], output `objective`): PGD's last

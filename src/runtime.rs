@@ -10,18 +10,89 @@ use crate::attack::{self, AttackConfig, AttackKind, Perturbation};
 use crate::bundle::{Bundle, NetworkId};
 use crate::check::{self, CheckConfig, CheckReport, Previous};
 use crate::error::{Error, Result};
+use crate::exec::Executor;
 use crate::graph::{Graph, import};
 use crate::objective::{self, NetGraphs, ObjectiveKind};
 use crate::onnx::proto::ModelProto;
 use crate::session::{Net, init_runtime_library};
+
+/// Which executor runs the networks and attacks of a call.
+///
+/// Both run the same graphs and agree to within float rounding; the native
+/// one avoids ONNX Runtime's per-node dispatch, which dominates small
+/// batches. A training run records the backend it started with so that a
+/// resumed run replays the same numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum Backend {
+    /// Native up to [`NATIVE_MAX_BATCH`] rows, ONNX Runtime above.
+    #[default]
+    Auto,
+    /// The runtime's own executor (`exec`) at every batch size.
+    Native,
+    /// ONNX Runtime at every batch size.
+    Ort,
+}
+
+/// The largest batch `Backend::Auto` gives the native executor: below it the
+/// native executor was faster for every call measured (`act`, `perturb` fla
+/// and mad) on the 2-core reference machine, above it ONNX Runtime's larger
+/// products win for `act` and `fla` (README, "Performance").
+pub const NATIVE_MAX_BATCH: usize = 16;
+
+impl Backend {
+    pub const ALL: [Backend; 3] = [Backend::Auto, Backend::Native, Backend::Ort];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Native => "native",
+            Backend::Ort => "ort",
+        }
+    }
+
+    /// The executor a call of `batch` rows runs on: `Native` or `Ort`.
+    pub fn resolve(self, batch: usize) -> Backend {
+        match self {
+            Backend::Auto if batch <= NATIVE_MAX_BATCH => Backend::Native,
+            Backend::Auto => Backend::Ort,
+            other => other,
+        }
+    }
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Backend::ALL
+            .into_iter()
+            .find(|b| b.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "backend",
+                    format!("unknown backend `{s}` (known: auto, native, ort)"),
+                )
+            })
+    }
+}
 
 /// How to open a runtime.
 #[derive(Clone, Debug)]
 pub struct RuntimeOptions {
     /// ONNX Runtime shared library; `None`: `ORT_DYLIB_PATH`, then beside libdmat.
     pub ort_library: Option<PathBuf>,
-    /// Intra-op threads of every session. 1 suits batch-1 control loops.
+    /// Threads one call may use: ONNX Runtime's intra-op threads, and on the
+    /// native side the number of row chunks of a batch of at least
+    /// [`crate::exec::MIN_ROWS_PER_THREAD`] rows per thread. 1 suits batch-1
+    /// control loops.
     pub intra_threads: usize,
+    /// Which executor runs calls.
+    pub backend: Backend,
 }
 
 impl Default for RuntimeOptions {
@@ -29,6 +100,7 @@ impl Default for RuntimeOptions {
         RuntimeOptions {
             ort_library: None,
             intra_threads: 1,
+            backend: Backend::Auto,
         }
     }
 }
@@ -75,6 +147,11 @@ pub struct Runtime {
     /// Gradient graphs and their sessions, keyed by the objective's `Debug` form.
     attack_models: HashMap<String, ModelProto>,
     attack_nets: HashMap<String, (Net, Net)>,
+    backend: Backend,
+    /// Native executors of the networks and of the attack gradient graphs
+    /// (inputs `obs_att`, `obs_vic`, `delta`; δ varies within a call).
+    native_nets: HashMap<NetworkId, Executor>,
+    native_attacks: HashMap<String, Executor>,
     /// `obs_scale` of the victim on the opponent block.
     block_scale: Vec<f32>,
 }
@@ -203,6 +280,9 @@ impl Runtime {
             sessions,
             attack_models: HashMap::new(),
             attack_nets: HashMap::new(),
+            backend: opts.backend,
+            native_nets: HashMap::new(),
+            native_attacks: HashMap::new(),
             block_scale,
             bundle,
         };
@@ -235,6 +315,82 @@ impl Runtime {
 
     pub fn bundle(&self) -> &Bundle {
         &self.bundle
+    }
+
+    /// The backend asked for at open.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    /// The executor a call of `batch` rows runs on: `Native` or `Ort`.
+    pub fn backend_for(&self, batch: usize) -> Backend {
+        self.backend.resolve(batch)
+    }
+
+    /// Bytes held by the native executor's plans (buffers and packed
+    /// weights), for memory accounting.
+    pub fn native_bytes(&self) -> usize {
+        self.native_nets
+            .values()
+            .chain(self.native_attacks.values())
+            .map(Executor::bytes)
+            .sum()
+    }
+
+    /// What the native executor does for one perturbation call of `cfg`
+    /// at batch `batch`: `(kernels per PGD step, multiply-adds once per call,
+    /// multiply-adds per PGD step)`.
+    pub fn native_cost(
+        &mut self,
+        cfg: &AttackConfig,
+        batch: usize,
+    ) -> Result<(usize, usize, usize)> {
+        cfg.validate()?;
+        let kind = self.objective_for(cfg)?;
+        let label = kind.label();
+        let exec = self.native_attack(kind)?;
+        let r = exec
+            .kernels(batch)
+            .and_then(|k| exec.macs(batch, 0b11).map(|(f, v)| (k, f, v)));
+        r.map_err(|m| self.native_error(&label, m))
+    }
+
+    fn native_error(&self, what: &str, msg: String) -> Error {
+        Error::Graph {
+            file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
+            node: what.into(),
+            op: "native executor".into(),
+            msg,
+        }
+    }
+
+    /// The native executor of a network, made on first use.
+    fn native_net(&mut self, id: NetworkId) -> &mut Executor {
+        let threads = self.threads;
+        let nets = &self.nets;
+        self.native_nets.entry(id).or_insert_with(|| {
+            let g = match id {
+                NetworkId::VictimPolicy => &nets.victim_policy,
+                NetworkId::VictimValue => &nets.victim_value,
+                NetworkId::AttackerPolicy => &nets.attacker_policy,
+                NetworkId::AttackerValue => &nets.attacker_value,
+                NetworkId::Dynamics => &nets.dynamics,
+                NetworkId::RsQ => nets.rs_q.as_ref().expect("rs_q is loaded when used"),
+            };
+            Executor::new(g.clone(), Vec::new(), threads)
+        })
+    }
+
+    /// The native executor of an objective's gradient graph, made on first use.
+    fn native_attack(&mut self, kind: ObjectiveKind) -> Result<&mut Executor> {
+        let key = format!("{kind:?}");
+        if !self.native_attacks.contains_key(&key) {
+            let g = objective::gradient_graph(&self.nets, kind)
+                .map_err(|msg| self.objective_error(kind, msg))?;
+            self.native_attacks
+                .insert(key.clone(), Executor::new(g, vec![2], self.threads));
+        }
+        Ok(self.native_attacks.get_mut(&key).expect("inserted"))
     }
 
     fn mad_available(&self) -> bool {
@@ -308,6 +464,31 @@ impl Runtime {
         id: NetworkId,
         inputs: &[ArrayView2<'_, f32>],
     ) -> Result<Vec<ndarray::ArrayD<f32>>> {
+        let n = inputs.first().map_or(0, |x| x.nrows());
+        if self.backend_for(n) == Backend::Native {
+            let data: Vec<_> = inputs.iter().map(|x| x.as_standard_layout()).collect();
+            let slices: Vec<&[f32]> = data
+                .iter()
+                .map(|x| x.as_slice().expect("standard layout"))
+                .collect();
+            let exec = self.native_net(id);
+            let outs = exec.begin(n, &slices).and_then(|()| {
+                exec.run(u64::MAX)?;
+                Ok((0..exec.graph().outputs.len())
+                    .map(|k| {
+                        ndarray::ArrayD::from_shape_vec(
+                            ndarray::IxDyn(&[exec.output_width(k).max(1) * n]),
+                            exec.output(k),
+                        )
+                    })
+                    .collect::<Vec<_>>())
+            });
+            let outs = outs.map_err(|msg| self.native_error(id.name(), msg))?;
+            return outs
+                .into_iter()
+                .map(|o| o.map_err(|e| self.native_error(id.name(), e.to_string())))
+                .collect();
+        }
         let net = self
             .sessions
             .get_mut(&id)
@@ -425,6 +606,52 @@ impl Runtime {
                 Vec::new(),
                 Vec::new(),
             ),
+            Some(_) if self.backend_for(n) == Backend::Native => {
+                let kind = self.objective_for(cfg)?;
+                let k = self.info.opponent_block.len();
+                let oa = obs_att.as_standard_layout();
+                let ov = obs_vic.as_standard_layout();
+                let zeros = vec![0.0f32; n * k];
+                let label = kind.label();
+                let exec = self.native_attack(kind)?;
+                let started = exec.begin(
+                    n,
+                    &[
+                        oa.as_slice().expect("standard layout"),
+                        ov.as_slice().expect("standard layout"),
+                        &zeros,
+                    ],
+                );
+                if let Err(msg) = started {
+                    return Err(self.native_error(&label, msg));
+                }
+                // Both closures of one PGD run drive the same executor.
+                let cell = std::cell::RefCell::new(exec);
+                let run = |d: ArrayView2<'_, f32>, mask: u64| -> Result<()> {
+                    let mut e = cell.borrow_mut();
+                    let d = d.as_standard_layout();
+                    e.set(2, d.as_slice().expect("standard layout"))
+                        .and_then(|()| e.run(mask))
+                        .map_err(|m| Error::invalid(format!("{label} (native executor)"), m))
+                };
+                attack::pgd(
+                    cfg,
+                    &radius,
+                    &step,
+                    n,
+                    |d| {
+                        run(d, 0b11)?;
+                        let e = cell.borrow();
+                        let g = Array2::from_shape_vec((n, k), e.output(1))
+                            .map_err(|x| Error::invalid("attack gradient", x.to_string()))?;
+                        Ok((e.output(0), g))
+                    },
+                    |d| {
+                        run(d, 0b01)?;
+                        Ok(cell.borrow().output(0))
+                    },
+                )?
+            }
             Some(_) => {
                 let kind = self.objective_for(cfg)?;
                 let (grad_net, obj_net) = self.attack_nets(kind)?;
@@ -459,6 +686,46 @@ impl Runtime {
             objective,
             objective_at_zero: at_zero,
         })
+    }
+
+    /// The attack objective `J(δ)` per sample and its gradient `∂J/∂δ`
+    /// (`[N, k]`) at a given δ on the opponent block, as one PGD step sees
+    /// them, on the backend this batch size resolves to.
+    pub fn objective_and_gradient(
+        &mut self,
+        obs_att: ArrayView2<'_, f32>,
+        obs_vic: ArrayView2<'_, f32>,
+        delta: ArrayView2<'_, f32>,
+        cfg: &AttackConfig,
+    ) -> Result<(Vec<f32>, Array2<f32>)> {
+        cfg.validate()?;
+        let n = obs_att.nrows();
+        let k = self.info.opponent_block.len();
+        ensure_rows("attacker observation", &obs_att, self.info.obs_att, None)?;
+        ensure_rows("victim observation", &obs_vic, self.info.obs_vic, Some(n))?;
+        ensure_rows("delta", &delta, k, Some(n))?;
+        let kind = self.objective_for(cfg)?;
+        if self.backend_for(n) == Backend::Native {
+            let (oa, ov, d) = (
+                obs_att.as_standard_layout(),
+                obs_vic.as_standard_layout(),
+                delta.as_standard_layout(),
+            );
+            let label = kind.label();
+            let exec = self.native_attack(kind)?;
+            let slices =
+                [oa.as_slice(), ov.as_slice(), d.as_slice()].map(|x| x.expect("standard layout"));
+            let ran = exec.begin(n, &slices).and_then(|()| exec.run(0b11));
+            let (j, g) = (exec.output(0), exec.output(1));
+            ran.map_err(|msg| self.native_error(&label, msg))?;
+            let g = Array2::from_shape_vec((n, k), g)
+                .map_err(|x| Error::invalid("attack gradient", x.to_string()))?;
+            return Ok((j, g));
+        }
+        let (grad_net, _) = self.attack_nets(kind)?;
+        let mut out = grad_net.run(&[obs_att.into_dyn(), obs_vic.into_dyn(), delta.into_dyn()])?;
+        let g = to_2d(out.swap_remove(1), n, "attack gradient")?;
+        Ok((out.swap_remove(0).iter().copied().collect(), g))
     }
 
     /// Online robustness check of the current state (see [`CheckReport`]).

@@ -10,7 +10,7 @@
 //! broadcasting.
 
 pub mod autodiff;
-mod columns;
+pub(crate) mod columns;
 pub mod export;
 pub mod import;
 mod shape;

@@ -27,9 +27,11 @@
 /*
  Version of the C ABI described by this header; dmat_abi_version() returns
  the library's. They differ when the program was compiled against another
- dmat.h than the libdmat it runs with.
+ dmat.h than the libdmat it runs with. Raised whenever a function, struct
+ or enum changes (2: DmatOpenOptions.backend, DmatBackend,
+ dmat_runtime_backend(), dmat_runtime_backend_for()).
  */
-#define DMAT_ABI_VERSION 1
+#define DMAT_ABI_VERSION 2
 
 /*
  Version of dmat this header was generated from (major).
@@ -74,8 +76,9 @@ enum DmatStatus
    */
   DMAT_STATUS_NON_FINITE = 102,
   /*
-   A setting is out of range: an unknown agent, attack or start, a
-   negative eps, a batch of 0, an output buffer overlapping an input.
+   A setting is out of range: an unknown agent, attack, start or
+   backend, a negative eps, a batch of 0, an output buffer overlapping
+   an input.
    */
   DMAT_STATUS_INVALID_ARGUMENT = 103,
   /*
@@ -130,6 +133,37 @@ enum DmatStatus
 typedef enum DmatStatus DmatStatus;
 #else
 typedef uint32_t DmatStatus;
+#endif // __STDC_VERSION__ >= 202311L
+#endif // __cplusplus
+
+/*
+ Which executor runs the networks and attacks of a runtime's calls. Both
+ run the same graphs and agree to within float rounding.
+ */
+enum DmatBackend
+#if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+  : uint32_t
+#endif // defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+ {
+  /*
+   dmat's own executor for small batches, ONNX Runtime for large ones
+   (dmat_runtime_backend_for() says which a batch size gets).
+   */
+  DMAT_BACKEND_AUTO = 0,
+  /*
+   dmat's own executor at every batch size.
+   */
+  DMAT_BACKEND_NATIVE = 1,
+  /*
+   ONNX Runtime at every batch size.
+   */
+  DMAT_BACKEND_ORT = 2,
+};
+#ifndef __cplusplus
+#if __STDC_VERSION__ >= 202311L
+typedef enum DmatBackend DmatBackend;
+#else
+typedef uint32_t DmatBackend;
 #endif // __STDC_VERSION__ >= 202311L
 #endif // __cplusplus
 
@@ -237,19 +271,25 @@ typedef uint32_t DmatStart;
 typedef struct DmatRuntime DmatRuntime;
 
 /*
- How to open a runtime; a NULL options pointer means all defaults.
+ How to open a runtime; a NULL options pointer, or a zeroed struct, means
+ all defaults.
  */
 typedef struct DmatOpenOptions {
   /*
    ONNX Runtime shared library (the file, or a folder holding it), UTF-8.
    NULL: $ORT_DYLIB_PATH, then beside libdmat. Loaded once per process:
-   the first successful load wins and later paths are ignored.
+   the first successful load wins and later paths are ignored. Loaded
+   whatever the backend.
    */
   const char *ort_library;
   /*
    Intra-op threads of every session; 0 means the default, 1.
    */
   uint32_t intra_threads;
+  /*
+   Which executor runs the calls; 0 is DMAT_BACKEND_AUTO (the default).
+   */
+  DmatBackend backend;
 } DmatOpenOptions;
 
 /*
@@ -400,7 +440,8 @@ const char *dmat_version(void);
  attack; on success *out is a new runtime to free with dmat_runtime_free().
  Returns DMAT_STATUS_OK; NULL_POINTER, UTF8, INVALID_ARGUMENT, IO, MANIFEST,
  SHA_MISMATCH, ONNX, UNSUPPORTED_OP, GRAPH, LIBRARY, ORT; *out is left
- unchanged on failure.
+ unchanged on failure (an unknown options->backend is INVALID_ARGUMENT,
+ refused before the bundle is read or ONNX Runtime loaded).
  Nullable: options (all defaults).
  */
 DmatStatus dmat_runtime_open(const char *bundle_dir,
@@ -429,6 +470,23 @@ DmatStatus dmat_runtime_info(const struct DmatRuntime *rt, struct DmatInfo *out)
  Nullable: out when out_len is 0 and the block is empty.
  */
 DmatStatus dmat_runtime_opponent_block(const struct DmatRuntime *rt, size_t *out, size_t out_len);
+
+/*
+ Writes to *out the backend asked for at open (options->backend;
+ DMAT_BACKEND_AUTO for NULL options).
+ Returns DMAT_STATUS_OK or NULL_POINTER.
+ Nullable: none.
+ */
+DmatStatus dmat_runtime_backend(const struct DmatRuntime *rt, DmatBackend *out);
+
+/*
+ Writes to *out the executor a call of batch rows runs on:
+ DMAT_BACKEND_NATIVE or DMAT_BACKEND_ORT, never DMAT_BACKEND_AUTO (which
+ picks one by the batch size).
+ Returns DMAT_STATUS_OK; NULL_POINTER, INVALID_ARGUMENT (batch 0).
+ Nullable: none.
+ */
+DmatStatus dmat_runtime_backend_for(const struct DmatRuntime *rt, size_t batch, DmatBackend *out);
 
 /*
  Runs an agent's policy on a batch of observations (obs: batch x obs_dim of

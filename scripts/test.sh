@@ -4,7 +4,8 @@
 #   whole workspace (warnings are errors) -> Rust tests of the workspace (unit,
 #   integration, examples, benches in test mode, doc tests; the C header drift
 #   check is one of them; the games' rule tests) -> the C ABI test
-#   program compiled against include/dmat.h and target/debug/libdmat.so.
+#   program compiled against include/dmat.h and target/debug/libdmat.so,
+#   run once per executor (DmatOpenOptions.backend native, then ort).
 # Exits non-zero on the first failure.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -32,7 +33,7 @@ cargo test --workspace --all-targets --all-features
 step "test: cargo test --workspace --doc --all-features"
 cargo test --workspace --doc --all-features
 
-step "C ABI: tests/c/test_abi.c against include/dmat.h and libdmat.so"
+step "C ABI: tests/c/test_abi.c against include/dmat.h and libdmat.so (native and ort backends)"
 cargo build --lib
 LIB_DIR="$TARGET_DIR/debug"
 [ -f "$LIB_DIR/libdmat.so" ] || { echo "$LIB_DIR/libdmat.so was not built" >&2; exit 1; }
@@ -42,7 +43,11 @@ mkdir -p "$BUNDLES"
 cargo run --quiet --example make_test_bundles -- "$BUNDLES"
 CFLAGS=(-std=c11 -Wall -Wextra -Wpedantic -Werror -Iinclude)
 cc "${CFLAGS[@]}" tests/c/test_abi.c -L"$LIB_DIR" -ldmat -Wl,-rpath,"$LIB_DIR" -o "$TARGET_DIR/test_abi"
-"$TARGET_DIR/test_abi" "$BUNDLES/"
+# One process per backend: ONNX Runtime loads once per process, and the
+# program checks a bad library path before its first successful open.
+for backend in native ort; do
+  "$TARGET_DIR/test_abi" "$BUNDLES/" "$backend"
+done
 
 step "C ABI: ONNX Runtime found beside libdmat.so (ORT_DYLIB_PATH unset)"
 BESIDE="$TARGET_DIR/ort_beside"

@@ -3,18 +3,19 @@
 //! Gradient oracles, neither of which shares code with `graph::autodiff`:
 //! - hand-written f64 backpropagation through the bundle's MLPs (below),
 //!   tolerance `1e-3 · max(1, |g|)` per entry (the runtime computes in f32);
-//! - central finite differences of the objective as ONNX Runtime computes it
+//! - central finite differences of the objective as the runtime computes it
 //!   (f32, step 1e-2), tolerance `5e-3 · max(1, |g|)` per entry.
+//!
+//! Every test runs on both executors (native and ONNX Runtime).
 
 // Index loops mirror the formulas of the hand-written references.
 #![allow(clippy::needless_range_loop)]
 
 use dmat::attack::Start;
 use dmat::onnx::mlp::{Activation, Mlp};
-use dmat::session::Net;
 use dmat::synth::{SynthBundle, SynthSpec, write_bundle};
 use dmat::{
-    Agent, AttackConfig, AttackKind, CheckConfig, Error, Previous, Runtime, RuntimeOptions,
+    Agent, AttackConfig, AttackKind, Backend, CheckConfig, Error, Previous, Runtime, RuntimeOptions,
 };
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -278,10 +279,20 @@ impl Ref<'_> {
 
 // ---- fixtures ------------------------------------------------------------------
 
-fn open_small(seed: u64) -> (tempfile::TempDir, SynthBundle, Runtime) {
+/// Every test runs on both executors.
+const BACKENDS: [Backend; 2] = [Backend::Native, Backend::Ort];
+
+fn opts(backend: Backend) -> RuntimeOptions {
+    RuntimeOptions {
+        backend,
+        ..RuntimeOptions::default()
+    }
+}
+
+fn open_small(seed: u64, backend: Backend) -> (tempfile::TempDir, SynthBundle, Runtime) {
     let dir = tempfile::tempdir().unwrap();
     let b = write_bundle(dir.path(), &SynthSpec::small(seed)).unwrap();
-    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).expect("open synthetic bundle");
+    let rt = Runtime::open(dir.path(), &opts(backend)).expect("open synthetic bundle");
     (dir, b, rt)
 }
 
@@ -343,7 +354,13 @@ fn configs() -> Vec<(String, AttackConfig)> {
 
 #[test]
 fn gradients_match_f64_backprop_and_finite_differences() {
-    let (_dir, b, rt) = open_small(11);
+    for backend in BACKENDS {
+        gradients_match_f64_backprop_and_finite_differences_on(backend);
+    }
+}
+
+fn gradients_match_f64_backprop_and_finite_differences_on(backend: Backend) {
+    let (_dir, b, rt) = open_small(11, backend);
     check_gradients(&b, rt);
 }
 
@@ -351,13 +368,19 @@ fn gradients_match_f64_backprop_and_finite_differences() {
 /// through the dynamics model: other column sets in the differentiator.
 #[test]
 fn gradients_match_without_attacker_self_block() {
+    for backend in BACKENDS {
+        gradients_match_without_attacker_self_block_on(backend);
+    }
+}
+
+fn gradients_match_without_attacker_self_block_on(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
     let spec = SynthSpec {
         self_block: None,
         ..SynthSpec::small(21)
     };
     let b = write_bundle(dir.path(), &spec).unwrap();
-    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    let rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     check_gradients(&b, rt);
 }
 
@@ -365,6 +388,12 @@ fn gradients_match_without_attacker_self_block() {
 /// column set of the observation they are placed in.
 #[test]
 fn gradients_match_with_unsorted_opponent_ranges() {
+    for backend in BACKENDS {
+        gradients_match_with_unsorted_opponent_ranges_on(backend);
+    }
+}
+
+fn gradients_match_with_unsorted_opponent_ranges_on(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
     let spec = SynthSpec {
         block: vec![[9, 12], [2, 5]],
@@ -372,7 +401,7 @@ fn gradients_match_with_unsorted_opponent_ranges() {
         ..SynthSpec::small(22)
     };
     let b = write_bundle(dir.path(), &spec).unwrap();
-    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    let rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     check_gradients(&b, rt);
 }
 
@@ -388,19 +417,14 @@ fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
         scale[r.block[c]] * rng.random_range(-0.5f32..0.5)
     });
     for (name, cfg) in configs() {
-        let model = rt.gradient_graph(&cfg).unwrap();
-        let mut net = Net::from_model(&model, &name, 1).unwrap();
-        let run = |net: &mut Net, d: &Array2<f32>| {
-            let out = net
-                .run(&[
-                    oa.view().into_dyn(),
-                    ov.view().into_dyn(),
-                    d.view().into_dyn(),
-                ])
+        let name = format!("{name} ({})", rt.backend());
+        let mut run = |d: &Array2<f32>| {
+            let (j, g) = rt
+                .objective_and_gradient(oa.view(), ov.view(), d.view(), &cfg)
                 .unwrap();
-            (out[0].clone(), out[1].clone())
+            (ndarray::Array1::from(j), g)
         };
-        let (j, g) = run(&mut net, &delta);
+        let (j, g) = run(&delta);
         assert_eq!(g.shape(), &[n, k], "{name}: gradient shape");
         for s in 0..n {
             let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
@@ -431,8 +455,7 @@ fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
                 dp[[s, c]] += hstep;
                 let mut dm = delta.clone();
                 dm[[s, c]] -= hstep;
-                let fd = (run(&mut net, &dp).0[[s]] as f64 - run(&mut net, &dm).0[[s]] as f64)
-                    / (2.0 * hstep as f64);
+                let fd = (run(&dp).0[[s]] as f64 - run(&dm).0[[s]] as f64) / (2.0 * hstep as f64);
                 assert!(
                     (a - fd).abs() <= 5e-3 * a.abs().max(1.0),
                     "{name}: ∂J/∂δ[{s},{c}] = {a}, finite difference {fd}"
@@ -444,7 +467,15 @@ fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
 
 #[test]
 fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_block() {
-    let (_dir, b, mut rt) = open_small(12);
+    for backend in BACKENDS {
+        every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_block_on(backend);
+    }
+}
+
+fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_block_on(
+    backend: Backend,
+) {
+    let (_dir, b, mut rt) = open_small(12, backend);
     let r = reference(&b);
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let n = 16;
@@ -514,7 +545,13 @@ fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_bloc
 
 #[test]
 fn zero_eps_changes_nothing_and_seeds_are_deterministic() {
-    let (_dir, b, mut rt) = open_small(13);
+    for backend in BACKENDS {
+        zero_eps_changes_nothing_and_seeds_are_deterministic_on(backend);
+    }
+}
+
+fn zero_eps_changes_nothing_and_seeds_are_deterministic_on(backend: Backend) {
+    let (_dir, b, mut rt) = open_small(13, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let oa = observations(&b.attacker_value, 4, &mut rng);
     let ov = observations(&b.victim_value, 4, &mut rng);
@@ -546,7 +583,13 @@ fn zero_eps_changes_nothing_and_seeds_are_deterministic() {
 
 #[test]
 fn bad_inputs_are_refused_with_their_own_errors() {
-    let (dir, b, mut rt) = open_small(14);
+    for backend in BACKENDS {
+        bad_inputs_are_refused_with_their_own_errors_on(backend);
+    }
+}
+
+fn bad_inputs_are_refused_with_their_own_errors_on(backend: Backend) {
+    let (dir, b, mut rt) = open_small(14, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let oa = observations(&b.attacker_value, 2, &mut rng);
     let mut ov = observations(&b.victim_value, 2, &mut rng);
@@ -592,7 +635,7 @@ fn bad_inputs_are_refused_with_their_own_errors() {
         },
     )
     .unwrap();
-    let mut rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    let mut rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     let oa = observations(&b.attacker_value, 1, &mut rng);
     let ov = observations(&b.victim_value, 1, &mut rng);
     for k in [AttackKind::Rs, AttackKind::RsMad] {
@@ -605,7 +648,13 @@ fn bad_inputs_are_refused_with_their_own_errors() {
 
 #[test]
 fn act_and_value_match_the_f64_networks() {
-    let (_dir, b, mut rt) = open_small(16);
+    for backend in BACKENDS {
+        act_and_value_match_the_f64_networks_on(backend);
+    }
+}
+
+fn act_and_value_match_the_f64_networks_on(backend: Backend) {
+    let (_dir, b, mut rt) = open_small(16, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let ov = observations(&b.victim_value, 5, &mut rng);
     let oa = observations(&b.attacker_value, 5, &mut rng);
@@ -640,7 +689,13 @@ fn act_and_value_match_the_f64_networks() {
 
 #[test]
 fn check_reports_drop_deviation_and_flags_surprising_blocks() {
-    let (_dir, b, mut rt) = open_small(17);
+    for backend in BACKENDS {
+        check_reports_drop_deviation_and_flags_surprising_blocks_on(backend);
+    }
+}
+
+fn check_reports_drop_deviation_and_flags_surprising_blocks_on(backend: Backend) {
+    let (_dir, b, mut rt) = open_small(17, backend);
     let r = reference(&b);
     let mut rng = ChaCha8Rng::seed_from_u64(10);
     let n = 4;
@@ -725,6 +780,12 @@ fn check_reports_drop_deviation_and_flags_surprising_blocks() {
 /// still matches both oracles.
 #[test]
 fn gradients_match_for_a_foreign_style_policy() {
+    for backend in BACKENDS {
+        gradients_match_for_a_foreign_style_policy_on(backend);
+    }
+}
+
+fn gradients_match_for_a_foreign_style_policy_on(backend: Backend) {
     use dmat::manifest::{Manifest, NetworkSpec};
     use dmat::onnx::mlp::Linear;
     use dmat::onnx::proto::{
@@ -836,6 +897,6 @@ fn gradients_match_for_a_foreign_style_policy() {
     manifest.write(dir.path()).unwrap();
     b.manifest = manifest;
     b.victim_policy = mlp;
-    let rt = Runtime::open(dir.path(), &RuntimeOptions::default()).unwrap();
+    let rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     check_gradients(&b, rt);
 }

@@ -26,11 +26,19 @@ fn obs(n: usize, d: usize, rng: &mut ChaCha8Rng) -> Array2<f32> {
 }
 
 fn close(what: &str, a: &[f32], b: &[f32]) {
+    close_to_scale(what, a, b, 1.0);
+}
+
+/// Within 1e-5 relative to the larger of the two and of `scale`: an
+/// objective that is a difference of values (fla's V_a − V_v, each near 100
+/// on Sumo Ants, their difference near 0.2) carries the rounding of its
+/// terms, not of its result.
+fn close_to_scale(what: &str, a: &[f32], b: &[f32], scale: f32) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
     for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
         assert!(
-            (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1.0),
-            "{what}[{i}]: native {x}, ONNX Runtime {y}"
+            (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(scale),
+            "{what}[{i}]: native {x}, ONNX Runtime {y} (scale {scale})"
         );
     }
 }
@@ -182,4 +190,112 @@ fn native_bits_do_not_depend_on_batch_split_repeat_or_threads() {
         let row = one.act(Agent::Victim, ov.slice(s![r..r + 1, ..])).unwrap();
         assert_eq!(row.row(0), a1.row(r));
     }
+}
+
+/// On every shipped Sumo Ants bundle, every attack at a fixed seed gives
+/// the same δ on both executors, with objectives within 1e-5 relative to
+/// the size of their terms. Where PGD's path forks (a gradient entry near
+/// zero takes the other sign on one executor), the samples are counted, and
+/// at each executor's δ the two executors' objectives and gradients agree.
+#[test]
+fn shipped_bundles_give_the_same_perturbations_on_both_backends() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("onnx/sumo-ants");
+    let mut dirs: Vec<_> = std::fs::read_dir(&root)
+        .expect("onnx/sumo-ants")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("bundle.json").is_file())
+        .collect();
+    dirs.sort();
+    assert!(
+        dirs.len() >= 8,
+        "{} bundles under {}",
+        dirs.len(),
+        root.display()
+    );
+    let n = 32;
+    let (mut samples, mut forked) = (0usize, 0usize);
+    for dir in &dirs {
+        let mut nat = open(dir, Backend::Native, 1);
+        let mut ort = open(dir, Backend::Ort, 1);
+        let info = nat.info().clone();
+        let m = &nat.bundle().manifest;
+        let (sa, sv) = (
+            m.agents.attacker.obs_scale.clone(),
+            m.agents.victim.obs_scale.clone(),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let oa = Array2::from_shape_fn((n, info.obs_att), |(_, j)| {
+            sa[j] * rng.random_range(-1.5f32..1.5)
+        });
+        let ov = Array2::from_shape_fn((n, info.obs_vic), |(_, j)| {
+            sv[j] * rng.random_range(-1.5f32..1.5)
+        });
+        // The size of the objectives' terms: the largest |V_a| + |V_v|.
+        let va = nat.value(Agent::Attacker, oa.view()).unwrap();
+        let vv = nat.value(Agent::Victim, ov.view()).unwrap();
+        let values = va
+            .iter()
+            .zip(&vv)
+            .fold(1.0f32, |m, (a, v)| m.max(a.abs() + v.abs()));
+        let mut cfgs = configs();
+        cfgs.push(AttackConfig::new(AttackKind::Random));
+        cfgs.push(AttackConfig {
+            horizon: info.horizon,
+            ..AttackConfig::new(AttackKind::Fla)
+        });
+        for cfg in cfgs {
+            if !info.has_rs_q && matches!(cfg.kind, AttackKind::Rs | AttackKind::RsMad) {
+                continue;
+            }
+            let what = format!("{} {} h{}", dir.display(), cfg.kind, cfg.horizon);
+            let scale = values * (cfg.horizon + 1) as f32;
+            let a = nat.perturb(oa.view(), ov.view(), &cfg).unwrap();
+            let b = ort.perturb(oa.view(), ov.view(), &cfg).unwrap();
+            let same: Vec<usize> = (0..n)
+                .filter(|&r| a.delta.row(r) == b.delta.row(r))
+                .collect();
+            samples += n;
+            forked += n - same.len();
+            if a.objective.is_empty() {
+                assert_eq!(same.len(), n, "{what}: random draws differ");
+                continue;
+            }
+            let pick = |v: &[f32]| same.iter().map(|&r| v[r]).collect::<Vec<_>>();
+            close_to_scale(
+                &format!("{what} objective"),
+                &pick(&a.objective),
+                &pick(&b.objective),
+                scale,
+            );
+            if same.len() < n {
+                // Forked paths: at the same δ (either executor's), the
+                // objectives and gradients agree.
+                for d in [&a.delta, &b.delta] {
+                    let (j1, g1) = nat
+                        .objective_and_gradient(oa.view(), ov.view(), d.view(), &cfg)
+                        .unwrap();
+                    let (j2, g2) = ort
+                        .objective_and_gradient(oa.view(), ov.view(), d.view(), &cfg)
+                        .unwrap();
+                    close_to_scale(&format!("{what} objective at a forked δ"), &j1, &j2, scale);
+                    // Gradient entries to the size of the largest one.
+                    let gmax = g2.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                    close_to_scale(
+                        &format!("{what} gradient at a forked δ"),
+                        g1.as_slice().unwrap(),
+                        g2.as_slice().unwrap(),
+                        gmax,
+                    );
+                }
+            }
+        }
+    }
+    println!(
+        "{forked} of {samples} perturbations differ between backends (objectives agree within 1e-5)"
+    );
+    assert!(
+        forked * 20 <= samples,
+        "{forked} of {samples} perturbations differ"
+    );
 }

@@ -1,10 +1,14 @@
 //! Every supported ONNX op, differentiated by `graph::autodiff`, checked
 //! against two oracles that share nothing with the differentiator:
 //!
-//! 1. central finite differences of the forward graph, run by ONNX Runtime
-//!    (f32, step 1e-2): tolerance `2e-3 · max(1, |g|)` absolute per entry;
+//! 1. central finite differences of the forward graph (f32, step 1e-2):
+//!    tolerance `2e-3 · max(1, |g|)` absolute per entry;
 //! 2. a hand-written f64 derivative of the same function: tolerance
 //!    `1e-4 · max(1, |g|)` per entry (f32 rounding only).
+//!
+//! Each case runs on both executors, ONNX Runtime (the exported model) and
+//! the native one (`exec::Plan` on the IR), against both oracles with the
+//! same tolerances; the two executors also agree within `1e-5` relative.
 //!
 //! Each case is an ONNX model built from protobuf messages (so the importer
 //! sees real ONNX, with the opset's own parameter encoding), reduced to a
@@ -16,6 +20,7 @@
 
 use std::path::Path;
 
+use dmat::exec::Plan;
 use dmat::graph::{Dim, Graph, Op, autodiff, export, import};
 use dmat::onnx::proto::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
@@ -85,8 +90,53 @@ struct Case {
     reference: Reference,
 }
 
-/// Builds forward (J) and gradient (J, ∂J/∂x) ONNX models for a case.
-fn objective(case: &Case, c: &ArrayD<f32>) -> (ModelProto, ModelProto, Vec<usize>) {
+/// One executor of a case's graph: outputs as flat row-major vectors.
+enum Exec {
+    Ort(Net),
+    Native(Graph, Option<Plan>),
+}
+
+impl Exec {
+    fn new(native: bool, g: &Graph, name: &str) -> Exec {
+        if native {
+            Exec::Native(g.clone(), None)
+        } else {
+            let model = export::to_model(g, name).unwrap();
+            Exec::Ort(Net::from_model(&model, name, 1).expect("ONNX Runtime session"))
+        }
+    }
+
+    fn label(&self) -> &'static str {
+        match self {
+            Exec::Ort(_) => "ort",
+            Exec::Native(..) => "native",
+        }
+    }
+
+    fn run(&mut self, x: &ArrayD<f32>) -> Vec<Vec<f32>> {
+        match self {
+            Exec::Ort(net) => net
+                .run(&[x.view()])
+                .expect("run")
+                .into_iter()
+                .map(|o| o.iter().copied().collect())
+                .collect(),
+            Exec::Native(g, plan) => {
+                let n = x.shape()[0];
+                if plan.as_ref().is_none_or(|p| p.batch() != n) {
+                    *plan = Some(Plan::new(g, n, &[]).expect("native plan"));
+                }
+                let p = plan.as_mut().expect("planned");
+                p.set_input(0, x.as_slice().unwrap()).unwrap();
+                p.run_all();
+                (0..g.outputs.len()).map(|k| p.output(k).to_vec()).collect()
+            }
+        }
+    }
+}
+
+/// Builds forward (J) and gradient (J, ∂J/∂x) graphs for a case.
+fn objective(case: &Case, c: &ArrayD<f32>) -> (Graph, Graph, Vec<usize>) {
     let g0 =
         import::import_model(&case.model, Path::new(case.name), &[case.in_dim]).expect("import");
     let out = g0.outputs[0].1;
@@ -116,14 +166,25 @@ fn objective(case: &Case, c: &ArrayD<f32>) -> (ModelProto, ModelProto, Vec<usize
     let grad = autodiff::gradient(&mut g, j, &[x]).expect("gradient")[0];
     g.output("J", j);
     g.output("grad", grad);
-    (
-        export::to_model(&fwd, "fwd").unwrap(),
-        export::to_model(&g, "grad").unwrap(),
-        out_shape,
-    )
+    (fwd, g, out_shape)
 }
 
 fn run_case(case: &Case) {
+    let ort = run_case_on(case, false);
+    let native = run_case_on(case, true);
+    for (k, (a, b)) in ort.iter().zip(&native).enumerate() {
+        for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1.0),
+                "{}: output {k}[{i}]: ONNX Runtime {x}, native {y}",
+                case.name
+            );
+        }
+    }
+}
+
+/// Runs a case on one executor against both oracles; returns `(J, ∂J/∂x)`.
+fn run_case_on(case: &Case, native: bool) -> Vec<Vec<f32>> {
     init_runtime_library(None).expect("ONNX Runtime (run scripts/setup.sh)");
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let g0 =
@@ -143,21 +204,19 @@ fn run_case(case: &Case) {
     }
     let n_c: usize = c_shape.iter().product();
     let c = ArrayD::from_shape_vec(IxDyn(&c_shape), rand_vec(&mut rng, n_c, -1.0, 1.0)).unwrap();
-    let (fwd, grad_model, _) = objective(case, &c);
-    let mut fwd = Net::from_model(&fwd, case.name, 1).expect("forward session");
-    let mut grad = Net::from_model(&grad_model, case.name, 1).expect("gradient session");
+    let (fwd, grad_graph, _) = objective(case, &c);
+    let mut fwd = Exec::new(native, &fwd, case.name);
+    let mut grad = Exec::new(native, &grad_graph, case.name);
+    let name = format!("{} ({})", case.name, fwd.label());
+    let name = name.as_str();
 
     let n = BATCH * case.in_dim;
     let xv = rand_vec(&mut rng, n, case.lo, case.hi);
     let x = ArrayD::from_shape_vec(IxDyn(&[BATCH, case.in_dim]), xv.clone()).unwrap();
-    let outs = grad.run(&[x.view()]).expect("run gradient");
-    let (j, g) = (outs[0].iter().copied().next().unwrap(), outs[1].clone());
-    assert_eq!(
-        g.shape(),
-        &[BATCH, case.in_dim],
-        "{}: gradient shape",
-        case.name
-    );
+    let outs = grad.run(&x);
+    let (j, g) = (outs[0][0], outs[1].clone());
+    assert_eq!(outs[0].len(), 1, "{name}: J is a scalar");
+    assert_eq!(g.len(), BATCH * case.in_dim, "{name}: gradient shape");
 
     // Oracle 2: hand-written f64 derivative.
     let xd: Vec<f64> = xv.iter().map(|&v| v as f64).collect();
@@ -166,37 +225,34 @@ fn run_case(case: &Case) {
     assert!(
         (j as f64 - j_ref).abs() <= 1e-4 * j_ref.abs().max(1.0),
         "{}: objective {j} vs f64 reference {j_ref}",
-        case.name
+        name
     );
     for (i, (&a, &r)) in g.iter().zip(&g_ref).enumerate() {
         assert!(
             (a as f64 - r).abs() <= 1e-4 * r.abs().max(1.0),
             "{}: ∂J/∂x[{i}] = {a}, f64 reference {r}",
-            case.name
+            name
         );
     }
 
-    // Oracle 1: central finite differences through ONNX Runtime.
+    // Oracle 1: central finite differences through the same executor.
     let h = 1e-2f32;
     for i in 0..n {
         let mut eval = |delta: f32| -> f64 {
             let mut xp = xv.clone();
             xp[i] += delta;
             let xa = ArrayD::from_shape_vec(IxDyn(&[BATCH, case.in_dim]), xp).unwrap();
-            fwd.run(&[xa.view()]).unwrap()[0]
-                .iter()
-                .copied()
-                .next()
-                .unwrap() as f64
+            fwd.run(&xa)[0][0] as f64
         };
         let fd = (eval(h) - eval(-h)) / (2.0 * h as f64);
-        let a = g.as_slice().unwrap()[i] as f64;
+        let a = g[i] as f64;
         assert!(
             (a - fd).abs() <= 2e-3 * a.abs().max(1.0),
             "{}: ∂J/∂x[{i}] = {a}, finite difference {fd}",
-            case.name
+            name
         );
     }
+    outs
 }
 
 // ---- f64 reference helpers --------------------------------------------------

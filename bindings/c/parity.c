@@ -55,6 +55,7 @@ static void print_layout(void) {
   LAYOUT(DmatOpenOptions);
   FIELD(DmatOpenOptions, ort_library);
   FIELD(DmatOpenOptions, intra_threads);
+  FIELD(DmatOpenOptions, backend);
   LAYOUT(DmatInfo);
   FIELD(DmatInfo, obs_att);
   FIELD(DmatInfo, obs_vic);

@@ -122,6 +122,38 @@ int main(int argc, char **argv) {
     expect_throw([&] { no_rs_q.perturb(oa, ov, dmat::attack_options(dmat::Attack::rs)); },
                  DMAT_STATUS_MISSING_NETWORK, "rs_q", "rs without rs_q: MISSING_NETWORK");
 
+    // The backend option: the default is automatic; native and ort give the
+    // same numbers (within 1e-5 relative); a bad value throws
+    // DMAT_STATUS_INVALID_ARGUMENT naming the field.
+    expect(rt.backend() == dmat::Backend::automatic &&
+               rt.backend_for(1) == dmat::Backend::native &&
+               rt.backend_for(std::size_t(1) << 30) == dmat::Backend::ort,
+           "backend: automatic by default; native for 1 row, ort for 2^30");
+    dmat::Runtime nat(root + "/good", dmat::OpenOptions{"", 1, dmat::Backend::native});
+    dmat::Runtime ort(root + "/good", dmat::OpenOptions{"", 1, dmat::Backend::ort});
+    expect(nat.backend() == dmat::Backend::native &&
+               nat.backend_for(1 << 20) == dmat::Backend::native &&
+               ort.backend() == dmat::Backend::ort && ort.backend_for(1) == dmat::Backend::ort,
+           "backend: native and ort as asked, at every batch size");
+    auto agree = [](const std::vector<float> &a, const std::vector<float> &b) {
+      bool ok = a.size() == b.size();
+      for (std::size_t k = 0; ok && k < a.size(); k++) {
+        float scale = std::fmax(std::fmax(std::fabs(a[k]), std::fabs(b[k])), 1.0f);
+        ok = std::fabs(a[k] - b[k]) <= 1e-5f * scale;
+      }
+      return ok;
+    };
+    expect(agree(nat.act(dmat::Agent::victim, ov), ort.act(dmat::Agent::victim, ov)) &&
+               agree(nat.perturb(oa, ov, mad), ort.perturb(oa, ov, mad)),
+           "native and ort agree on act and perturb (mad)");
+    expect(same(nat.act(dmat::Agent::victim, ov), c_act), "automatic at batch 3 == native");
+    expect_throw([&] { nat.backend_for(0); }, DMAT_STATUS_INVALID_ARGUMENT, "batch is 0",
+                 "backend_for(0): DMAT_STATUS_INVALID_ARGUMENT");
+    const dmat::OpenOptions bad_backend{"", 1, static_cast<dmat::Backend>(9)};
+    expect_throw([&] { dmat::Runtime r(root + "/good", bad_backend); },
+                 DMAT_STATUS_INVALID_ARGUMENT, "options->backend is 9",
+                 "backend 9: DMAT_STATUS_INVALID_ARGUMENT naming the field");
+
     // Moves transfer the handle; the moved-from runtime holds none.
     DmatRuntime *raw = rt.get();
     dmat::Runtime moved_rt = std::move(rt);

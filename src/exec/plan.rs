@@ -62,6 +62,16 @@ enum Kernel {
     Binary(Binary, Idx, Idx),
     /// `out[i] = in[map(i)]` (slices, gathers, transposes, expansions).
     Gather(Idx),
+    /// Columns picked within each row: slices and gathers on the last axis.
+    Cols(ColMap),
+    /// Zero, then columns placed within each row (distinct targets): the
+    /// adjoint of `Cols`, and δ placed on the opponent block.
+    ScatterCols(ColMap),
+    /// Each row summed, times `scale` (a reduction over the last axis).
+    RowSum {
+        width: usize,
+        scale: f32,
+    },
     /// One copy of `len` elements per `(input, source offset, output offset)`.
     Concat(Vec<(usize, usize, usize, usize)>),
     /// `out = 0; out[t[i]] += in[i]; out *= scale`.
@@ -74,6 +84,45 @@ enum Kernel {
     ClipGrad([Idx; 3]),
     /// `(g, y) -> g · (1 − y · y)`, tanh's backward (three IR nodes), same shapes.
     TanhGrad,
+}
+
+/// Copies of contiguous column runs, the same in every row.
+#[derive(Clone, Debug)]
+struct ColMap {
+    rows: usize,
+    w_in: usize,
+    w_out: usize,
+    /// `(source column, target column, length)`.
+    runs: Vec<(usize, usize, usize)>,
+}
+
+impl ColMap {
+    /// `pairs[j] = (source column, target column)`, in target order.
+    fn new(rows: usize, w_in: usize, w_out: usize, pairs: &[(usize, usize)]) -> ColMap {
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for &(src, dst) in pairs {
+            match runs.last_mut() {
+                Some((s, d, len)) if *s + *len == src && *d + *len == dst => *len += 1,
+                _ => runs.push((src, dst, 1)),
+            }
+        }
+        ColMap {
+            rows,
+            w_in,
+            w_out,
+            runs,
+        }
+    }
+
+    #[inline(always)]
+    fn copy(&self, src: &[f32], out: &mut [f32]) {
+        for r in 0..self.rows {
+            let (i0, o0) = (r * self.w_in, r * self.w_out);
+            for &(s, d, len) in &self.runs {
+                out[o0 + d..o0 + d + len].copy_from_slice(&src[i0 + s..i0 + s + len]);
+            }
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -538,6 +587,11 @@ fn tanh_grad_patterns(
     found
 }
 
+fn distinct(indices: &[usize]) -> bool {
+    let mut seen = std::collections::HashSet::new();
+    indices.iter().all(|i| seen.insert(*i))
+}
+
 fn fusable(u: Unary) -> bool {
     matches!(
         u,
@@ -661,6 +715,45 @@ fn plan_kernel(
                 }
             }
             Kernel::Concat(copies)
+        }
+        Op::Slice {
+            axis, start, step, ..
+        } if *axis + 1 == out_shape.len() => {
+            let w_in = sh(ins[0])[*axis];
+            let w_out = out_shape[*axis];
+            let rows = out_shape[..*axis].iter().product();
+            let pairs: Vec<_> = (0..w_out).map(|j| (start + j * step, j)).collect();
+            Kernel::Cols(ColMap::new(rows, w_in, w_out, &pairs))
+        }
+        Op::Gather {
+            axis,
+            indices,
+            keep_axis: true,
+        } if *axis + 1 == out_shape.len() => {
+            let w_in = sh(ins[0])[*axis];
+            let rows = out_shape[..*axis].iter().product();
+            let pairs: Vec<_> = indices.iter().enumerate().map(|(j, &i)| (i, j)).collect();
+            Kernel::Cols(ColMap::new(rows, w_in, indices.len(), &pairs))
+        }
+        Op::ScatterAxis {
+            axis,
+            indices,
+            size,
+        } if *axis + 1 == out_shape.len() && distinct(indices) => {
+            let rows = out_shape[..*axis].iter().product();
+            let mut pairs: Vec<_> = indices.iter().enumerate().map(|(j, &i)| (j, i)).collect();
+            pairs.sort_by_key(|&(_, d)| d);
+            Kernel::ScatterCols(ColMap::new(rows, indices.len(), *size, &pairs))
+        }
+        Op::ReduceSum { axes, .. } | Op::ReduceMean { axes, .. }
+            if axes.len() == 1 && axes[0] + 1 == sh(ins[0]).len() =>
+        {
+            let width = sh(ins[0])[axes[0]];
+            let scale = match node.op {
+                Op::ReduceMean { .. } if width > 0 => 1.0 / width as f32,
+                _ => 1.0,
+            };
+            Kernel::RowSum { width, scale }
         }
         Op::Slice {
             axis, start, step, ..
@@ -882,6 +975,21 @@ fn compute(bufs: &[Vec<f32>], inputs: &[usize], kernel: &mut Kernel, out: &mut [
         Kernel::Unary(u) => u.map(inp(0), out),
         Kernel::Binary(op, ia, ib) => kernels::binary(*op, inp(0), ia, inp(1), ib, out),
         Kernel::Gather(idx) => kernels::gather(inp(0), idx, out),
+        Kernel::Cols(map) => map.copy(inp(0), out),
+        Kernel::ScatterCols(map) => {
+            out.fill(0.0);
+            map.copy(inp(0), out);
+        }
+        Kernel::RowSum { width, scale } => {
+            let x = inp(0);
+            for (o, row) in out.iter_mut().zip(x.chunks(*width)) {
+                let mut acc = 0.0;
+                for &v in row {
+                    acc += v;
+                }
+                *o = if *scale != 1.0 { acc * *scale } else { acc };
+            }
+        }
         Kernel::Concat(copies) => {
             for &(k, src, dst, len) in copies.iter() {
                 out[dst..dst + len].copy_from_slice(&inp(k)[src..src + len]);
@@ -893,6 +1001,12 @@ fn compute(bufs: &[Vec<f32>], inputs: &[usize], kernel: &mut Kernel, out: &mut [
                 for v in out.iter_mut() {
                     *v *= *scale;
                 }
+            }
+        }
+        Kernel::PosGrad(slope, Idx::Full, Idx::Full) => {
+            let (g, x) = (inp(0), inp(1));
+            for ((o, &gv), &xv) in out.iter_mut().zip(g).zip(x) {
+                *o = if xv > 0.0 { gv } else { gv * *slope };
             }
         }
         Kernel::PosGrad(slope, ig, ix) => {
@@ -918,6 +1032,12 @@ fn compute(bufs: &[Vec<f32>], inputs: &[usize], kernel: &mut Kernel, out: &mut [
             for ((o, &gv), &yv) in out.iter_mut().zip(g).zip(y) {
                 let yy = yv * yv;
                 *o = gv * (1.0 - yy);
+            }
+        }
+        Kernel::ClipGrad([Idx::Full, Idx::Full, Idx::Full]) => {
+            let (g, x, y) = (inp(0), inp(1), inp(2));
+            for (((o, &gv), &xv), &yv) in out.iter_mut().zip(g).zip(x).zip(y) {
+                *o = if xv == yv { gv } else { 0.0 };
             }
         }
         Kernel::ClipGrad([ig, ix, iy]) => {

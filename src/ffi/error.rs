@@ -26,8 +26,9 @@ pub enum DmatStatus {
     /// An input array holds NaN or +-Inf (checked before anything is computed),
     /// or a network produced one.
     NonFinite = 102,
-    /// A setting is out of range: an unknown agent, attack or start, a
-    /// negative eps, a batch of 0, an output buffer overlapping an input.
+    /// A setting is out of range: an unknown agent, attack, start or
+    /// backend, a negative eps, a batch of 0, an output buffer overlapping
+    /// an input.
     InvalidArgument = 103,
     /// A string argument is not valid UTF-8.
     Utf8 = 104,

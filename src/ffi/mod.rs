@@ -44,14 +44,16 @@ use self::error::{FfiError, fail};
 use self::handle::{BoxedHandle, free_handle, handle_ref, into_handle};
 use self::panic::boundary;
 use crate::{
-    Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime, RuntimeInfo, RuntimeOptions,
-    Start,
+    Agent, AttackConfig, AttackKind, Backend, CheckConfig, Previous, Runtime, RuntimeInfo,
+    RuntimeOptions, Start,
 };
 
 /// Version of the C ABI described by this header; dmat_abi_version() returns
 /// the library's. They differ when the program was compiled against another
-/// dmat.h than the libdmat it runs with.
-pub const DMAT_ABI_VERSION: u32 = 1;
+/// dmat.h than the libdmat it runs with. Raised whenever a function, struct
+/// or enum changes (2: DmatOpenOptions.backend, DmatBackend,
+/// dmat_runtime_backend(), dmat_runtime_backend_for()).
+pub const DMAT_ABI_VERSION: u32 = 2;
 
 /// Version of dmat this header was generated from (major).
 pub const DMAT_VERSION_MAJOR: u32 = 0;
@@ -61,14 +63,15 @@ pub const DMAT_VERSION_MINOR: u32 = 1;
 pub const DMAT_VERSION_PATCH: u32 = 0;
 
 /// The integers C passes where the header says `DmatAgent`, `DmatAttack`,
-/// `DmatStart` or `DmatStatus`. C may pass any `uint32_t`, so dmat receives
-/// a plain `u32` and converts it: an unknown value is
+/// `DmatBackend`, `DmatStart` or `DmatStatus`. C may pass any `uint32_t`,
+/// so dmat receives a plain `u32` and converts it: an unknown value is
 /// `DMAT_STATUS_INVALID_ARGUMENT`, never undefined behaviour. cbindgen
 /// writes each under its enum's name, whose C typedef is this `uint32_t`.
 /// cbindgen:ignore
 pub mod raw {
     pub type DmatAgent = u32;
     pub type DmatAttack = u32;
+    pub type DmatBackend = u32;
     pub type DmatStart = u32;
     pub type DmatStatus = u32;
 }
@@ -111,6 +114,20 @@ pub enum DmatStart {
     Zero = 1,
     /// A uniform point in the ball, from the seed.
     Random = 2,
+}
+
+/// Which executor runs the networks and attacks of a runtime's calls. Both
+/// run the same graphs and agree to within float rounding.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DmatBackend {
+    /// dmat's own executor for small batches, ONNX Runtime for large ones
+    /// (dmat_runtime_backend_for() says which a batch size gets).
+    Auto = 0,
+    /// dmat's own executor at every batch size.
+    Native = 1,
+    /// ONNX Runtime at every batch size.
+    Ort = 2,
 }
 
 impl DmatAgent {
@@ -181,6 +198,32 @@ impl DmatStart {
     }
 }
 
+impl DmatBackend {
+    const ALL: [(DmatBackend, Backend); 3] = [
+        (DmatBackend::Auto, Backend::Auto),
+        (DmatBackend::Native, Backend::Native),
+        (DmatBackend::Ort, Backend::Ort),
+    ];
+
+    fn to_backend(code: raw::DmatBackend, name: &str) -> Result<Backend, FfiError> {
+        match Self::ALL.iter().find(|(c, _)| *c as u32 == code) {
+            Some(&(_, b)) => Ok(b),
+            None => fail!(
+                InvalidArgument,
+                "{name} is {code}, not a DmatBackend (DMAT_BACKEND_AUTO 0, DMAT_BACKEND_NATIVE 1, DMAT_BACKEND_ORT 2)"
+            ),
+        }
+    }
+
+    fn from_backend(backend: Backend) -> DmatBackend {
+        Self::ALL
+            .iter()
+            .find(|(_, b)| *b == backend)
+            .map(|&(c, _)| c)
+            .expect("every backend has a C code")
+    }
+}
+
 /// An opened bundle (networks, ONNX Runtime sessions, attack graphs).
 /// Thread safety: the handle is internally locked, so it may be used from
 /// several threads at once; calls on one handle run one at a time (open one
@@ -193,6 +236,8 @@ pub struct DmatRuntime {
 pub(crate) struct RuntimeHandle {
     /// Immutable after open: read without the lock.
     info: RuntimeInfo,
+    /// The backend asked for at open (`Runtime::backend`); immutable too.
+    backend: Backend,
     runtime: Mutex<Runtime>,
 }
 
@@ -205,16 +250,20 @@ const _: () = {
     shared_across_threads::<RuntimeHandle>();
 };
 
-/// How to open a runtime; a NULL options pointer means all defaults.
+/// How to open a runtime; a NULL options pointer, or a zeroed struct, means
+/// all defaults.
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
 pub struct DmatOpenOptions {
     /// ONNX Runtime shared library (the file, or a folder holding it), UTF-8.
     /// NULL: $ORT_DYLIB_PATH, then beside libdmat. Loaded once per process:
-    /// the first successful load wins and later paths are ignored.
+    /// the first successful load wins and later paths are ignored. Loaded
+    /// whatever the backend.
     pub ort_library: *const c_char,
     /// Intra-op threads of every session; 0 means the default, 1.
     pub intra_threads: u32,
+    /// Which executor runs the calls; 0 is DMAT_BACKEND_AUTO (the default).
+    pub backend: raw::DmatBackend,
 }
 
 /// Sizes of an opened bundle.
@@ -360,7 +409,8 @@ pub extern "C" fn dmat_version() -> *const c_char {
 /// attack; on success *out is a new runtime to free with dmat_runtime_free().
 /// Returns DMAT_STATUS_OK; NULL_POINTER, UTF8, INVALID_ARGUMENT, IO, MANIFEST,
 /// SHA_MISMATCH, ONNX, UNSUPPORTED_OP, GRAPH, LIBRARY, ORT; *out is left
-/// unchanged on failure.
+/// unchanged on failure (an unknown options->backend is INVALID_ARGUMENT,
+/// refused before the bundle is read or ONNX Runtime loaded).
 /// Nullable: options (all defaults).
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn dmat_runtime_open(
@@ -380,10 +430,12 @@ pub unsafe extern "C" fn dmat_runtime_open(
             if o.intra_threads > 0 {
                 opts.intra_threads = o.intra_threads as usize;
             }
+            opts.backend = DmatBackend::to_backend(o.backend, "options->backend")?;
         }
         let runtime = Runtime::open(Path::new(dir), &opts)?;
         let handle = RuntimeHandle {
             info: runtime.info().clone(),
+            backend: runtime.backend(),
             runtime: Mutex::new(runtime),
         };
         let ptr = into_handle::<DmatRuntime>(handle);
@@ -454,6 +506,44 @@ pub unsafe extern "C" fn dmat_runtime_opponent_block(
         // Only the first opponent_block_len entries are written.
         let out = unsafe { Out::new(out, block.len(), "out") }?;
         out.write(block.iter().copied())
+    })
+}
+
+/// Writes to *out the backend asked for at open (options->backend;
+/// DMAT_BACKEND_AUTO for NULL options).
+/// Returns DMAT_STATUS_OK or NULL_POINTER.
+/// Nullable: none.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn dmat_runtime_backend(
+    rt: *const DmatRuntime,
+    out: *mut raw::DmatBackend,
+) -> DmatStatus {
+    boundary!("dmat_runtime_backend", || {
+        let h = unsafe { handle_ref(rt, "rt") }?;
+        let out = unsafe { Out::one(out, "out") }?;
+        out.write(std::iter::once(DmatBackend::from_backend(h.backend) as u32))
+    })
+}
+
+/// Writes to *out the executor a call of batch rows runs on:
+/// DMAT_BACKEND_NATIVE or DMAT_BACKEND_ORT, never DMAT_BACKEND_AUTO (which
+/// picks one by the batch size).
+/// Returns DMAT_STATUS_OK; NULL_POINTER, INVALID_ARGUMENT (batch 0).
+/// Nullable: none.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn dmat_runtime_backend_for(
+    rt: *const DmatRuntime,
+    batch: usize,
+    out: *mut raw::DmatBackend,
+) -> DmatStatus {
+    boundary!("dmat_runtime_backend_for", || {
+        let h = unsafe { handle_ref(rt, "rt") }?;
+        expect_batch(batch)?;
+        let out = unsafe { Out::one(out, "out") }?;
+        // Runtime::backend_for without the lock: it depends on the backend
+        // asked at open and the batch only (tested below).
+        let b = h.backend.resolve(batch);
+        out.write(std::iter::once(DmatBackend::from_backend(b) as u32))
     })
 }
 
@@ -883,6 +973,23 @@ mod tests {
         );
         assert_eq!(DmatAgent::to_agent(1, "agent").unwrap(), Agent::Victim);
         assert!(DmatAgent::to_agent(2, "agent").is_err());
+        for (c, b) in DmatBackend::ALL {
+            assert_eq!(DmatBackend::to_backend(c as u32, "b").unwrap(), b);
+            assert_eq!(DmatBackend::from_backend(b), c);
+        }
+        assert_eq!(
+            DmatBackend::Auto as u32,
+            0,
+            "a zeroed DmatOpenOptions is auto"
+        );
+        let e = DmatBackend::to_backend(3, "options->backend").unwrap_err();
+        assert_eq!(e.status, DmatStatus::InvalidArgument);
+        assert!(
+            e.msg
+                .starts_with("options->backend is 3, not a DmatBackend"),
+            "{}",
+            e.msg
+        );
     }
 
     #[test]
@@ -956,6 +1063,97 @@ mod tests {
         assert_eq!(s, DmatStatus::NullPointer);
         assert_eq!(error::last_error_string(), "dmat_act: rt is NULL");
         unsafe { dmat_runtime_free(std::ptr::null_mut()) };
+    }
+
+    /// options->backend reaches the runtime; dmat_runtime_backend_for() says
+    /// what Runtime::backend_for() says; an unknown backend is refused.
+    #[test]
+    fn backend_option_and_queries() {
+        let tmp = tempfile::tempdir().unwrap();
+        crate::synth::write_bundle(tmp.path(), &crate::synth::SynthSpec::small(3)).unwrap();
+        let dir = std::ffi::CString::new(tmp.path().to_str().unwrap()).unwrap();
+        let zeroed = DmatOpenOptions {
+            ort_library: std::ptr::null(),
+            intra_threads: 0,
+            backend: 0,
+        };
+        let mut rt: *mut DmatRuntime = std::ptr::null_mut();
+        let bad = DmatOpenOptions {
+            backend: 3,
+            ..zeroed
+        };
+        let s = unsafe { dmat_runtime_open(dir.as_ptr(), &bad, &mut rt) };
+        assert_eq!(s, DmatStatus::InvalidArgument);
+        assert_eq!(
+            error::last_error_string(),
+            "dmat_runtime_open: options->backend is 3, not a DmatBackend \
+             (DMAT_BACKEND_AUTO 0, DMAT_BACKEND_NATIVE 1, DMAT_BACKEND_ORT 2)"
+        );
+        assert!(rt.is_null(), "out is untouched on failure");
+
+        let batches = [
+            1,
+            crate::NATIVE_MAX_BATCH,
+            crate::NATIVE_MAX_BATCH + 1,
+            4096,
+        ];
+        for (code, backend) in DmatBackend::ALL {
+            let opts = DmatOpenOptions {
+                backend: code as u32,
+                ..zeroed
+            };
+            let s = unsafe { dmat_runtime_open(dir.as_ptr(), &opts, &mut rt) };
+            assert_eq!(s, DmatStatus::Ok, "{}", error::last_error_string());
+            let mut got = u32::MAX;
+            assert_eq!(
+                unsafe { dmat_runtime_backend(rt, &mut got) },
+                DmatStatus::Ok
+            );
+            assert_eq!(got, code as u32);
+            let h = unsafe { handle_ref(rt.cast_const(), "rt") }.unwrap();
+            let runtime = h.runtime.lock().unwrap();
+            assert_eq!(runtime.backend(), backend);
+            for batch in batches {
+                let s = unsafe { dmat_runtime_backend_for(rt, batch, &mut got) };
+                assert_eq!(s, DmatStatus::Ok);
+                let want = runtime.backend_for(batch);
+                assert_eq!(
+                    got,
+                    DmatBackend::from_backend(want) as u32,
+                    "{backend} {batch}"
+                );
+                assert_ne!(got, DmatBackend::Auto as u32);
+            }
+            drop(runtime);
+            got = 77;
+            let s = unsafe { dmat_runtime_backend_for(rt, 0, &mut got) };
+            assert_eq!(s, DmatStatus::InvalidArgument);
+            assert_eq!(
+                error::last_error_string(),
+                "dmat_runtime_backend_for: batch is 0; it must be at least 1"
+            );
+            let s = unsafe { dmat_runtime_backend_for(rt, 1, std::ptr::null_mut()) };
+            assert_eq!(s, DmatStatus::NullPointer);
+            let s = unsafe { dmat_runtime_backend_for(std::ptr::null(), 1, &mut got) };
+            assert_eq!(s, DmatStatus::NullPointer);
+            let s = unsafe { dmat_runtime_backend(rt, std::ptr::null_mut()) };
+            assert_eq!(s, DmatStatus::NullPointer);
+            let s = unsafe { dmat_runtime_backend(std::ptr::null(), &mut got) };
+            assert_eq!(s, DmatStatus::NullPointer);
+            assert_eq!(got, 77, "out is untouched on failure");
+            unsafe { dmat_runtime_free(rt) };
+            rt = std::ptr::null_mut();
+        }
+
+        let s = unsafe { dmat_runtime_open(dir.as_ptr(), std::ptr::null(), &mut rt) };
+        assert_eq!(s, DmatStatus::Ok, "{}", error::last_error_string());
+        let mut got = u32::MAX;
+        assert_eq!(
+            unsafe { dmat_runtime_backend(rt, &mut got) },
+            DmatStatus::Ok
+        );
+        assert_eq!(got, DmatBackend::Auto as u32, "NULL options: auto");
+        unsafe { dmat_runtime_free(rt) };
     }
 
     /// The header promises a handle may be shared by threads: concurrent

@@ -5,7 +5,13 @@
  *   cargo run --example make_test_bundles -- DIR
  *   cc -std=c11 -Wall -Wextra -Wpedantic -Werror -Iinclude tests/c/test_abi.c \
  *      -Ltarget/debug -ldmat -Wl,-rpath,$PWD/target/debug -o target/test_abi
- *   target/test_abi DIR
+ *   target/test_abi DIR [auto|native|ort]
+ *
+ * The optional second argument is the backend (DmatOpenOptions.backend)
+ * every runtime of the test is opened with, default auto; scripts/test.sh
+ * runs the program once with native and once with ort, so every check below
+ * holds on both executors. One run covers one backend: ONNX Runtime is
+ * loaded once per process, and the bad-library check needs it not loaded.
  *
  * Prints one line per check and ends with "N passed, M failed"; exits 1 if
  * any check failed. ONNX Runtime is found through ORT_DYLIB_PATH
@@ -30,6 +36,8 @@
 static int g_passed = 0;
 static int g_failed = 0;
 static const char *g_root = ".";
+/* The backend every runtime is opened with (argv[2]). */
+static DmatBackend g_backend = DMAT_BACKEND_AUTO;
 
 /* ---- reporting ---------------------------------------------------------- */
 
@@ -110,6 +118,27 @@ static void bundle_path(char *out, size_t cap, const char *name) {
   snprintf(out, cap, "%s/%s", g_root, name);
 }
 
+static const char *backend_name(DmatBackend b) {
+  switch (b) {
+    case DMAT_BACKEND_AUTO:
+      return "auto";
+    case DMAT_BACKEND_NATIVE:
+      return "native";
+    case DMAT_BACKEND_ORT:
+      return "ort";
+    default:
+      return "(not a backend)";
+  }
+}
+
+/* Default options but for the backend under test. */
+static DmatOpenOptions backend_options(void) {
+  DmatOpenOptions o;
+  memset(&o, 0, sizeof o);
+  o.backend = g_backend;
+  return o;
+}
+
 /* ---- the opened runtime ------------------------------------------------- */
 
 typedef struct {
@@ -123,7 +152,8 @@ static int open_bundle(const char *name, Opened *o) {
   char path[4096];
   bundle_path(path, sizeof path, name);
   memset(o, 0, sizeof *o);
-  DmatStatus s = dmat_runtime_open(path, NULL, &o->rt);
+  const DmatOpenOptions opts = backend_options();
+  DmatStatus s = dmat_runtime_open(path, &opts, &o->rt);
   expect_status(s, DMAT_STATUS_OK, "dmat_runtime_open", NULL, name);
   if (s != DMAT_STATUS_OK) {
     return 0;
@@ -193,35 +223,48 @@ static void test_open_errors(void) {
   DmatRuntime *const untouched = (DmatRuntime *)&marker;
   DmatRuntime *rt = untouched;
   char path[4096];
+  const DmatOpenOptions opts = backend_options();
 
   bundle_path(path, sizeof path, "good");
-  expect_status(dmat_runtime_open(NULL, NULL, &rt), DMAT_STATUS_NULL_POINTER, "dmat_runtime_open",
+  expect_status(dmat_runtime_open(NULL, &opts, &rt), DMAT_STATUS_NULL_POINTER, "dmat_runtime_open",
                 "bundle_dir", "NULL bundle_dir");
-  expect_status(dmat_runtime_open(path, NULL, NULL), DMAT_STATUS_NULL_POINTER, "dmat_runtime_open",
+  expect_status(dmat_runtime_open(path, &opts, NULL), DMAT_STATUS_NULL_POINTER, "dmat_runtime_open",
                 "out", "NULL out");
-  expect_status(dmat_runtime_open("\xff\xfe", NULL, &rt), DMAT_STATUS_UTF8, "dmat_runtime_open",
+  expect_status(dmat_runtime_open("\xff\xfe", &opts, &rt), DMAT_STATUS_UTF8, "dmat_runtime_open",
                 "UTF-8", "bundle_dir not UTF-8");
-  DmatOpenOptions bad_utf8 = {"\xff", 1};
+  DmatOpenOptions bad_utf8 = {"\xff", 1, g_backend};
   expect_status(dmat_runtime_open(path, &bad_utf8, &rt), DMAT_STATUS_UTF8, "dmat_runtime_open",
                 "ort_library", "ort_library not UTF-8");
 
   bundle_path(path, sizeof path, "does_not_exist");
-  expect_status(dmat_runtime_open(path, NULL, &rt), DMAT_STATUS_IO, "dmat_runtime_open",
+  expect_status(dmat_runtime_open(path, &opts, &rt), DMAT_STATUS_IO, "dmat_runtime_open",
                 "does_not_exist", "missing bundle folder");
   bundle_path(path, sizeof path, "corrupt_onnx");
-  expect_status(dmat_runtime_open(path, NULL, &rt), DMAT_STATUS_ONNX, "dmat_runtime_open",
+  expect_status(dmat_runtime_open(path, &opts, &rt), DMAT_STATUS_ONNX, "dmat_runtime_open",
                 "victim_policy", "truncated victim policy");
   bundle_path(path, sizeof path, "sha_mismatch");
-  expect_status(dmat_runtime_open(path, NULL, &rt), DMAT_STATUS_SHA_MISMATCH, "dmat_runtime_open",
+  expect_status(dmat_runtime_open(path, &opts, &rt), DMAT_STATUS_SHA_MISMATCH, "dmat_runtime_open",
                 "sha256", "changed byte in victim value");
 
+  /* An unknown backend is refused before anything is loaded: with a bad
+   * library path too it is INVALID_ARGUMENT, and the bad path is still
+   * unloaded for the LIBRARY check that follows. */
   bundle_path(path, sizeof path, "good");
-  DmatOpenOptions bad_lib = {"/nonexistent/libonnxruntime.so", 0};
+  DmatOpenOptions bad_backend = {"/nonexistent/libonnxruntime.so", 0, (DmatBackend)7};
+  expect_status(dmat_runtime_open(path, &bad_backend, &rt), DMAT_STATUS_INVALID_ARGUMENT,
+                "dmat_runtime_open", "options->backend is 7, not a DmatBackend",
+                "backend 7 (and a bad ort_library)");
+  bad_backend.ort_library = NULL;
+  bad_backend.backend = (DmatBackend)3;
+  expect_status(dmat_runtime_open(path, &bad_backend, &rt), DMAT_STATUS_INVALID_ARGUMENT,
+                "dmat_runtime_open", "options->backend is 3", "backend 3");
+
+  DmatOpenOptions bad_lib = {"/nonexistent/libonnxruntime.so", 0, g_backend};
   expect_status(dmat_runtime_open(path, &bad_lib, &rt), DMAT_STATUS_LIBRARY, "dmat_runtime_open",
                 "/nonexistent/libonnxruntime.so", "ONNX Runtime library that does not exist");
 
   bundle_path(path, sizeof path, "unsupported_op");
-  expect_status(dmat_runtime_open(path, NULL, &rt), DMAT_STATUS_UNSUPPORTED_OP,
+  expect_status(dmat_runtime_open(path, &opts, &rt), DMAT_STATUS_UNSUPPORTED_OP,
                 "dmat_runtime_open", "Cos", "victim policy with a Cos node");
 
   report(rt == untouched, "dmat_runtime_open leaves *out unchanged on every failure");
@@ -230,12 +273,74 @@ static void test_open_errors(void) {
 static void test_open_options(void) {
   char path[4096];
   bundle_path(path, sizeof path, "good");
-  DmatOpenOptions opts = {getenv("ORT_DYLIB_PATH"), 2};
+  DmatOpenOptions opts = {getenv("ORT_DYLIB_PATH"), 2, g_backend};
   DmatRuntime *rt = NULL;
   expect_status(dmat_runtime_open(path, &opts, &rt), DMAT_STATUS_OK, "dmat_runtime_open", NULL,
                 "good, explicit options (ORT_DYLIB_PATH, 2 threads)");
   report(rt != NULL, "the runtime opened with explicit options is not NULL");
   dmat_runtime_free(rt);
+}
+
+/* The backend asked at open, and what each batch size runs on. */
+static void test_backend(const Opened *o) {
+  char path[4096];
+  bundle_path(path, sizeof path, "good");
+  DmatBackend b = (DmatBackend)99;
+
+  /* A zeroed struct (a caller that knows no backend field) and NULL
+   * options both mean auto. */
+  DmatOpenOptions zeroed;
+  memset(&zeroed, 0, sizeof zeroed);
+  const DmatOpenOptions *defaults[2] = {&zeroed, NULL};
+  const char *what[2] = {"zeroed DmatOpenOptions", "NULL options"};
+  for (int k = 0; k < 2; k++) {
+    DmatRuntime *rt = NULL;
+    expect_status(dmat_runtime_open(path, defaults[k], &rt), DMAT_STATUS_OK, "dmat_runtime_open",
+                  NULL, what[k]);
+    b = (DmatBackend)99;
+    DmatStatus s = dmat_runtime_backend(rt, &b);
+    report(s == DMAT_STATUS_OK && b == DMAT_BACKEND_AUTO, "dmat_runtime_backend: %s -> %s",
+           what[k], backend_name(b));
+    dmat_runtime_free(rt);
+  }
+
+  b = (DmatBackend)99;
+  expect_status(dmat_runtime_backend(o->rt, &b), DMAT_STATUS_OK, "dmat_runtime_backend", NULL,
+                "the runtime under test");
+  report(b == g_backend, "dmat_runtime_backend: %s, as asked (%s)", backend_name(b),
+         backend_name(g_backend));
+
+  /* auto: native for one row, ONNX Runtime for a huge batch; native and
+   * ort: the same at every size. Never auto. */
+  static const size_t batches[4] = {1, 3, 64, (size_t)1 << 30};
+  DmatBackend got[4];
+  int ok = 1;
+  for (size_t k = 0; k < 4; k++) {
+    got[k] = (DmatBackend)99;
+    DmatStatus s = dmat_runtime_backend_for(o->rt, batches[k], &got[k]);
+    DmatBackend want = g_backend;
+    if (g_backend == DMAT_BACKEND_AUTO) {
+      want = k == 0 ? DMAT_BACKEND_NATIVE : k == 3 ? DMAT_BACKEND_ORT : got[k];
+    }
+    ok = ok && s == DMAT_STATUS_OK && got[k] == want &&
+         (got[k] == DMAT_BACKEND_NATIVE || got[k] == DMAT_BACKEND_ORT);
+  }
+  report(ok, "dmat_runtime_backend_for %s: batch 1 %s, 3 %s, 64 %s, 2^30 %s",
+         backend_name(g_backend), backend_name(got[0]), backend_name(got[1]),
+         backend_name(got[2]), backend_name(got[3]));
+
+  b = (DmatBackend)99;
+  expect_status(dmat_runtime_backend_for(o->rt, 0, &b), DMAT_STATUS_INVALID_ARGUMENT,
+                "dmat_runtime_backend_for", "batch is 0", "batch 0");
+  expect_status(dmat_runtime_backend_for(NULL, 1, &b), DMAT_STATUS_NULL_POINTER,
+                "dmat_runtime_backend_for", "rt is NULL", "NULL rt");
+  expect_status(dmat_runtime_backend_for(o->rt, 1, NULL), DMAT_STATUS_NULL_POINTER,
+                "dmat_runtime_backend_for", "out is NULL", "NULL out");
+  expect_status(dmat_runtime_backend(NULL, &b), DMAT_STATUS_NULL_POINTER, "dmat_runtime_backend",
+                "rt is NULL", "NULL rt");
+  expect_status(dmat_runtime_backend(o->rt, NULL), DMAT_STATUS_NULL_POINTER,
+                "dmat_runtime_backend", "out is NULL", "NULL out");
+  report(b == (DmatBackend)99, "dmat_runtime_backend(_for): out unchanged on every failure");
 }
 
 static void test_info(const Opened *o) {
@@ -667,10 +772,28 @@ static void test_check(const Opened *o) {
 }
 
 int main(int argc, char **argv) {
-  if (argc != 2) {
-    fprintf(stderr, "usage: %s BUNDLES_DIR (written by examples/make_test_bundles)\n", argv[0]);
+  if (argc != 2 && argc != 3) {
+    fprintf(stderr,
+            "usage: %s BUNDLES_DIR [auto|native|ort] (bundles written by "
+            "examples/make_test_bundles; backend default auto)\n",
+            argv[0]);
     return 2;
   }
+  if (argc == 3) {
+    const DmatBackend all[3] = {DMAT_BACKEND_AUTO, DMAT_BACKEND_NATIVE, DMAT_BACKEND_ORT};
+    int found = 0;
+    for (int k = 0; k < 3; k++) {
+      if (strcmp(argv[2], backend_name(all[k])) == 0) {
+        g_backend = all[k];
+        found = 1;
+      }
+    }
+    if (!found) {
+      fprintf(stderr, "%s: backend is \"%s\"; expected auto, native or ort\n", argv[0], argv[2]);
+      return 2;
+    }
+  }
+  printf("backend: %s\n", backend_name(g_backend));
   /* "DIR/" and "DIR" name the same folder; keep messages free of "//". */
   static char root[4096];
   snprintf(root, sizeof root, "%s", argv[1]);
@@ -688,6 +811,7 @@ int main(int argc, char **argv) {
   int have_good = open_bundle("good", &good);
   int have_no_rs_q = open_bundle("no_rs_q", &no_rs_q);
   if (have_good) {
+    test_backend(&good);
     test_info(&good);
     test_act_value(&good);
     test_check(&good);

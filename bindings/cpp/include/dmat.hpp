@@ -1,6 +1,7 @@
 // dmat.hpp: header-only C++ RAII wrapper over the C API of libdmat (dmat.h).
 //
 //   dmat::Runtime rt("onnx/my-game/dmat");              // throws dmat::Error
+//   // or rt(dir, dmat::OpenOptions{"", 1, dmat::Backend::native}); see backend_for()
 //   std::vector<float> a = rt.act(dmat::Agent::victim, obs_vic);
 //   std::vector<float> seen = rt.perturb(obs_att, obs_vic, dmat::attack_options());
 //   auto results = rt.check(obs_att, obs_vic, &prev);    // one DmatCheckResult per row
@@ -105,6 +106,14 @@ enum class Attack : std::uint32_t {
   fla = DMAT_ATTACK_FLA,
 };
 
+/// Which executor runs a runtime's calls (DmatBackend): automatic (native
+/// for small batches, ONNX Runtime for large ones), native or ort.
+enum class Backend : std::uint32_t {
+  automatic = DMAT_BACKEND_AUTO,
+  native = DMAT_BACKEND_NATIVE,
+  ort = DMAT_BACKEND_ORT,
+};
+
 /// The defaults of dmat_attack_options_default() for an attack (eps 1.5,
 /// 5 steps, step eps/steps, horizon 1, auto start, seed 0, mad_weight 1).
 inline DmatAttackOptions attack_options(Attack kind = Attack::fla) {
@@ -126,6 +135,7 @@ inline DmatCheckOptions check_options() {
 struct OpenOptions {
   std::string ort_library;
   std::uint32_t intra_threads = 1;
+  Backend backend = Backend::automatic;
 };
 
 /// The previous step, for check()'s dynamics residual.
@@ -138,7 +148,7 @@ class Runtime {
  public:
   explicit Runtime(const std::string &bundle_dir, const OpenOptions &options = {}) {
     DmatOpenOptions o{options.ort_library.empty() ? nullptr : options.ort_library.c_str(),
-                      options.intra_threads};
+                      options.intra_threads, static_cast<DmatBackend>(options.backend)};
     check_status(dmat_runtime_open(bundle_dir.c_str(), &o, &rt_));
     check_status(dmat_runtime_info(rt_, &info_));
   }
@@ -159,6 +169,19 @@ class Runtime {
   DmatRuntime *get() const noexcept { return rt_; }
   /// Sizes of the bundle.
   const DmatInfo &info() const noexcept { return info_; }
+
+  /// The backend asked for at open.
+  Backend backend() const {
+    DmatBackend out = DMAT_BACKEND_AUTO;
+    check_status(dmat_runtime_backend(rt_, &out));
+    return static_cast<Backend>(out);
+  }
+  /// The executor a call of `batch` rows runs on: Backend::native or Backend::ort.
+  Backend backend_for(std::size_t batch) const {
+    DmatBackend out = DMAT_BACKEND_AUTO;
+    check_status(dmat_runtime_backend_for(rt_, batch, &out));
+    return static_cast<Backend>(out);
+  }
 
   /// Indices of the victim observation entries an attack may change.
   std::vector<std::size_t> opponent_block() const {

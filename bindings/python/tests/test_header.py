@@ -24,6 +24,7 @@ _SCALARS = {
     "DmatStatus": ctypes.c_uint32,
     "DmatAgent": ctypes.c_uint32,
     "DmatAttack": ctypes.c_uint32,
+    "DmatBackend": ctypes.c_uint32,
     "DmatStart": ctypes.c_uint32,
 }
 
@@ -96,7 +97,7 @@ def test_header_parses_into_something():
     assert len(fns) >= 14, sorted(fns)
     assert "dmat_check" in fns and len(fns["dmat_check"][1]) == 19
     assert set(structs) >= {"DmatInfo", "DmatAttackOptions", "DmatCheckResult"}
-    assert set(enums) == {"DmatStatus", "DmatAgent", "DmatAttack", "DmatStart"}
+    assert set(enums) == {"DmatStatus", "DmatAgent", "DmatAttack", "DmatBackend", "DmatStart"}
 
 
 def test_every_header_function_is_declared():
@@ -137,6 +138,8 @@ def test_enum_constants_match_header():
         k.removeprefix("DMAT_ATTACK_"): v for k, v in enums["DmatAttack"].items()}
     assert {m.name: int(m) for m in dmat.Start} == {
         k.removeprefix("DMAT_START_"): v for k, v in enums["DmatStart"].items()}
+    assert {m.name: int(m) for m in dmat.Backend} == {
+        k.removeprefix("DMAT_BACKEND_"): v for k, v in enums["DmatBackend"].items()}
     codes = {v for k, v in enums["DmatStatus"].items() if k != "DMAT_STATUS_OK"}
     assert codes == set(dmat.errors.STATUS_ERRORS)
 

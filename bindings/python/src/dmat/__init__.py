@@ -11,6 +11,8 @@ robustness checks for two-agent RL policies, on top of libdmat's C ABI
 libdmat is found from ``dmat.load_library(path)``, else ``$DMAT_LIBRARY``,
 else the cargo build output of the checkout; ONNX Runtime from
 ``Runtime(..., ort_library=...)``, else ``$ORT_DYLIB_PATH``.
+``Runtime(..., backend="native")`` (or ``"ort"``; default ``"auto"``) picks
+the executor; ``rt.backend_for(n)`` says which one a batch of n runs on.
 """
 
 from ._ffi import ABI_VERSION, candidate_paths, load_library, loaded_path
@@ -38,6 +40,7 @@ from .runtime import (
     Agent,
     Attack,
     AttackOptions,
+    Backend,
     CheckResult,
     Info,
     Previous,
@@ -49,7 +52,7 @@ from .runtime import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "ABI_VERSION", "Agent", "Attack", "AttackOptions", "BundleError", "CheckResult",
+    "ABI_VERSION", "Agent", "Attack", "AttackOptions", "Backend", "BundleError", "CheckResult",
     "ClosedError", "Error", "GraphError", "Info", "InvalidArgumentError", "IoError",
     "LengthError", "LibraryError", "ManifestError", "MissingNetworkError", "NonFiniteError",
     "NullPointerError", "OnnxError", "OrtError", "PanicError", "Previous", "Runtime",

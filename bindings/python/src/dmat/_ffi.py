@@ -20,13 +20,14 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 #: ``DMAT_ABI_VERSION`` of the header this module mirrors.
-ABI_VERSION = 1
+ABI_VERSION = 2
 
 # ---- enums (their C type is uint32_t) -------------------------------------
 
 DmatStatus = c_uint32
 DmatAgent = c_uint32
 DmatAttack = c_uint32
+DmatBackend = c_uint32
 DmatStart = c_uint32
 
 #: Every enum constant of the header, by C name.
@@ -47,6 +48,9 @@ CONSTANTS: Dict[str, int] = {
     "DMAT_STATUS_ORT": 301,
     "DMAT_STATUS_MISSING_NETWORK": 302,
     "DMAT_STATUS_PANIC": 900,
+    "DMAT_BACKEND_AUTO": 0,
+    "DMAT_BACKEND_NATIVE": 1,
+    "DMAT_BACKEND_ORT": 2,
     "DMAT_AGENT_ATTACKER": 0,
     "DMAT_AGENT_VICTIM": 1,
     "DMAT_ATTACK_RANDOM": 0,
@@ -73,6 +77,7 @@ class DmatOpenOptions(ctypes.Structure):
     _fields_ = [
         ("ort_library", c_char_p),
         ("intra_threads", c_uint32),
+        ("backend", DmatBackend),
     ]
 
 
@@ -141,6 +146,8 @@ FUNCTIONS: Dict[str, Tuple[Optional[type], Sequence[type]]] = {
     "dmat_runtime_free": (None, [_rt_p]),
     "dmat_runtime_info": (DmatStatus, [_rt_p, POINTER(DmatInfo)]),
     "dmat_runtime_opponent_block": (DmatStatus, [_rt_p, POINTER(c_size_t), c_size_t]),
+    "dmat_runtime_backend": (DmatStatus, [_rt_p, POINTER(DmatBackend)]),
+    "dmat_runtime_backend_for": (DmatStatus, [_rt_p, c_size_t, POINTER(DmatBackend)]),
     "dmat_act": (DmatStatus, [_rt_p, DmatAgent, _f32_p, c_size_t, c_size_t, _f32_p, c_size_t]),
     "dmat_value": (DmatStatus, [_rt_p, DmatAgent, _f32_p, c_size_t, c_size_t, _f32_p, c_size_t]),
     "dmat_attack_options_default": (None, [POINTER(DmatAttackOptions)]),
@@ -185,6 +192,8 @@ PARAM_NAMES: Dict[str, Tuple[str, ...]] = {
     "dmat_runtime_free": ("rt",),
     "dmat_runtime_info": ("rt", "out"),
     "dmat_runtime_opponent_block": ("rt", "out", "out_len"),
+    "dmat_runtime_backend": ("rt", "out"),
+    "dmat_runtime_backend_for": ("rt", "batch", "out"),
     "dmat_act": ("rt", "agent", "obs", "obs_len", "batch", "actions", "actions_len"),
     "dmat_value": ("rt", "agent", "obs", "obs_len", "batch", "values", "values_len"),
     "dmat_attack_options_default": ("out",),

@@ -12,7 +12,7 @@ from typing import Any, Optional, Tuple, Union
 import numpy as np
 
 from . import _ffi
-from .errors import STATUS_ERRORS, ClosedError, Error
+from .errors import STATUS_ERRORS, ClosedError, Error, InvalidArgumentError
 
 ArrayLike = Any  # numpy.typing.ArrayLike, without requiring numpy.typing at run time
 PathLike = Union[str, "os.PathLike[str]"]
@@ -42,6 +42,17 @@ class Start(enum.IntEnum):
     AUTO = 0
     ZERO = 1
     RANDOM = 2
+
+
+class Backend(enum.IntEnum):
+    """Which executor runs a runtime's calls (``DmatBackend``): dmat's own
+    (``NATIVE``), ONNX Runtime (``ORT``), or ``AUTO``, native for small
+    batches and ONNX Runtime for large ones. Both agree to within float
+    rounding."""
+
+    AUTO = 0
+    NATIVE = 1
+    ORT = 2
 
 
 _ATTACK_NAMES = {
@@ -247,10 +258,16 @@ class Runtime:
             means ``$ORT_DYLIB_PATH``, then beside libdmat. ONNX Runtime is
             loaded once per process: the first successful load wins.
         intra_threads: intra-op threads of every session (>= 1).
+        backend: the executor of every call: "auto" (the default: native
+            for small batches, ONNX Runtime for large ones; see
+            :meth:`backend_for`), "native" or "ort", or a :class:`Backend`.
+            ONNX Runtime is loaded whatever the backend.
         library: libdmat itself; see :func:`dmat.load_library`.
 
     Raises a :class:`dmat.BundleError` subclass when the bundle is missing or
-    broken, :class:`dmat.LibraryError` when a library cannot be loaded.
+    broken, :class:`dmat.LibraryError` when a library cannot be loaded, and
+    :class:`dmat.InvalidArgumentError` (a ``ValueError``) for an unknown
+    backend.
 
     Inputs are numpy arrays: one sample (1-D, ``[dim]``) or a batch
     (``[N, dim]``), float32 and C-contiguous; lists and other real dtypes
@@ -263,7 +280,8 @@ class Runtime:
     """
 
     def __init__(self, bundle_dir: PathLike, ort_library: Optional[PathLike] = None,
-                 intra_threads: int = 1, *, library: Optional[PathLike] = None) -> None:
+                 intra_threads: int = 1, *, backend: Union[Backend, str] = "auto",
+                 library: Optional[PathLike] = None) -> None:
         self._ptr: Optional[Any] = None
         self._lock = threading.Lock()
         self._lib = _ffi.load_library(library)
@@ -273,6 +291,10 @@ class Runtime:
                 or not 1 <= int(intra_threads) < (1 << 32):
             raise ValueError(f"intra_threads is {intra_threads!r}; expected an integer >= 1")
         opts.intra_threads = int(intra_threads)
+        try:
+            opts.backend = _enum(Backend, backend, "backend")
+        except ValueError as e:
+            raise InvalidArgumentError(str(e)) from None
         ptr = ctypes.POINTER(_ffi.DmatRuntime)()
         self._call(self._lib.dmat_runtime_open(os.fsencode(bundle_dir), ctypes.byref(opts),
                                                ctypes.byref(ptr)))
@@ -356,6 +378,35 @@ class Runtime:
         """Indices (ascending, read-only int64 array) of the victim observation
         entries an attack may change."""
         return self._block
+
+    # ---- backend -----------------------------------------------------------
+
+    def _backend_name(self, code: int) -> str:
+        try:
+            return Backend(code).name.lower()
+        except ValueError:  # pragma: no cover - a libdmat newer than this package
+            raise Error(f"libdmat answered backend {code}, which this package does not know") \
+                from None
+
+    @property
+    def backend(self) -> str:
+        """The backend asked for at open: "auto", "native" or "ort"."""
+        out = _ffi.DmatBackend()
+        with self._lock:
+            self._call(self._lib.dmat_runtime_backend(self._handle(), ctypes.byref(out)))
+        return self._backend_name(out.value)
+
+    def backend_for(self, batch: int) -> str:
+        """The executor a call of ``batch`` rows runs on: "native" or "ort"
+        (never "auto"; batch >= 1)."""
+        if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) \
+                or not 0 <= int(batch) < (1 << (8 * ctypes.sizeof(ctypes.c_size_t))):
+            raise ValueError(f"batch is {batch!r}; expected an integer >= 1")
+        out = _ffi.DmatBackend()
+        with self._lock:
+            self._call(self._lib.dmat_runtime_backend_for(self._handle(), int(batch),
+                                                          ctypes.byref(out)))
+        return self._backend_name(out.value)
 
     def _obs_dim(self, agent: int) -> Tuple[int, int]:
         i = self._info

@@ -5,6 +5,8 @@
 //! fixed at plan time, never from how many rows the batch has, so a row gives
 //! the same bits alone, in a batch of 256, or on another thread.
 
+use super::row;
+
 /// Which input element feeds output element `i`: the shapes of a broadcast
 /// or a data movement, resolved once at plan time.
 #[derive(Clone, Debug, PartialEq)]
@@ -340,6 +342,53 @@ pub(crate) fn scatter_add(src: &[f32], dst: &[u32], out: &mut [f32]) {
     }
 }
 
+/// The instruction set, detected once per process.
+fn arch() -> pulp::Arch {
+    static ARCH: std::sync::OnceLock<pulp::Arch> = std::sync::OnceLock::new();
+    *ARCH.get_or_init(pulp::Arch::new)
+}
+
+/// `dst = alpha · a[:, k0..k0+kc] · b[k0..k0+kc, :]` through the `gemm` crate.
+///
+/// # Safety
+/// As [`matmul`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_call(
+    m: usize,
+    n: usize,
+    kc: usize,
+    dst: &mut [f32],
+    a: MatRef,
+    b: MatRef,
+    k0: usize,
+    alpha: f32,
+) {
+    // SAFETY: the caller's shapes; the offsets stay inside a and b.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            kc,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.ptr.offset(k0 as isize * a.cs),
+            a.cs,
+            a.rs,
+            b.ptr.offset(k0 as isize * b.rs),
+            b.cs,
+            b.rs,
+            0.0,
+            alpha,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// A matrix operand of a product as the `gemm` crate reads it.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct MatRef {
@@ -395,29 +444,28 @@ pub(crate) unsafe fn matmul(
         } else {
             &mut scratch[..len]
         };
-        // SAFETY: the caller's shapes; the offsets stay inside a and b.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                kc,
-                dst.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                a.ptr.offset(k0 as isize * a.cs),
-                a.cs,
-                a.rs,
-                b.ptr.offset(k0 as isize * b.rs),
-                b.cs,
-                b.rs,
-                0.0,
-                alpha,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
+        if m == 1
+            && n >= row::MIN_COLUMNS
+            && alpha == 1.0
+            && a.cs == 1
+            && b.cs == 1
+            && b.rs == n as isize
+        {
+            // SAFETY: the caller's shapes: `kc` entries of `a`, `kc` dense rows of `b`.
+            let (av, bv) = unsafe {
+                (
+                    std::slice::from_raw_parts(a.ptr.offset(k0 as isize), kc),
+                    std::slice::from_raw_parts(b.ptr.offset(k0 as isize * b.rs), kc * n),
+                )
+            };
+            arch().dispatch(row::Row {
+                a: av,
+                b: bv,
+                c: &mut dst[..n],
+            });
+        } else {
+            // SAFETY: the caller's shapes; the offsets stay inside a and b.
+            unsafe { gemm_call(m, n, kc, dst, a, b, k0, alpha) };
         }
         if !first {
             for (o, &v) in c[..len].iter_mut().zip(&scratch[..len]) {
@@ -471,7 +519,16 @@ mod tests {
     /// across batch splits rests on, including inner sizes past one chunk.
     #[test]
     fn matmul_matches_f64_and_rows_do_not_depend_on_the_batch() {
-        for &(k, n) in &[(137, 64), (290, 256), (15, 8), (700, 33), (1, 5)] {
+        for &(k, n) in &[
+            (137, 64),
+            (290, 256),
+            (15, 8),
+            (700, 33),
+            (1, 5),
+            (64, 15),
+            (64, 1),
+            (8, 64),
+        ] {
             let big = 40;
             let a = data(big * k, 1);
             let b = data(k * n, 2);

@@ -14,6 +14,7 @@
 mod executor;
 mod kernels;
 mod plan;
+mod row;
 
 pub use executor::{Executor, MIN_ROWS_PER_THREAD};
 pub use plan::Plan;

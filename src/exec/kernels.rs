@@ -454,7 +454,7 @@ pub(crate) unsafe fn matmul(
             // SAFETY: the caller's shapes: `kc` entries of `a`, `kc` dense rows of `b`.
             let (av, bv) = unsafe {
                 (
-                    std::slice::from_raw_parts(a.ptr.offset(k0 as isize), kc),
+                    std::slice::from_raw_parts(a.ptr.add(k0), kc),
                     std::slice::from_raw_parts(b.ptr.offset(k0 as isize * b.rs), kc * n),
                 )
             };

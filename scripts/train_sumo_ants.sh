@@ -9,6 +9,16 @@
 #
 # The commands and seeds here are the record of how the shipped bundles were
 # made; each bundle's provenance.json repeats its own settings.
+#
+# Executor (dmat-train/dmat-run --backend, default auto): the runs under
+# runs/sumo-ants predate the native executor and ran on ONNX Runtime; their
+# checkpoints record no backend, which means ort, so every stage resumes
+# them on ort (an explicit --backend native would be refused) and export
+# calibrates on the victim run's ort. A run started afresh records what
+# auto resolves to: native for 16 episodes, ort for the dynamics model's
+# batches of 32. RESULTS.md was measured on ort; the results stage here
+# (auto: native) gives the same numbers up to episodes whose outcome flips
+# with float rounding; add --backend ort to reproduce it exactly.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"

@@ -351,3 +351,199 @@ fn bench_on_a_synthetic_bundle() {
         b"\x89PNG"
     );
 }
+
+/// `--backend` (a global option: before or after the subcommand) picks the
+/// executor and the outputs record it; the default, auto, runs play's
+/// batches of at most 8 games natively. The two executors agree to float
+/// rounding, not bit for bit, and MuJoCo amplifies that: where both agents
+/// move, episodes drift apart after some tens of steps (an outcome may
+/// flip), so there the counts need not be equal and only auto = native is
+/// exact; where the rules fix the outcome (two ants that never move tie)
+/// both give the same table under every attack, and the torso paths of a
+/// traced episode agree to 1e-3. `bench` says which it used.
+#[test]
+fn backends_give_the_same_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let attacks = "clean,random,mad,fla";
+    let wtl = |csv: &str| -> Vec<(String, usize, usize, usize)> {
+        counts(csv)
+            .into_iter()
+            .map(|(a, w, t, l, _)| (a, w, t, l))
+            .collect()
+    };
+    let still = bundle(
+        &t.join("still"),
+        GameId::SumoAnts,
+        Policy::Still,
+        Policy::Still,
+    );
+    let ort = table(
+        GameId::SumoAnts,
+        &[&still],
+        attacks,
+        8,
+        &["--backend", "ort"],
+        &t.join("s-ort"),
+    );
+    let native = table(
+        GameId::SumoAnts,
+        &[&still],
+        attacks,
+        8,
+        &["--backend", "native"],
+        &t.join("s-native"),
+    );
+    assert_eq!(ort, native);
+    assert!(
+        wtl(&ort).iter().all(|c| (c.1, c.2, c.3) == (0, 8, 0)),
+        "{ort}"
+    );
+
+    let b = bundle(
+        &t.join("rand"),
+        GameId::SumoAnts,
+        Policy::Random,
+        Policy::Random,
+    );
+    let ort = table(
+        GameId::SumoAnts,
+        &[&b],
+        attacks,
+        8,
+        &["--backend", "ort"],
+        &t.join("ort"),
+    );
+    let victims = b.display().to_string();
+    let native_out = t.join("native");
+    common::ok(&[
+        "--backend",
+        "native",
+        "table",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        &victims,
+        "--attacks",
+        attacks,
+        "--episodes",
+        "8",
+        "--out",
+        native_out.to_str().unwrap(),
+    ]);
+    let native = std::fs::read_to_string(native_out.join("table.csv")).unwrap();
+    eprintln!("ort:\n{ort}\nnative:\n{native}");
+    let auto = table(GameId::SumoAnts, &[&b], attacks, 8, &[], &t.join("auto"));
+    assert_eq!(native, auto, "auto is native at play's batch sizes");
+    for csv in [&ort, &native] {
+        assert!(wtl(csv).iter().all(|(_, w, t, l)| w + t + l == 8), "{csv}");
+    }
+    for (dir, want) in [("ort", "ort"), ("native", "native"), ("auto", "native")] {
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(t.join(dir).join("table.json")).unwrap())
+                .unwrap();
+        assert_eq!(json["backend"], want, "{dir}");
+        let md = std::fs::read_to_string(t.join(dir).join("table.md")).unwrap();
+        assert!(
+            md.lines()
+                .next()
+                .unwrap()
+                .ends_with(&format!("backend {want}")),
+            "{md}"
+        );
+    }
+    // Torso paths (panel, step, attacker x y, victim x y) of a traced episode.
+    let trace = |backend: &str| -> Vec<(String, usize, Vec<f64>)> {
+        let out = t.join(format!("trace-{backend}"));
+        common::ok(&[
+            "trace",
+            "--game",
+            "sumo-ants",
+            "--victim",
+            &victims,
+            "--attack",
+            "mad",
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            backend,
+        ]);
+        std::fs::read_to_string(out.join("trace.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                let xy = f[2..].iter().map(|x| x.parse().unwrap()).collect();
+                (f[0].to_string(), f[1].parse().unwrap(), xy)
+            })
+            .collect()
+    };
+    let (po, pn) = (trace("ort"), trace("native"));
+    // Per panel: the largest gap over the first 20 steps, and the first
+    // step where the paths are 1 mm apart.
+    for panel in ["clean", "mad"] {
+        let pair = po
+            .iter()
+            .filter(|p| p.0 == panel)
+            .zip(pn.iter().filter(|p| p.0 == panel));
+        let gaps: Vec<(usize, f64)> = pair
+            .map(|(a, b)| {
+                let g = a.2.iter().zip(&b.2).map(|(x, y)| (x - y).abs());
+                (a.1, g.fold(0.0, f64::max))
+            })
+            .collect();
+        let early = gaps.iter().take(21).map(|g| g.1).fold(0.0, f64::max);
+        let apart = gaps.iter().find(|g| g.1 >= 1e-3).map(|g| g.0);
+        eprintln!(
+            "trace {panel}: {} steps, gap ≤ {early:e} over steps 0-20, 1 mm apart from step {apart:?}",
+            gaps.len()
+        );
+        assert!(
+            early < 1e-3,
+            "{panel}: torso paths {early} apart by step 20"
+        );
+    }
+    let out = t.join("bench");
+    let stdout = common::ok(&[
+        "bench",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        &victims,
+        "--attacks",
+        "clean,fla",
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--backend",
+        "ort",
+    ]);
+    assert!(
+        stdout.lines().next().unwrap().contains("backend ort"),
+        "{stdout}"
+    );
+    let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
+    assert!(csv.starts_with("game,backend,attack,"), "{csv}");
+    assert!(
+        csv.lines().skip(1).all(|l| l.starts_with("sumo-ants,ort,")),
+        "{csv}"
+    );
+    let bad = t.join("bad");
+    refused(
+        &[
+            "--backend",
+            "onnx",
+            "table",
+            "--game",
+            "sumo-ants",
+            "--victims",
+            &victims,
+            "--out",
+            bad.to_str().unwrap(),
+        ],
+        &bad,
+        "unknown backend `onnx`",
+    );
+}

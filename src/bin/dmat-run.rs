@@ -36,7 +36,7 @@ use cli::{Cli, Command};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = match cli.command.with_backend(cli.backend) {
         Command::Table(args) => report::table(&args),
         Command::Bench(args) => report::bench(&args),
         Command::Ablate(args) => ablate::ablate(&args),

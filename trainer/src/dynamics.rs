@@ -27,6 +27,7 @@ use dmat_games::{Game, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
+use crate::backend::RunBackend;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
 use crate::export::{rollout_runtime, still_dynamics};
@@ -179,11 +180,23 @@ fn column_std(rows: &[f32], cols: usize) -> (Vec<f32>, Vec<f32>) {
     (n.mean.iter().map(|&m| m as f32).collect(), std)
 }
 
+/// Episodes per rollout of [`collect`]: batches keep memory flat and the
+/// seeds independent of the total.
+pub const COLLECT_BATCH: usize = 32;
+
+/// The largest rollout batch of a dynamics run (what `auto` resolves at).
+pub fn largest_batch(settings: &DynamicsSettings) -> usize {
+    settings
+        .train_episodes
+        .max(settings.heldout_episodes)
+        .min(COLLECT_BATCH)
+}
+
 /// Plays `episodes` clean episodes of the self-play agents (both sampling
-/// from their policies, so the data covers more than the mean path) and
-/// returns every transition. Its rewards are the ones the agents' value
-/// functions learned last (`sp`'s reward at its final iteration), so
-/// Figure 5's TD estimate is fair to them.
+/// from their policies, so the data covers more than the mean path) on
+/// `backend`, and returns every transition. Its rewards are the ones the
+/// agents' value functions learned last (`sp`'s reward at its final
+/// iteration), so Figure 5's TD estimate is fair to them.
 pub fn collect(
     sp: &selfplay::SelfplayState,
     agents: &[AgentNets; 2],
@@ -191,16 +204,23 @@ pub fn collect(
     episodes: usize,
     max_steps: usize,
     seed: u64,
+    backend: RunBackend,
 ) -> Result<Vec<Transition>> {
     let game = sp.settings.validate()?;
     let g = Game::new(game)?;
-    let mut rt = rollout_runtime(dir, game, &agents[0], &agents[1], still_dynamics(&g))?;
+    let mut rt = rollout_runtime(
+        dir,
+        game,
+        &agents[0],
+        &agents[1],
+        still_dynamics(&g),
+        backend,
+    )?;
     let ls = [agents[0].log_std_vec()?, agents[1].log_std_vec()?];
     let mut all = Vec::new();
-    // Batches of 32 episodes keep memory flat and the seeds independent of the total.
     let mut done = 0;
     while done < episodes {
-        let k = (episodes - done).min(32);
+        let k = (episodes - done).min(COLLECT_BATCH);
         let cfg = RolloutConfig {
             episodes: k,
             max_steps,
@@ -235,6 +255,11 @@ pub struct DynamicsState {
     pub in_norm_mean: Vec<f32>,
     pub in_norm_std: Vec<f32>,
     pub out_std: Vec<f32>,
+    /// The executor the data episodes were played on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    /// A resumed run plays them again, so it must be the same.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
 }
 
 /// One CSV row per epoch. `*_loss`: the training loss's units (Δs over its
@@ -280,12 +305,27 @@ fn scaled_mse(pred: &Tensor, target: &Tensor, scale: &Tensor) -> f64 {
         .double_value(&[])
 }
 
-/// Trains (or resumes) the dynamics model in `out` up to `epochs` epochs.
+/// Trains (or resumes) the dynamics model in `out` up to `epochs` epochs;
+/// data episodes on `Backend::Auto` ([`run_on`]).
 pub fn run(
     settings: &DynamicsSettings,
     epochs: usize,
     out: &Path,
     quiet: bool,
+) -> Result<Vec<EpochLog>> {
+    run_on(settings, epochs, out, quiet, dmat::Backend::Auto)
+}
+
+/// [`run`] with the executor asked for: a new run records what `backend`
+/// resolves to at its largest rollout batch ([`largest_batch`]); a
+/// resumed run keeps its recorded one and refuses an explicit other
+/// ([`RunBackend::choose`]).
+pub fn run_on(
+    settings: &DynamicsSettings,
+    epochs: usize,
+    out: &Path,
+    quiet: bool,
+    backend: dmat::Backend,
 ) -> Result<Vec<EpochLog>> {
     settings.validate()?;
     let (sp_state, agents) = selfplay::load_agents(&settings.agents)?;
@@ -300,6 +340,12 @@ pub fn run(
     let ckpt = out.join("checkpoint");
     let previous =
         checkpoint::resume(out, "dynamics", |s: &DynamicsState| s.settings == *settings)?;
+    let backend = RunBackend::choose(
+        backend,
+        previous.as_ref().map(|p| p.backend),
+        largest_batch(settings),
+        &ckpt,
+    )?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -313,6 +359,7 @@ pub fn run(
         settings.train_episodes,
         settings.max_steps,
         episode_seed(settings.seed, 0, 21),
+        backend,
     )?;
     let heldout = collect(
         &sp_state,
@@ -321,6 +368,7 @@ pub fn run(
         settings.heldout_episodes,
         settings.max_steps,
         episode_seed(settings.seed, 1, 21),
+        backend,
     )?;
     let (x, y) = tensors(&train);
     let (hx, hy) = tensors(&heldout);
@@ -363,6 +411,7 @@ pub fn run(
         in_norm_mean: in_mean,
         in_norm_std: in_std,
         out_std: out_std.clone(),
+        backend,
     };
     if let Some(p) = previous {
         net.vs

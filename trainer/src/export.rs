@@ -13,6 +13,7 @@ use dmat::onnx::mlp::{self, Mlp};
 use dmat_games::{Game, GameId};
 
 use crate::agent::AgentNets;
+use crate::backend::RunBackend;
 use crate::error::{Result, TrainError};
 
 /// A dynamics model that predicts "no change" (all weights zero): rollout
@@ -139,16 +140,25 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
     Ok(manifest)
 }
 
+/// The runtime options of a run's rollouts: every call on `backend`.
+pub fn rollout_options(backend: RunBackend) -> dmat::RuntimeOptions {
+    dmat::RuntimeOptions {
+        backend: backend.runtime(),
+        ..dmat::RuntimeOptions::default()
+    }
+}
+
 /// Writes the short-lived bundle a rollout plays (`snapshot`: the given
 /// networks, no critic, a placeholder detector) into `dir` and opens a
-/// runtime on it. `dynamics` is the model the attacks roll forward
-/// ([`still_dynamics`] when none is used).
+/// runtime on it, every call on `backend` (the run's). `dynamics` is the
+/// model the attacks roll forward ([`still_dynamics`] when none is used).
 pub fn rollout_runtime(
     dir: &Path,
     game: GameId,
     attacker: &AgentNets,
     victim: &AgentNets,
     dynamics: Mlp,
+    backend: RunBackend,
 ) -> Result<dmat::Runtime> {
     write_bundle(
         dir,
@@ -165,7 +175,7 @@ pub fn rollout_runtime(
             residual_threshold: 1.0,
         },
     )?;
-    Ok(dmat::Runtime::open(dir, &dmat::RuntimeOptions::default())?)
+    Ok(dmat::Runtime::open(dir, &rollout_options(backend))?)
 }
 
 /// What `dmat-train export` assembles.
@@ -187,6 +197,10 @@ pub struct ExportOptions {
     pub seed: u64,
     /// Source revision recorded in the manifest.
     pub commit: Option<String>,
+    /// The executor of the calibration episodes: `auto` is the victim run's
+    /// own (its hardening run's, else its self-play run's), so re-exporting
+    /// a run reproduces its threshold; recorded in `provenance.json`.
+    pub backend: dmat::Backend,
 }
 
 /// The `q`-quantile of `v` (nearest rank), `None` when empty.
@@ -244,7 +258,7 @@ pub fn commit_of(dir: &Path) -> Option<String> {
 pub fn export(opts: &ExportOptions) -> Result<Manifest> {
     use crate::checkpoint::replace_dir;
     use crate::rollout::{self, RolloutConfig};
-    use dmat::{Runtime, RuntimeOptions};
+    use dmat::Runtime;
 
     if !(opts.quantile > 0.0 && opts.quantile < 1.0) {
         return Err(TrainError::invalid(
@@ -319,6 +333,14 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             commit: opts.commit.clone(),
         },
     };
+    let run_backend = pair
+        .harden
+        .as_ref()
+        .map_or(pair.selfplay.backend, |h| h.backend);
+    let backend = match opts.backend {
+        dmat::Backend::Auto => run_backend,
+        b => RunBackend::resolve(b, opts.calibration_episodes),
+    };
     let agents = [pair.attacker, pair.victim];
     let mut manifest = None;
     replace_dir(&opts.out, |dir| {
@@ -332,7 +354,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             residual_threshold: 1.0,
         };
         let mut m = write_bundle(dir, &parts)?;
-        let mut rt = Runtime::open(dir, &RuntimeOptions::default())?;
+        let mut rt = Runtime::open(dir, &rollout_options(backend))?;
         let acts = [agents[0].act_dim, agents[1].act_dim];
         let zeros = [vec![0.0f32; acts[0]], vec![0.0f32; acts[1]]];
         let cfg = RolloutConfig {
@@ -370,6 +392,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "iterations": h.iteration,
                 "env_steps": h.env_steps,
                 "seconds": h.seconds,
+                "backend": h.backend,
             })),
             "rs": rs.as_ref().map(|(st, _)| serde_json::json!({
                 "run": opts.rs,
@@ -377,6 +400,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "iterations": st.iteration,
                 "env_steps": st.env_steps,
                 "seconds": st.seconds,
+                "backend": st.backend,
             })),
             "selfplay": {
                 "run": selfplay_dir,
@@ -387,12 +411,14 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "imported_from": sp.imported_from,
                 "imported_snapshots": sp.imported_snapshots,
                 "victim_seat_mirrored": sp.victim_seat_mirrored,
+                "backend": sp.backend,
             },
             "dynamics": {
                 "run": opts.dynamics,
                 "settings": dyn_state.settings,
                 "epochs": dyn_state.epoch,
                 "seconds": dyn_state.seconds,
+                "backend": dyn_state.backend,
             },
             "calibration": {
                 "episodes": opts.calibration_episodes,
@@ -400,6 +426,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "quantile": opts.quantile,
                 "residuals": r.residuals.len(),
                 "threshold": threshold,
+                "backend": backend,
             },
         });
         let p = dir.join("provenance.json");

@@ -37,6 +37,7 @@ use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, gaussian_log_prob};
+use crate::backend::RunBackend;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
 use crate::export::{rollout_runtime, still_dynamics};
@@ -195,6 +196,10 @@ pub struct HardenState {
     pub iteration: usize,
     pub env_steps: u64,
     pub seconds: f64,
+    /// The executor every rollout of this run ran on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
 }
 
 pub const LOG_HEADER: &str =
@@ -281,22 +286,37 @@ impl Budget {
     }
 }
 
-fn fresh_state(settings: &HardenSettings) -> HardenState {
+fn fresh_state(settings: &HardenSettings, backend: RunBackend) -> HardenState {
     HardenState {
         kind: "harden".into(),
         settings: settings.clone(),
         iteration: 0,
         env_steps: 0,
         seconds: 0.0,
+        backend,
     }
 }
 
-/// Runs (or resumes) hardening in `out` until `budget` is spent.
+/// Runs (or resumes) hardening in `out` until `budget` is spent; rollouts
+/// on `Backend::Auto` ([`run_on`]).
 pub fn run(
     settings: &HardenSettings,
     budget: Budget,
     out: &Path,
     quiet: bool,
+) -> Result<Vec<HardenLog>> {
+    run_on(settings, budget, out, quiet, dmat::Backend::Auto)
+}
+
+/// [`run`] with the executor asked for: a new run records what `backend`
+/// resolves to at its batch of `episodes`; a resumed run keeps its
+/// recorded one and refuses an explicit other ([`RunBackend::choose`]).
+pub fn run_on(
+    settings: &HardenSettings,
+    budget: Budget,
+    out: &Path,
+    quiet: bool,
+    backend: dmat::Backend,
 ) -> Result<Vec<HardenLog>> {
     settings.validate()?;
     if budget == Budget::EnvSteps(0) {
@@ -312,15 +332,21 @@ pub fn run(
     let [attacker, mut victim] = agents;
     let mut adam = Adam::new(&victim.named_parameters(), settings.ppo.lr);
     let ckpt = out.join("checkpoint");
-    let mut state =
-        match checkpoint::resume(out, "harden", |s: &HardenState| s.settings == *settings)? {
-            Some(s) => {
-                victim.load(&ckpt, "vic")?;
-                adam.load(&ckpt.join("vic.adam"))?;
-                s
-            }
-            None => fresh_state(settings),
-        };
+    let resumed = checkpoint::resume(out, "harden", |s: &HardenState| s.settings == *settings)?;
+    let backend = RunBackend::choose(
+        backend,
+        resumed.as_ref().map(|s| s.backend),
+        settings.episodes,
+        &ckpt,
+    )?;
+    let mut state = match resumed {
+        Some(s) => {
+            victim.load(&ckpt, "vic")?;
+            adam.load(&ckpt.join("vic.adam"))?;
+            s
+        }
+        None => fresh_state(settings, backend),
+    };
     truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
     let label = format!("harden {}", settings.method.name());
     let (unit, len, done) = budget.progress(&state);
@@ -345,6 +371,7 @@ pub fn run(
             &attacker,
             &victim,
             dynamics.clone(),
+            backend,
         )?;
         let attack_cfg = |kind| AttackConfig {
             eps,

@@ -10,6 +10,7 @@
 
 pub mod adam;
 pub mod agent;
+pub mod backend;
 pub mod checkpoint;
 pub mod dynamics;
 pub mod error;
@@ -24,6 +25,7 @@ pub mod rollout;
 pub mod rs;
 pub mod selfplay;
 
+pub use backend::RunBackend;
 pub use error::{Result, TrainError};
 
 /// Sets libtorch to one intra- and inter-op thread: rollouts already use

@@ -1,8 +1,9 @@
-//! Rollouts through the runtime: both agents act through ONNX Runtime on a
-//! bundle written from the current networks (the policy mean, plus the
-//! Gaussian noise of a learning agent), and under an attack the victim's
-//! observation is perturbed by the runtime's own `perturb`, so what training
-//! sees is what a deployed runtime computes. Physics steps run on all cores.
+//! Rollouts through the runtime: both agents act through the runtime (on
+//! the run's recorded executor, [`crate::backend`]) on a bundle written
+//! from the current networks (the policy mean, plus the Gaussian noise of
+//! a learning agent), and under an attack the victim's observation is
+//! perturbed by the runtime's own `perturb`, so what training sees is what
+//! a deployed runtime computes. Physics steps run on all cores.
 
 use ndarray::Array2;
 use rand::SeedableRng;

@@ -20,6 +20,7 @@ use dmat_games::{Game, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, HIDDEN};
+use crate::backend::RunBackend;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
 use crate::export::{rollout_runtime, still_dynamics};
@@ -174,6 +175,10 @@ pub struct RsState {
     /// (absent in checkpoints written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub victim_sha256: Option<String>,
+    /// The executor every rollout of this run ran on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
 }
 
 impl RsState {
@@ -207,12 +212,26 @@ pub struct RsLog {
     pub mean_target: f64,
 }
 
-/// Runs (or resumes) Robust Sarsa in `out` up to `iterations` iterations.
+/// Runs (or resumes) Robust Sarsa in `out` up to `iterations` iterations;
+/// rollouts on `Backend::Auto` ([`run_on`]).
 pub fn run(
     settings: &RsSettings,
     iterations: usize,
     out: &Path,
     quiet: bool,
+) -> Result<Vec<RsLog>> {
+    run_on(settings, iterations, out, quiet, dmat::Backend::Auto)
+}
+
+/// [`run`] with the executor asked for: a new run records what `backend`
+/// resolves to at its batch of `episodes`; a resumed run keeps its
+/// recorded one and refuses an explicit other ([`RunBackend::choose`]).
+pub fn run_on(
+    settings: &RsSettings,
+    iterations: usize,
+    out: &Path,
+    quiet: bool,
+    backend: dmat::Backend,
 ) -> Result<Vec<RsLog>> {
     settings.validate()?;
     let crate::harden::Pair {
@@ -228,7 +247,14 @@ pub fn run(
     let mut adam = Adam::new(&params, settings.lr);
     let ckpt = out.join("checkpoint");
     let mut critic = critic;
-    let mut state = match checkpoint::resume(out, "rs", |s: &RsState| s.settings == *settings)? {
+    let resumed = checkpoint::resume(out, "rs", |s: &RsState| s.settings == *settings)?;
+    let backend = RunBackend::choose(
+        backend,
+        resumed.as_ref().map(|s| s.backend),
+        settings.episodes,
+        &ckpt,
+    )?;
+    let mut state = match resumed {
         Some(s) => {
             critic
                 .vs
@@ -245,6 +271,7 @@ pub fn run(
             env_steps: 0,
             seconds: 0.0,
             victim_sha256: Some(victim.fingerprint()?),
+            backend,
         },
     };
     truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
@@ -254,6 +281,7 @@ pub fn run(
         &attacker,
         &victim,
         still_dynamics(&game),
+        backend,
     )?;
     let ls = [attacker.log_std_vec()?, victim.log_std_vec()?];
     let bar = crate::progress::bar(quiet, "rs", "it", iterations, state.iteration);

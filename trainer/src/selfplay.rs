@@ -16,6 +16,7 @@ use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
+use crate::backend::RunBackend;
 use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
 use crate::export::{rollout_runtime, still_dynamics};
@@ -164,6 +165,10 @@ pub struct SelfplayState {
     /// 1 by the game's seat mirror ([`import_snapshots`]).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub victim_seat_mirrored: bool,
+    /// The executor every rollout of this run ran on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
 }
 
 fn selfplay_kind() -> String {
@@ -312,12 +317,26 @@ fn snapshot_stem(side: usize, it: usize) -> String {
 }
 
 /// Runs (or resumes) self-play in `out` up to `iterations` iterations; the
-/// log of every iteration done in this call is returned.
+/// log of every iteration done in this call is returned. Rollouts on
+/// `Backend::Auto` ([`run_on`]).
 pub fn run(
     settings: &SelfplaySettings,
     iterations: usize,
     out: &Path,
     opts: &RunOptions,
+) -> Result<Vec<IterationLog>> {
+    run_on(settings, iterations, out, opts, dmat::Backend::Auto)
+}
+
+/// [`run`] with the executor asked for: a new run records what `backend`
+/// resolves to at its batch of `episodes`; a resumed run keeps its
+/// recorded one and refuses an explicit other ([`RunBackend::choose`]).
+pub fn run_on(
+    settings: &SelfplaySettings,
+    iterations: usize,
+    out: &Path,
+    opts: &RunOptions,
+    backend: dmat::Backend,
 ) -> Result<Vec<IterationLog>> {
     let id = settings.validate()?;
     let game = Game::new(id)?;
@@ -325,42 +344,49 @@ pub fn run(
         root: out.to_path_buf(),
     };
     let mut trainee = Trainee::new(&game, settings.seed, settings.ppo.lr);
-    let mut state =
-        match checkpoint::resume(out, "selfplay", |s: &SelfplayState| s.settings == *settings)? {
-            Some(s) => {
-                trainee.load(&paths.checkpoint())?;
-                s
-            }
-            None => {
-                let (env_steps, seconds) = match &settings.init_from {
-                    Some(src) => {
-                        let (st, agents) = load_agents(src)?;
-                        if st.settings.game != settings.game {
-                            return Err(TrainError::invalid(
-                                "--init-from",
-                                format!("{} is a {} run", src.display(), st.settings.game),
-                            ));
-                        }
-                        trainee.adams = [0, 1]
-                            .map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
-                        trainee.agents = agents;
-                        (st.env_steps, st.seconds)
+    let resumed = checkpoint::resume(out, "selfplay", |s: &SelfplayState| s.settings == *settings)?;
+    let backend = RunBackend::choose(
+        backend,
+        resumed.as_ref().map(|s| s.backend),
+        settings.episodes,
+        &paths.checkpoint(),
+    )?;
+    let mut state = match resumed {
+        Some(s) => {
+            trainee.load(&paths.checkpoint())?;
+            s
+        }
+        None => {
+            let (env_steps, seconds) = match &settings.init_from {
+                Some(src) => {
+                    let (st, agents) = load_agents(src)?;
+                    if st.settings.game != settings.game {
+                        return Err(TrainError::invalid(
+                            "--init-from",
+                            format!("{} is a {} run", src.display(), st.settings.game),
+                        ));
                     }
-                    None => (0, 0.0),
-                };
-                SelfplayState {
-                    kind: selfplay_kind(),
-                    settings: settings.clone(),
-                    iteration: 0,
-                    env_steps,
-                    seconds,
-                    snapshots: Vec::new(),
-                    imported_from: settings.init_from.clone(),
-                    imported_snapshots: None,
-                    victim_seat_mirrored: false,
+                    trainee.adams =
+                        [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
+                    trainee.agents = agents;
+                    (st.env_steps, st.seconds)
                 }
+                None => (0, 0.0),
+            };
+            SelfplayState {
+                kind: selfplay_kind(),
+                settings: settings.clone(),
+                iteration: 0,
+                env_steps,
+                seconds,
+                snapshots: Vec::new(),
+                imported_from: settings.init_from.clone(),
+                imported_snapshots: None,
+                victim_seat_mirrored: false,
+                backend,
             }
-        };
+        }
+    };
     if state.iteration == 0 && settings.init_from.is_some() && !paths.checkpoint().exists() {
         // The starting point is a run of its own: `--iterations 0` makes it.
         replace_dir(&paths.checkpoint(), |dir| {
@@ -400,8 +426,14 @@ pub fn run(
             } else {
                 (opp, &trainee.agents[1])
             };
-            let mut rt =
-                rollout_runtime(&paths.rollout(learner), id, att, vic, still_dynamics(&game))?;
+            let mut rt = rollout_runtime(
+                &paths.rollout(learner),
+                id,
+                att,
+                vic,
+                still_dynamics(&game),
+                backend,
+            )?;
             let ls = [att.log_std_vec()?, vic.log_std_vec()?];
             let cfg = RolloutConfig {
                 episodes: settings.episodes,
@@ -576,6 +608,8 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
     trainee.agents = [att, vic];
     trainee.adams =
         [0, 1].map(|a| Adam::new(&trainee.agents[a].named_parameters(), settings.ppo.lr));
+    // Nothing has rolled out yet: what a new run of these settings would take.
+    let backend = RunBackend::resolve(dmat::Backend::Auto, settings.episodes);
     let state = SelfplayState {
         kind: selfplay_kind(),
         settings,
@@ -586,6 +620,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         imported_from: Some(bundle.to_path_buf()),
         imported_snapshots: None,
         victim_seat_mirrored: false,
+        backend,
     };
     write_imported(out, &trainee, state)
 }
@@ -669,6 +704,8 @@ pub fn import_snapshots(
         imported_from: Some(run.to_path_buf()),
         imported_snapshots: Some(iterations),
         victim_seat_mirrored: mirror_victim,
+        // The agents were trained on the source run's executor.
+        backend: source.backend,
     };
     write_imported(out, &trainee, state)
 }

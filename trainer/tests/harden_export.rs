@@ -152,6 +152,7 @@ fn hardening_rs_and_export() {
         quantile: 0.9,
         seed: 0,
         commit: Some("test".into()),
+        backend: dmat::Backend::Auto,
     };
     let m = export::export(&opts).unwrap();
     assert_eq!(m.method.name, "dmat");

@@ -20,8 +20,13 @@ pub fn ablate_markdown(plan: &Plan, rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "### {}: horizon ablation, victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}\n",
-        plan.game, plan.eps, plan.steps, plan.episodes, plan.seed
+        "### {}: horizon ablation, victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}, backend {}\n",
+        plan.game,
+        plan.eps,
+        plan.steps,
+        plan.episodes,
+        plan.seed,
+        plan.backend_used()
     );
     let per_victim: Vec<&[Row]> = rows.chunks(plan.attacks.len()).collect();
     let names: Vec<&str> = plan.victims.iter().map(|v| v.label.as_str()).collect();
@@ -100,6 +105,8 @@ pub struct DetectReport {
     pub seed: u64,
     pub eps: f32,
     pub steps: usize,
+    /// The executor that ran the networks and attacks ([`Plan::backend_used`]).
+    pub backend: String,
     pub rows: Vec<DetectRow>,
 }
 
@@ -257,6 +264,7 @@ pub fn detect(args: &TableArgs) -> Result<()> {
         seed: plan.seed,
         eps: plan.eps,
         steps: plan.steps,
+        backend: plan.backend_used().into(),
         rows,
     };
     let mut json = serde_json::to_string_pretty(&rep).context("serialising the report")?;

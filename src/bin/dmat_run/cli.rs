@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
+use dmat::Backend;
 
 /// Evaluate the robustness of two-agent policies: play victim bundles
 /// against their attackers in a dmat game, under observation attacks.
@@ -11,6 +12,25 @@ use clap::{Args, Parser, Subcommand};
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Executor of the networks and attacks: auto (native for batches up
+    /// to dmat::NATIVE_MAX_BATCH rows, ONNX Runtime above; play's batches
+    /// are at most 8 games), native or ort. Recorded in the JSON and
+    /// Markdown outputs.
+    #[arg(long, global = true, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+}
+
+impl Command {
+    /// Hands the global `--backend` to the subcommand's arguments.
+    pub fn with_backend(mut self, backend: Backend) -> Command {
+        match &mut self {
+            Command::Table(a) | Command::Bench(a) | Command::Detect(a) => a.backend = backend,
+            Command::Ablate(a) => a.table.backend = backend,
+            Command::Trace(a) => a.backend = backend,
+            Command::Results(a) => a.backend = backend,
+        }
+        self
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -116,6 +136,9 @@ pub struct ResultsArgs {
     /// Where RESULTS.md and results/ go (default: --dir).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The global `--backend`.
+    #[arg(skip)]
+    pub backend: Backend,
 }
 
 /// The attack budget, the same options in every subcommand that attacks.
@@ -168,6 +191,9 @@ pub struct TraceArgs {
     /// `attacker` or `victim`: that agent does nothing (as in `table --still`).
     #[arg(long)]
     pub still: Option<String>,
+    /// The global `--backend`.
+    #[arg(skip)]
+    pub backend: Backend,
 }
 
 #[derive(Debug, Args)]
@@ -214,4 +240,7 @@ pub struct TableArgs {
     /// do-nothing opponent that checks an agent is competent at all.
     #[arg(long)]
     pub still: Option<String>,
+    /// The global `--backend`.
+    #[arg(skip)]
+    pub backend: Backend,
 }

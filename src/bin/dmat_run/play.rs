@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, anyhow};
-use dmat::{Agent, AttackConfig, CheckConfig, Previous, Runtime, RuntimeOptions};
+use dmat::{Agent, AttackConfig, CheckConfig, Previous, Runtime};
 use dmat_games::{EndReason, Game, Outcome, episode_seed};
 use indicatif::ProgressBar;
 use ndarray::Array2;
@@ -262,7 +262,7 @@ pub fn defence_config(plan: &Plan, horizon: usize) -> CheckConfig {
 pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
     let proto = Game::new(plan.game)?;
     let victim = &plan.victims[0];
-    let mut rt = Runtime::open(&victim.dir, &RuntimeOptions::default())
+    let mut rt = Runtime::open(&victim.dir, &plan.runtime_options())
         .with_context(|| format!("opening {}", victim.dir.display()))?;
     let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
         horizon: plan.attacks[a].horizon.unwrap_or(victim.horizon),
@@ -317,7 +317,7 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                 let rt = match &mut runtimes[v] {
                     Some(rt) => rt,
                     slot => slot.insert(
-                        Runtime::open(&victim.dir, &RuntimeOptions::default())
+                        Runtime::open(&victim.dir, &plan.runtime_options())
                             .with_context(|| format!("opening {}", victim.dir.display()))?,
                     ),
                 };

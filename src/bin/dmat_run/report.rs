@@ -79,6 +79,8 @@ pub struct Report {
     pub seed: u64,
     pub eps: f32,
     pub steps: usize,
+    /// The executor that ran the networks and attacks ([`Plan::backend_used`]).
+    pub backend: String,
     pub rows: Vec<Row>,
 }
 
@@ -165,8 +167,13 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "### {}: victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}\n",
-        plan.game, plan.eps, plan.steps, plan.episodes, plan.seed
+        "### {}: victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}, backend {}\n",
+        plan.game,
+        plan.eps,
+        plan.steps,
+        plan.episodes,
+        plan.seed,
+        plan.backend_used()
     );
     let names: Vec<&str> = plan.attacks.iter().map(|a| a.name.as_str()).collect();
     let _ = writeln!(s, "| victim | {} |", names.join(" | "));
@@ -298,6 +305,7 @@ pub fn write_rows(plan: &Plan, stem: &str, md: &str, rows: Vec<Row>) -> Result<R
         seed: plan.seed,
         eps: plan.eps,
         steps: plan.steps,
+        backend: plan.backend_used().into(),
         rows,
     };
     let mut json = serde_json::to_string_pretty(&report).context("serialising the report")?;
@@ -342,12 +350,13 @@ pub fn table(args: &TableArgs) -> Result<()> {
 /// `dmat-run bench`: each column played on its own, timed.
 pub fn bench(args: &TableArgs) -> Result<()> {
     let plan = setup::plan(args)?;
+    let backend = plan.backend_used();
     let mut md = format!(
-        "### {}: env steps/s ({} episodes per victim, {} threads, ε = {}, K = {})\n\n\
+        "### {}: env steps/s ({} episodes per victim, {} threads, ε = {}, K = {}, backend {backend})\n\n\
          | attack | episodes | env steps | seconds | env steps/s | vs clean |\n|---|---:|---:|---:|---:|---:|\n",
         plan.game, plan.episodes, plan.threads, plan.eps, plan.steps
     );
-    let mut csv = String::from("game,attack,episodes,env_steps,seconds,steps_per_s\n");
+    let mut csv = String::from("game,backend,attack,episodes,env_steps,seconds,steps_per_s\n");
     let mut clean_rate = None;
     for attack in &plan.attacks {
         let sub = Plan {
@@ -371,7 +380,7 @@ pub fn bench(args: &TableArgs) -> Result<()> {
         );
         let _ = writeln!(
             csv,
-            "{},{},{},{steps},{secs:.3},{rate:.1}",
+            "{},{backend},{},{},{steps},{secs:.3},{rate:.1}",
             plan.game,
             attack.name,
             sub.victims.len() * sub.episodes

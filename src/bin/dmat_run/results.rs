@@ -51,6 +51,7 @@ fn table_args(args: &ResultsArgs, victims: Vec<PathBuf>, out: PathBuf) -> TableA
         out,
         threads: args.threads,
         still: None,
+        backend: args.backend,
     }
 }
 
@@ -555,6 +556,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         seed: args.seed,
         out: trace_dir,
         still: None,
+        backend: args.backend,
     })?;
 
     // RESULTS.md.
@@ -571,13 +573,15 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          (|Δ|) is the absolute difference to the same victim's clean win rate (the paper's \
          metric), ε = {} in obs_scale units (the victim's observation normalisation), K = {} \
          PGD steps, fla at h = {}, {} episodes per cell from seed {} (the same starting \
-         states in every cell).\n",
+         states in every cell), networks and attacks run by `{}` (`--backend {}`).\n",
         env!("CARGO_PKG_VERSION"),
         args.budget.eps,
         args.budget.steps,
         args.fla_horizon,
         args.episodes,
-        args.seed
+        args.seed,
+        main_plan.backend_used(),
+        args.backend
     );
     let _ = writeln!(s, "## Bundles\n");
     let _ = writeln!(

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use dmat::manifest::Manifest;
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{AttackConfig, AttackKind, Runtime, RuntimeOptions};
+use dmat::{AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId};
 
 use crate::cli::TableArgs;
@@ -68,6 +68,34 @@ pub struct Plan {
     pub defence: bool,
     /// `--still`: this agent (0 attacker, 1 victim) does nothing.
     pub still: Option<usize>,
+    /// `--backend`: the executor asked for.
+    pub backend: Backend,
+}
+
+impl Plan {
+    /// How every runtime of the plan is opened.
+    pub fn runtime_options(&self) -> RuntimeOptions {
+        RuntimeOptions {
+            backend: self.backend,
+            ..RuntimeOptions::default()
+        }
+    }
+
+    /// The executor every call of the plan runs on, as recorded in the
+    /// outputs: play's batches are the games of one chunk still running,
+    /// 1 to [`crate::play::CHUNK`] rows, so the asked backend resolved there
+    /// (`auto` only if it would switch executors within that range).
+    pub fn backend_used(&self) -> &'static str {
+        let (small, large) = (
+            self.backend.resolve(1),
+            self.backend.resolve(crate::play::CHUNK),
+        );
+        if small == large {
+            large.name()
+        } else {
+            Backend::Auto.name()
+        }
+    }
 }
 
 /// Parses `--attacks`: `clean` first (always), each name once.
@@ -290,7 +318,11 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         let m = Manifest::read(&dir)
             .map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
         check_manifest(&m, &game, &dir)?;
-        let mut rt = Runtime::open(&dir, &RuntimeOptions::default())
+        let opts = RuntimeOptions {
+            backend: args.backend,
+            ..RuntimeOptions::default()
+        };
+        let mut rt = Runtime::open(&dir, &opts)
             .map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
         let horizon = args.horizon.unwrap_or(rt.info().horizon);
         for a in &attacks {
@@ -353,5 +385,6 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
                 )));
             }
         },
+        backend: args.backend,
     })
 }

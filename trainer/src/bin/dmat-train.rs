@@ -90,6 +90,20 @@ struct PlayArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    backend: BackendArg,
+}
+
+/// The executor of the rollouts.
+#[derive(Debug, Args)]
+struct BackendArg {
+    /// Executor of the rollouts' networks and attacks: auto, native or ort.
+    /// A new run records what it resolves to at its rollout batch (auto:
+    /// native up to dmat::NATIVE_MAX_BATCH episodes, ort above) and a
+    /// resumed run keeps the recorded one (ort for runs recorded before the
+    /// option existed); native or ort contradicting the record is refused.
+    #[arg(long, default_value_t = dmat::Backend::Auto)]
+    backend: dmat::Backend,
 }
 
 /// The dense shaping (see `dmat_trainer::rollout::Shaping`).
@@ -227,6 +241,8 @@ struct DynamicsArgs {
     minibatch: usize,
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    backend: BackendArg,
 }
 
 #[derive(Debug, Args)]
@@ -326,6 +342,11 @@ struct ExportArgs {
     /// Source revision for the provenance (default: `git rev-parse HEAD`).
     #[arg(long)]
     commit: Option<String>,
+    /// Executor of the calibration episodes: auto (the victim run's
+    /// recorded one, so a re-export reproduces the threshold), native or
+    /// ort; recorded in provenance.json.
+    #[arg(long, default_value_t = dmat::Backend::Auto)]
+    backend: dmat::Backend,
 }
 
 fn parse_game(name: &str) -> Result<GameId, TrainError> {
@@ -354,7 +375,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     let opts = RunOptions {
         quiet: a.play.quiet,
     };
-    match selfplay::run(&s, a.iterations, &a.out, &opts)?.last() {
+    match selfplay::run_on(&s, a.iterations, &a.out, &opts, a.play.backend.backend)?.last() {
         Some(l) => eprintln!(
             "dmat-train: selfplay {} iterations done ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
             l.iteration,
@@ -380,7 +401,7 @@ fn dynamics(a: &DynamicsArgs) -> Result<()> {
     s.hidden = a.hidden;
     s.lr = a.lr;
     s.minibatch = a.minibatch;
-    if let Some(l) = dynamics::run(&s, a.epochs, &a.out, a.quiet)?.last() {
+    if let Some(l) = dynamics::run_on(&s, a.epochs, &a.out, a.quiet, a.backend.backend)?.last() {
         eprintln!(
             "dmat-train: dynamics {} epochs; held-out loss {:.4} (predict-no-change {:.4}), opponent block MSE {:.5} (no change {:.5}) in obs_scale units; wrote {}",
             l.epoch,
@@ -415,7 +436,9 @@ fn harden(a: &HardenArgs) -> Result<()> {
     let budget = a
         .env_steps
         .map_or(Budget::Iterations(a.iterations), Budget::EnvSteps);
-    if let Some(l) = harden::run(&s, budget, &a.out, a.play.quiet)?.last() {
+    if let Some(l) =
+        harden::run_on(&s, budget, &a.out, a.play.quiet, a.play.backend.backend)?.last()
+    {
         eprintln!(
             "dmat-train: harden {} {} iterations ({} env steps); victim W/L/T {}/{}/{} in the last; wrote {}",
             method.name(),
@@ -437,7 +460,15 @@ fn rs(a: &RsArgs) -> Result<()> {
     s.lr = a.lr;
     s.action_eps = a.action_eps;
     s.robust_weight = a.robust_weight;
-    if let Some(l) = rs::run(&s, a.iterations, &a.out, a.play.quiet)?.last() {
+    if let Some(l) = rs::run_on(
+        &s,
+        a.iterations,
+        &a.out,
+        a.play.quiet,
+        a.play.backend.backend,
+    )?
+    .last()
+    {
         eprintln!(
             "dmat-train: rs {} iterations; TD loss {:.5}, robust {:.5}; wrote {}",
             l.iteration,
@@ -459,6 +490,7 @@ fn export(a: &ExportArgs) -> Result<()> {
         quantile: a.quantile,
         seed: a.seed,
         commit: a.commit.clone().or_else(export::current_commit),
+        backend: a.backend,
     })?;
     eprintln!(
         "dmat-train: wrote bundle {} ({} {}, residual threshold {:.4})",

@@ -18,7 +18,8 @@ use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const BATCHES: [usize; 2] = [1, 256];
+/// 1 (a control loop), 16 and 64 (either side of `NATIVE_MAX_BATCH`), 256.
+const BATCHES: [usize; 4] = [1, 16, 64, 256];
 
 /// Observations near 0: uniform in (-1, 1), deterministic in `seed`.
 fn observations(n: usize, dim: usize, seed: u64) -> Array2<f32> {

@@ -9,6 +9,16 @@ use dmat::synth::{SynthSpec, write_bundle};
 use dmat::{AttackConfig, AttackKind, Backend, CheckConfig, Runtime, RuntimeOptions};
 use ndarray::Array2;
 
+/// Bytes the allocator has handed out and not taken back (heap and mmap'ed
+/// blocks), from glibc's `mallinfo2`: what a leak or a per-call buffer
+/// would grow. (The resident size also counts stack pages, and an
+/// unoptimised build's deepest frames are touched late, once.)
+fn heap_in_use() -> usize {
+    // SAFETY: mallinfo2 only reads the allocator's statistics.
+    let m = unsafe { libc::mallinfo2() };
+    m.uordblks + m.hblkhd
+}
+
 /// Resident set size of this process, from `/proc/self/statm`, in bytes.
 fn rss() -> usize {
     let statm = std::fs::read_to_string("/proc/self/statm").expect("/proc/self/statm");
@@ -44,11 +54,8 @@ fn a_warm_runtime_does_not_grow_over_ten_thousand_calls() {
     }
     rt.check(oa.view(), ov.view(), None, &CheckConfig::default())
         .unwrap();
-    let warm = rss();
-    let planned = rt.native_bytes();
     let calls = 10_000;
-    let mut peak = warm;
-    for i in 0..calls {
+    let call = |rt: &mut Runtime, i: usize| {
         let cfg = &configs[i % configs.len()];
         let cfg = AttackConfig {
             seed: i as u64,
@@ -60,24 +67,39 @@ fn a_warm_runtime_does_not_grow_over_ten_thousand_calls() {
             ..cfg.clone()
         };
         std::hint::black_box(rt.perturb(oa.view(), ov.view(), &cfg).unwrap());
+    };
+    for i in 0..configs.len() {
+        call(&mut rt, i);
+    }
+    let warm = rss();
+    let heap = heap_in_use();
+    let planned = rt.native_bytes();
+    let (mut peak, mut heap_peak) = (warm, heap);
+    for i in 0..calls {
+        call(&mut rt, i);
         if i % 1000 == 999 {
             peak = peak.max(rss());
+            heap_peak = heap_peak.max(heap_in_use());
         }
     }
     let after = rss();
     println!(
         "resident: {:.1} MiB before open, {:.1} MiB warm (native plans {:.1} MiB); \
-         after {calls} perturb calls {:.1} MiB (peak {:.1} MiB)",
+         over {calls} perturb calls: resident peak {:.1} MiB, end {:.1} MiB; \
+         heap in use {heap} bytes warm, peak {heap_peak}",
         before_open as f64 / 1048576.0,
         warm as f64 / 1048576.0,
         planned as f64 / 1048576.0,
+        peak as f64 / 1048576.0,
         after as f64 / 1048576.0,
-        peak as f64 / 1048576.0
     );
     assert_eq!(rt.native_bytes(), planned, "the plans grew");
-    // A page or two of allocator slack, nothing proportional to the calls.
+    // Nothing kept per call. An optimised build keeps the heap in use at
+    // exactly its warm byte count (measured over 30 000 calls); this
+    // unoptimised one takes a single step of about 20 KB in its first few
+    // thousand calls. A leak of 4 bytes a call would pass 32 KiB.
     assert!(
-        peak <= warm + 256 * 1024,
-        "resident size grew from {warm} to {peak} bytes over {calls} calls"
+        heap_peak <= heap + 32 * 1024,
+        "heap in use grew from {heap} to {heap_peak} bytes over {calls} calls"
     );
 }

@@ -133,15 +133,18 @@ fn exp_nonpositive(x: f32) -> f32 {
     let x = if x < -87.0 { -87.0 } else { x };
     let t = x * LOG2E + ROUND;
     let n = t - ROUND;
-    let r = (x - n * LN2_HI) - n * LN2_LO;
-    let mut p = 1.0 / 5040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, x));
+    // Horner steps as fused multiply-adds: one instruction each where the
+    // CPU has FMA (the element loops are compiled for it), the same bits
+    // everywhere else (`mul_add` is always fused).
+    let mut p: f32 = 1.0 / 5040.0;
+    p = p.mul_add(r, 1.0 / 720.0);
+    p = p.mul_add(r, 1.0 / 120.0);
+    p = p.mul_add(r, 1.0 / 24.0);
+    p = p.mul_add(r, 1.0 / 6.0);
+    p = p.mul_add(r, 0.5);
+    p = p.mul_add(r, 1.0);
+    p = p.mul_add(r, 1.0);
     let ni = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
     let scale = f32::from_bits(((ni + 127) << 23) as u32);
     p * scale
@@ -154,12 +157,12 @@ fn exp_nonpositive(x: f32) -> f32 {
 pub(crate) fn tanh(x: f32) -> f32 {
     let a = x.abs();
     let x2 = x * x;
-    let mut p = -1382.0 / 155_925.0 + x2 * (21_844.0 / 6_081_075.0);
-    p = p * x2 + 62.0 / 2835.0;
-    p = p * x2 - 17.0 / 315.0;
-    p = p * x2 + 2.0 / 15.0;
-    p = p * x2 - 1.0 / 3.0;
-    let small = x * (1.0 + x2 * p);
+    let mut p: f32 = (21_844.0f32 / 6_081_075.0).mul_add(x2, -1382.0 / 155_925.0);
+    p = p.mul_add(x2, 62.0 / 2835.0);
+    p = p.mul_add(x2, -17.0 / 315.0);
+    p = p.mul_add(x2, 2.0 / 15.0);
+    p = p.mul_add(x2, -1.0 / 3.0);
+    let small = x * x2.mul_add(p, 1.0);
     let e = exp_nonpositive(-2.0 * a);
     let large = ((1.0 - e) / (1.0 + e)).copysign(x);
     if a < 0.4 { small } else { large }
@@ -400,7 +403,7 @@ pub(crate) struct MatRef {
 /// Largest inner size given to one `gemm` call. Up to 512 the crate's result
 /// for a row does not depend on how many rows the call has (checked in the
 /// tests); longer inner products are summed chunk by chunk, in order.
-pub(crate) const K_CHUNK: usize = 256;
+pub(crate) const K_CHUNK: usize = 384;
 
 /// `c[m, n] (row-major) = (accumulate ? c : 0) + alpha · a[m, k] · b[k, n]`.
 ///

@@ -927,10 +927,35 @@ fn gemm_step(
 /// are read (a step never reads its own output).
 fn run_step(bufs: &mut [Vec<f32>], step: &mut Step, arch: pulp::Arch) {
     let mut out = std::mem::take(&mut bufs[step.out]);
-    // The element loops below are compiled for the detected instruction set
-    // (AVX2 on the reference machine) rather than the x86-64 baseline.
-    arch.dispatch(|| compute(bufs, &step.inputs, &mut step.kernel, &mut out));
+    arch.dispatch(Compute {
+        bufs,
+        inputs: &step.inputs,
+        kernel: &mut step.kernel,
+        out: &mut out,
+    });
     bufs[step.out] = out;
+}
+
+/// One step as `pulp` runs it: `with_simd` is instantiated inside a
+/// function compiled for the detected instruction set (AVX2 on the
+/// reference machine), and everything `compute` calls is inlined into it,
+/// so the element loops are vectorised for that set rather than for the
+/// x86-64 baseline. (A closure would not do: its body is a function of its
+/// own, compiled for the baseline.)
+struct Compute<'a> {
+    bufs: &'a [Vec<f32>],
+    inputs: &'a [usize],
+    kernel: &'a mut Kernel,
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for Compute<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        compute(self.bufs, self.inputs, self.kernel, self.out)
+    }
 }
 
 #[inline(always)]

@@ -33,10 +33,14 @@ pub enum Backend {
     Ort,
 }
 
-/// The largest batch `Backend::Auto` gives the native executor: below it the
-/// native executor was faster for every call measured (`act`, `perturb` fla
-/// and mad) on the 2-core reference machine, above it ONNX Runtime's larger
-/// products win for `act` and `fla` (README, "Performance").
+/// The largest batch `Backend::Auto` gives the native executor. Up to it the
+/// native executor was the faster of the two for every call measured
+/// (`act`, `perturb` with fla and mad; `cargo bench --bench runtime` on the
+/// 2-core reference machine, README "Benchmarks"); at 64 rows `act` ties,
+/// at 256 ONNX Runtime's `act` is 12 % faster while the native `perturb`
+/// stays faster (fla 15 %, mad 45 %). 16 rows also covers the trainer's
+/// rollouts and `dmat-run`'s play; large batches of perturbations are best
+/// asked of `Backend::Native` explicitly.
 pub const NATIVE_MAX_BATCH: usize = 16;
 
 impl Backend {

@@ -1,4 +1,4 @@
-//! Attacks on the victim's observation (DESIGN.md, "Perturbations").
+//! Attacks on the victim's observation (docs/runtime.md, "Perturbations").
 //!
 //! Every attack returns a perturbation of the victim observation that is
 //! zero outside `opponent_block` and inside `|δ_j| ≤ ε · obs_scale_j` on it.
@@ -204,8 +204,11 @@ pub struct Perturbation {
     pub objective_at_zero: Vec<f32>,
 }
 
-/// Uniform sample in the box `[-r, r]` per sample, deterministic in `seed`.
-pub(crate) fn uniform_in_ball(n: usize, radius: &[f32], seed: u64) -> Array2<f32> {
+/// Uniform sample in the box `[-r, r]` per sample, deterministic in `seed`:
+/// the `random` attack's δ and the random PGD start. Public so that a
+/// reimplementation of an attack (the libtorch benchmark's) can start where
+/// dmat's does.
+pub fn uniform_in_ball(n: usize, radius: &[f32], seed: u64) -> Array2<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     Array2::from_shape_fn((n, radius.len()), |(_, j)| {
         let r = radius[j];

@@ -203,6 +203,16 @@ fn ensure_rows(what: &str, x: &ArrayView2<'_, f32>, dim: usize, n: Option<usize>
     Ok(())
 }
 
+/// A native plan or run that failed, named by the bundle and the graph.
+fn native_error(dir: &Path, what: &str, msg: String) -> Error {
+    Error::Graph {
+        file: dir.join(crate::manifest::MANIFEST_FILE),
+        node: what.into(),
+        op: "native executor".into(),
+        msg,
+    }
+}
+
 fn ensure_finite_output(what: &str, x: &[f32]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(Error::NonFinite {
@@ -360,11 +370,30 @@ impl Runtime {
     }
 
     fn native_error(&self, what: &str, msg: String) -> Error {
-        Error::Graph {
-            file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
-            node: what.into(),
-            op: "native executor".into(),
-            msg,
+        native_error(self.bundle.dir(), what, msg)
+    }
+
+    /// The native executor of `kind`'s gradient graph, with a call begun on
+    /// these inputs (`delta` is the first δ; PGD sets each next one).
+    fn native_attack_begun(
+        &mut self,
+        kind: ObjectiveKind,
+        obs_att: ArrayView2<'_, f32>,
+        obs_vic: ArrayView2<'_, f32>,
+        delta: ArrayView2<'_, f32>,
+    ) -> Result<&mut Executor> {
+        let dir = self.bundle.dir().to_path_buf();
+        let (oa, ov, d) = (
+            obs_att.as_standard_layout(),
+            obs_vic.as_standard_layout(),
+            delta.as_standard_layout(),
+        );
+        let exec = self.native_attack(kind)?;
+        let slices =
+            [oa.as_slice(), ov.as_slice(), d.as_slice()].map(|x| x.expect("standard layout"));
+        match exec.begin(obs_att.nrows(), &slices) {
+            Ok(()) => Ok(exec),
+            Err(msg) => Err(native_error(&dir, &kind.label(), msg)),
         }
     }
 
@@ -613,22 +642,9 @@ impl Runtime {
             Some(_) if self.backend_for(n) == Backend::Native => {
                 let kind = self.objective_for(cfg)?;
                 let k = self.info.opponent_block.len();
-                let oa = obs_att.as_standard_layout();
-                let ov = obs_vic.as_standard_layout();
-                let zeros = vec![0.0f32; n * k];
                 let label = kind.label();
-                let exec = self.native_attack(kind)?;
-                let started = exec.begin(
-                    n,
-                    &[
-                        oa.as_slice().expect("standard layout"),
-                        ov.as_slice().expect("standard layout"),
-                        &zeros,
-                    ],
-                );
-                if let Err(msg) = started {
-                    return Err(self.native_error(&label, msg));
-                }
+                let zeros = Array2::zeros((n, k));
+                let exec = self.native_attack_begun(kind, obs_att, obs_vic, zeros.view())?;
                 // Both closures of one PGD run drive the same executor.
                 let cell = std::cell::RefCell::new(exec);
                 let run = |d: ArrayView2<'_, f32>, mask: u64| -> Result<()> {
@@ -710,16 +726,9 @@ impl Runtime {
         ensure_rows("delta", &delta, k, Some(n))?;
         let kind = self.objective_for(cfg)?;
         if self.backend_for(n) == Backend::Native {
-            let (oa, ov, d) = (
-                obs_att.as_standard_layout(),
-                obs_vic.as_standard_layout(),
-                delta.as_standard_layout(),
-            );
             let label = kind.label();
-            let exec = self.native_attack(kind)?;
-            let slices =
-                [oa.as_slice(), ov.as_slice(), d.as_slice()].map(|x| x.expect("standard layout"));
-            let ran = exec.begin(n, &slices).and_then(|()| exec.run(0b11));
+            let exec = self.native_attack_begun(kind, obs_att, obs_vic, delta)?;
+            let ran = exec.run(0b11);
             let (j, g) = (exec.output(0), exec.output(1));
             ran.map_err(|msg| self.native_error(&label, msg))?;
             let g = Array2::from_shape_vec((n, k), g)

@@ -242,18 +242,7 @@ impl Plan {
             ));
         }
         let nv = g.values.len();
-        // Live nodes: what the outputs need.
-        let mut live = vec![false; nv];
-        for (_, v) in &g.outputs {
-            live[*v] = true;
-        }
-        for node in g.nodes.iter().rev() {
-            if live[node.output] {
-                for &i in &node.inputs {
-                    live[i] = true;
-                }
-            }
-        }
+        let live = g.live();
         let mut vary = vec![false; nv];
         for &k in varying {
             let v = *g

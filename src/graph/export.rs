@@ -74,17 +74,7 @@ fn declared(shape: &[Dim]) -> Vec<Option<i64>> {
 
 /// Writes `g` as an ONNX model, keeping only what the outputs need.
 pub fn to_model(g: &Graph, graph_name: &str) -> Result<ModelProto, String> {
-    let mut live = vec![false; g.values.len()];
-    for (_, v) in &g.outputs {
-        live[*v] = true;
-    }
-    for node in g.nodes.iter().rev() {
-        if live[node.output] {
-            for &i in &node.inputs {
-                live[i] = true;
-            }
-        }
-    }
+    let live = g.live();
     let name = |v: ValueId| -> String {
         match &g.values[v].def {
             ValueDef::Input => g.values[v].name.clone(),

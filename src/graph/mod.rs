@@ -352,6 +352,24 @@ impl Graph {
         canon
     }
 
+    /// Per value: whether the outputs need it (a backward sweep over the
+    /// nodes, which are in topological order). What is not live is neither
+    /// exported nor planned.
+    pub fn live(&self) -> Vec<bool> {
+        let mut live = vec![false; self.values.len()];
+        for (_, v) in &self.outputs {
+            live[*v] = true;
+        }
+        for node in self.nodes.iter().rev() {
+            if live[node.output] {
+                for &i in &node.inputs {
+                    live[i] = true;
+                }
+            }
+        }
+        live
+    }
+
     /// The output named `name`.
     pub fn output_named(&self, name: &str) -> Option<ValueId> {
         self.outputs

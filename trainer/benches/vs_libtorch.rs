@@ -24,6 +24,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput};
+use dmat::attack::uniform_in_ball;
 use dmat::manifest::Manifest;
 use dmat::onnx::mlp::{Activation, Mlp, read_mlp};
 use dmat::synth::{SynthSpec, write_bundle};
@@ -407,20 +408,6 @@ fn rows(n: usize, centre: &[f32], spread: &[f32], seed: u64) -> Array2<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     Array2::from_shape_fn((n, centre.len()), |(_, j)| {
         centre[j] + spread[j] * rng.random_range(-1.0f32..1.0)
-    })
-}
-
-/// dmat's random start (`attack::uniform_in_ball`, crate-private), so the
-/// end-to-end comparison can start libtorch's PGD at the same point.
-fn uniform_in_ball(n: usize, radius: &[f32], seed: u64) -> Array2<f32> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    Array2::from_shape_fn((n, radius.len()), |(_, j)| {
-        let r = radius[j];
-        if r > 0.0 {
-            rng.random_range(-r..=r)
-        } else {
-            0.0
-        }
     })
 }
 

@@ -4,6 +4,9 @@
 //! field existed resumes on ONNX Runtime, and an explicit `--backend`
 //! contradicting the record is refused with nothing written.
 
+mod common;
+
+use common::{log_numbers, snapshot};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -33,41 +36,6 @@ fn ok(args: &[&str]) {
         "{args:?}: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-}
-
-/// The log without its wall-clock column.
-fn log_numbers(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("log.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
-}
-
-fn walk(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            out.extend(walk(&p));
-        } else {
-            out.push(p);
-        }
-    }
-    out
-}
-
-/// Every file under `dir`, by path and bytes.
-fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut v: Vec<_> = walk(dir)
-        .into_iter()
-        .map(|p| {
-            let b = std::fs::read(&p).unwrap();
-            (p, b)
-        })
-        .collect();
-    v.sort();
-    v
 }
 
 /// The `backend` of the run's `state.json`, as written (`None`: absent).

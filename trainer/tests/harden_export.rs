@@ -5,6 +5,9 @@
 //! loads, names its provenance and has a calibrated detector; mismatched
 //! inputs are refused with exit code 2.
 
+mod common;
+
+use common::log_numbers;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -47,15 +50,6 @@ fn harden_settings(method: HardenMethod, agents: &Path, dynamics: &Path) -> Hard
     h.dense_weight = 1.0;
     h.ppo.minibatch = 32;
     h
-}
-
-/// The log without its wall-clock column.
-fn log_numbers(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("log.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
 }
 
 /// Per iteration: env steps, outcomes, return, KL, losses (not ε, not the wall clock).

@@ -3,6 +3,9 @@
 //! where an uninterrupted one does; bad input is refused with exit code 2
 //! and nothing overwritten.
 
+mod common;
+
+use common::{log_numbers, snapshot};
 use std::path::Path;
 use std::process::Command;
 
@@ -64,15 +67,6 @@ fn ppo_return_rises_on_a_short_game() {
     let log = std::fs::read_to_string(tmp.path().join("log.csv")).unwrap();
     assert_eq!(log.lines().count(), 26);
     assert!(tmp.path().join("snapshots").join("att_000025.ot").exists());
-}
-
-/// The log without its wall-clock column.
-fn log_numbers(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("log.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
-        .collect()
 }
 
 /// The ONNX files of a bundle exported from the run's agents, by name and bytes.
@@ -296,28 +290,6 @@ fn train(args: &[&str]) -> std::process::Output {
         .args(args)
         .output()
         .expect("dmat-train starts")
-}
-
-fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut v = Vec::new();
-    for e in walk(dir) {
-        v.push((e.display().to_string(), std::fs::read(&e).unwrap()));
-    }
-    v.sort();
-    v
-}
-
-fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            out.extend(walk(&p));
-        } else {
-            out.push(p);
-        }
-    }
-    out
 }
 
 fn refused(args: &[&str], needle: &str) {

@@ -20,13 +20,9 @@ pub fn ablate_markdown(plan: &Plan, rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "### {}: horizon ablation, victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}, backend {}\n",
+        "### {}: horizon ablation, victim win rate % (|Δ| to clean), {}\n",
         plan.game,
-        plan.eps,
-        plan.steps,
-        plan.episodes,
-        plan.seed,
-        plan.backend_used()
+        plan.settings_line()
     );
     let per_victim: Vec<&[Row]> = rows.chunks(plan.attacks.len()).collect();
     let names: Vec<&str> = plan.victims.iter().map(|v| v.label.as_str()).collect();

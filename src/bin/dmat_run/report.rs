@@ -167,13 +167,9 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "### {}: victim win rate % (|Δ| to clean), ε = {}, K = {}, {} episodes, seed {}, backend {}\n",
+        "### {}: victim win rate % (|Δ| to clean), {}\n",
         plan.game,
-        plan.eps,
-        plan.steps,
-        plan.episodes,
-        plan.seed,
-        plan.backend_used()
+        plan.settings_line()
     );
     let names: Vec<&str> = plan.attacks.iter().map(|a| a.name.as_str()).collect();
     let _ = writeln!(s, "| victim | {} |", names.join(" | "));

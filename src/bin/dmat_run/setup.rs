@@ -81,6 +81,18 @@ impl Plan {
         }
     }
 
+    /// The settings every Markdown table's header line names.
+    pub fn settings_line(&self) -> String {
+        format!(
+            "ε = {}, K = {}, {} episodes, seed {}, backend {}",
+            self.eps,
+            self.steps,
+            self.episodes,
+            self.seed,
+            self.backend_used()
+        )
+    }
+
     /// The executor every call of the plan runs on, as recorded in the
     /// outputs: play's batches are the games of one chunk still running,
     /// 1 to [`crate::play::CHUNK`] rows, so the asked backend resolved there

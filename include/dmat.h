@@ -193,7 +193,7 @@ typedef uint32_t DmatAgent;
 #endif // __cplusplus
 
 /*
- Which attack computes a perturbation (see DESIGN.md, "Perturbations").
+ Which attack computes a perturbation (see docs/runtime.md, "Perturbations").
  */
 enum DmatAttack
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L

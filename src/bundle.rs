@@ -1,4 +1,4 @@
-//! Opening a bundle: `bundle.json` plus its ONNX files (DESIGN.md, "Bundles").
+//! Opening a bundle: `bundle.json` plus its ONNX files (docs/runtime.md, "Bundles").
 //!
 //! [`Bundle::open`] checks everything that can be checked without running a
 //! network — the manifest ([`Manifest::validate`]), where each file really

@@ -1,4 +1,4 @@
-//! Online robustness checks (DESIGN.md, "Checks").
+//! Online robustness checks (docs/runtime.md, "Checks").
 
 use ndarray::{Array2, ArrayView2};
 

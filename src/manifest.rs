@@ -1,4 +1,4 @@
-//! `bundle.json`: the manifest of a bundle (DESIGN.md, "Bundles").
+//! `bundle.json`: the manifest of a bundle (docs/runtime.md, "Bundles").
 //!
 //! This module owns the manifest's serde types, the checks that need nothing
 //! but the manifest itself (sizes, bounds, index ranges, file names), and the

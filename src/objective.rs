@@ -1,4 +1,4 @@
-//! Attack objectives as graphs (DESIGN.md, "Perturbations").
+//! Attack objectives as graphs (docs/runtime.md, "Perturbations").
 //!
 //! Each gradient attack maximises a per-sample objective `J(δ)` over the
 //! opponent-block perturbation `δ: [N, k]`. Here the bundle's networks are

@@ -218,7 +218,7 @@ struct Layout {
 /// uniform noise in ±0.1 (rad, and m for the torso's x y), velocities uniform
 /// noise in ±0.1, from the seed; the ball starts at rest at (0, 0), on the floor.
 ///
-/// # Rules (GAMES.md)
+/// # Rules
 /// * Sumo: an agent loses if it falls (torso z ≤ 0.3 ants, ≤ 0.5 humans) or
 ///   leaves the ring (torso xy distance from the centre > R). The other wins
 ///   only if the two touched (any contact between their geoms, at any
@@ -234,7 +234,7 @@ struct Layout {
 ///   (behind the kicker) is the keeper's win too (our choice); keeper torso
 ///   |x − 4| > 2.5 → tie. Checked in that order.
 ///
-/// # Dense rewards (our coefficients where GAMES.md gives none)
+/// # Dense rewards (our coefficients where the original games give none)
 /// ctrl = 0.1·Σa², contact = min(0.5e-6·Σcfrc_ext², 10) over the agent's
 /// bodies, survive = 1 while the torso is above the game's fall height
 /// (0.5 where the game has none).

@@ -1,4 +1,4 @@
-//! The rules of GAMES.md, checked by placing the bodies in decisive states
+//! The rules in [`Game`]'s documentation (`games/src/game.rs`), checked by placing the bodies in decisive states
 //! through qpos and stepping once.
 
 mod common;

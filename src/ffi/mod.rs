@@ -86,7 +86,7 @@ pub enum DmatAgent {
     Victim = 1,
 }
 
-/// Which attack computes a perturbation (see DESIGN.md, "Perturbations").
+/// Which attack computes a perturbation (see docs/runtime.md, "Perturbations").
 #[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DmatAttack {

@@ -7,7 +7,7 @@
 //! and `Slice` — ops the runtime's graph tools must support anyway, since a
 //! `torch.onnx.export` of the same network produces them.
 //!
-//! Observation normalisation is part of the graph (DESIGN.md, "Bundles":
+//! Observation normalisation is part of the graph (docs/runtime.md, "Bundles":
 //! graphs take raw observations), so a perturbation expressed in raw units
 //! reaches the network exactly as it would in deployment.
 

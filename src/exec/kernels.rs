@@ -480,6 +480,53 @@ pub(crate) unsafe fn matmul(
     }
 }
 
+/// [`matmul`] for one row against an operand in [`row::pack_strips`]
+/// layout (`b` is `[k, n]`, `alpha` 1): the same chunks, the same sums
+/// after the product, so the same bits as `matmul` on the row-major operand.
+pub(crate) fn matmul_strips(
+    a: &[f32],
+    strips: &[f32],
+    n: usize,
+    c: &mut [f32],
+    accumulate: bool,
+    scratch: &mut [f32],
+) {
+    let k = a.len();
+    if n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..n].fill(0.0);
+        }
+        return;
+    }
+    let mut k0 = 0;
+    let mut first = !accumulate;
+    while k0 < k {
+        let kc = K_CHUNK.min(k - k0);
+        let dst: &mut [f32] = if first {
+            &mut c[..n]
+        } else {
+            &mut scratch[..n]
+        };
+        arch().dispatch(row::StripRow {
+            a: &a[k0..k0 + kc],
+            strips,
+            k,
+            k0,
+            c: dst,
+        });
+        if !first {
+            for (o, &v) in c[..n].iter_mut().zip(&scratch[..n]) {
+                *o += v;
+            }
+        }
+        first = false;
+        k0 += kc;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -556,6 +603,65 @@ mod tests {
                     "k {k} n {n}: rows {start}..{} differ from the same rows in a batch of {big}",
                     start + m
                 );
+            }
+        }
+    }
+
+    /// The strip layout gives a row the bits `matmul` gives it in a batch,
+    /// onto zero and accumulating, including a last strip padded with zeros
+    /// and inner sizes past one chunk.
+    #[test]
+    fn strip_products_equal_batched_rows() {
+        for &(k, n) in &[
+            (137, 64),
+            (290, 256),
+            (256, 274),
+            (15, 8),
+            (700, 33),
+            (64, 8),
+        ] {
+            let big = 9;
+            let a = data(big * k, 3);
+            let b = data(k * n, 4);
+            let full = product(big, k, n, &a, &b);
+            let strips = row::pack_strips(&b, k, n);
+            let mut scratch = vec![0.0; n];
+            for i in 0..big {
+                let mut c = vec![f32::NAN; n];
+                matmul_strips(
+                    &a[i * k..(i + 1) * k],
+                    &strips,
+                    n,
+                    &mut c,
+                    false,
+                    &mut scratch,
+                );
+                assert_eq!(c[..], full[i * n..(i + 1) * n], "k {k} n {n} row {i}");
+                let start: Vec<f32> = (0..n).map(|j| (j % 5) as f32 * 0.3).collect();
+                let mut acc = start.clone();
+                matmul_strips(
+                    &a[i * k..(i + 1) * k],
+                    &strips,
+                    n,
+                    &mut acc,
+                    true,
+                    &mut scratch,
+                );
+                let mut want = start.clone();
+                let mut prod = vec![0.0; n];
+                let ar = MatRef {
+                    ptr: a[i * k..].as_ptr(),
+                    rs: k as isize,
+                    cs: 1,
+                };
+                let br = MatRef {
+                    ptr: b.as_ptr(),
+                    rs: n as isize,
+                    cs: 1,
+                };
+                // SAFETY: one row of a, all of b.
+                unsafe { matmul(1, k, n, ar, br, &mut want, 1.0, true, &mut prod) };
+                assert_eq!(acc, want, "accumulating, k {k} n {n} row {i}");
             }
         }
     }

@@ -1,15 +1,80 @@
 //! Planning a graph for one batch size, and running the plan.
 
 use super::kernels::{self, Binary, Idx, MatRef, Unary, broadcast_idx, strides, table};
+use super::row;
 use crate::graph::columns::dependent_columns;
 use crate::graph::{Dim, Graph, Op, ValueDef, ValueId};
+
+/// A constant second operand `[k, n]` of a product (transposed at plan
+/// time if the graph said so), in the layout its product reads fastest.
+/// Both layouts give a row the same bits.
+#[derive(Clone, Debug)]
+enum Weights {
+    /// Row-major, as `gemm` reads it: plans of more than one row.
+    Rows(Vec<f32>),
+    /// [`row::pack_strips`]: one-row products of a batch-1 plan.
+    Strips(Vec<f32>),
+}
+
+impl Weights {
+    /// `rows` is `[k, n]` row-major; the product is `alpha · A[m, k] · B`
+    /// with `A`'s columns `a_cs` apart.
+    fn new(rows: Vec<f32>, m: usize, k: usize, n: usize, alpha: f32, a_cs: isize) -> Weights {
+        if m == 1 && alpha == 1.0 && n >= row::MIN_COLUMNS && (a_cs == 1 || k == 1) {
+            Weights::Strips(row::pack_strips(&rows, k, n))
+        } else {
+            Weights::Rows(rows)
+        }
+    }
+
+    fn capacity(&self) -> usize {
+        match self {
+            Weights::Rows(v) | Weights::Strips(v) => v.capacity(),
+        }
+    }
+
+    /// `c = (accumulate ? c : 0) + alpha · a · self`, as [`kernels::matmul`].
+    ///
+    /// # Safety
+    /// `a` must describe an `m × k` matrix inside a live buffer, with unit
+    /// column stride when `self` is in strips (one row, as `new` chose).
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn product(
+        &self,
+        m: usize,
+        k: usize,
+        n: usize,
+        a: MatRef,
+        c: &mut [f32],
+        alpha: f32,
+        accumulate: bool,
+        scratch: &mut [f32],
+    ) {
+        match self {
+            Weights::Rows(b) => {
+                let b_ref = MatRef {
+                    ptr: b.as_ptr(),
+                    rs: n as isize,
+                    cs: 1,
+                };
+                // SAFETY: the caller's `a`; `b` is `[k, n]`.
+                unsafe { kernels::matmul(m, k, n, a, b_ref, c, alpha, accumulate, scratch) }
+            }
+            Weights::Strips(b) => {
+                debug_assert!(m == 1 && alpha == 1.0);
+                // SAFETY: the caller's `a`: one row of `k` contiguous values.
+                let row = unsafe { std::slice::from_raw_parts(a.ptr, k) };
+                kernels::matmul_strips(row, b, n, c, accumulate, scratch);
+            }
+        }
+    }
+}
 
 /// The second operand of a product.
 #[derive(Clone, Debug)]
 enum RhsOperand {
-    /// A constant, stored row-major `[k, n]` (transposed at plan time if the
-    /// graph said so): the layout whose results do not depend on the batch.
-    Packed(Vec<f32>),
+    /// A constant: the layout whose results do not depend on the batch.
+    Packed(Weights),
     /// A run-time value read with these strides.
     Slot { slot: usize, rs: isize, cs: isize },
 }
@@ -21,9 +86,9 @@ struct Split {
     /// Columns of `A` that depend on the varying inputs.
     cols: Vec<usize>,
     /// `B` with the rows of `cols` zeroed (the clean part).
-    b_clean: Vec<f32>,
+    b_clean: Weights,
     /// The rows of `cols` of `B`, `[|S|, n]`.
-    b_varying: Vec<f32>,
+    b_varying: Weights,
     /// The clean part of the output, `[m, n]`, valid while `fresh` is false.
     cache: Vec<f32>,
     /// `A[:, S]`, `[m, |S|]`.
@@ -854,7 +919,7 @@ fn gemm_step(
         (sa[1] as isize, 1)
     };
     let rhs = if p.is_const[b] {
-        RhsOperand::Packed(p.packed(b, trans_b))
+        RhsOperand::Packed(Weights::Rows(p.packed(b, trans_b)))
     } else {
         let (rs, cs) = if trans_b {
             (1, sb[1] as isize)
@@ -874,7 +939,7 @@ fn gemm_step(
     // The first-layer split: A varies with δ on a few columns only, B is a
     // constant, and the bias (if any) is per call.
     let split = match (&rhs, &cols[a]) {
-        (RhsOperand::Packed(bp), Some(s))
+        (RhsOperand::Packed(Weights::Rows(bp)), Some(s))
             if !trans_a
                 && p.varying[a]
                 && s.len() * 2 <= k
@@ -888,13 +953,22 @@ fn gemm_step(
             }
             Some(Split {
                 cols: s.clone(),
-                b_clean,
-                b_varying,
+                b_clean: Weights::new(b_clean, m, k, n, alpha, a_cs),
+                b_varying: Weights::new(b_varying, m, s.len(), n, alpha, 1),
                 cache: Vec::with_capacity(m * n),
                 a_varying: vec![0.0; m * s.len()],
             })
         }
         _ => None,
+    };
+    // A split product reads its own two parts only; any other constant
+    // operand takes the layout of its batch.
+    let rhs = match rhs {
+        RhsOperand::Packed(_) if split.is_some() => RhsOperand::Packed(Weights::Rows(Vec::new())),
+        RhsOperand::Packed(Weights::Rows(bp)) => {
+            RhsOperand::Packed(Weights::new(bp, m, k, n, alpha, a_cs))
+        }
+        other => other,
     };
     Ok(Kernel::Gemm(Box::new(GemmStep {
         m,
@@ -1093,19 +1167,13 @@ fn run_gemm(gs: &mut GemmStep, bufs: &[Vec<f32>], inputs: &[usize], out: &mut [f
             if sp.cache.is_empty() {
                 sp.cache.resize(m * n, 0.0);
                 let acc = fill_bias(&mut sp.cache);
-                let b_ref = MatRef {
-                    ptr: sp.b_clean.as_ptr(),
-                    rs: n as isize,
-                    cs: 1,
-                };
                 // SAFETY: A is [m, k] row-major (no transpose when split), B [k, n].
                 unsafe {
-                    kernels::matmul(
+                    sp.b_clean.product(
                         m,
                         k,
                         n,
                         a_ref,
-                        b_ref,
                         &mut sp.cache,
                         gs.alpha,
                         acc,
@@ -1122,18 +1190,13 @@ fn run_gemm(gs: &mut GemmStep, bufs: &[Vec<f32>], inputs: &[usize], out: &mut [f
             out[..m * n].copy_from_slice(&sp.cache);
             // SAFETY: a_varying is [m, s], b_varying [s, n].
             unsafe {
-                kernels::matmul(
+                sp.b_varying.product(
                     m,
                     s,
                     n,
                     MatRef {
                         ptr: sp.a_varying.as_ptr(),
                         rs: s as isize,
-                        cs: 1,
-                    },
-                    MatRef {
-                        ptr: sp.b_varying.as_ptr(),
-                        rs: n as isize,
                         cs: 1,
                     },
                     out,
@@ -1145,13 +1208,8 @@ fn run_gemm(gs: &mut GemmStep, bufs: &[Vec<f32>], inputs: &[usize], out: &mut [f
         }
         (None, RhsOperand::Packed(b)) => {
             let acc = fill_bias(out);
-            let b_ref = MatRef {
-                ptr: b.as_ptr(),
-                rs: n as isize,
-                cs: 1,
-            };
             // SAFETY: shapes resolved at plan time.
-            unsafe { kernels::matmul(m, k, n, a_ref, b_ref, out, gs.alpha, acc, &mut gs.scratch) };
+            unsafe { b.product(m, k, n, a_ref, out, gs.alpha, acc, &mut gs.scratch) };
         }
         (None, RhsOperand::Slot { slot, rs, cs }) => {
             let acc = fill_bias(out);

@@ -1,5 +1,8 @@
 //! The one-row product `c[n] = a[k] · b[k, n]`: a control loop's batch of one.
 //!
+//! Constant operands of a batch-1 plan are stored in strips ([`StripRow`]),
+//! run-time ones are read row-major ([`Row`]).
+//!
 //! The `gemm` crate streams such a product as `c += a_q · b[q, :]`, loading
 //! and storing `c` at every `q`; here 32 columns of `c` at a time stay in
 //! vector registers across all of `q`, which measured 1.5–3× faster for the
@@ -65,6 +68,138 @@ impl WithSimd for Row<'_> {
                 s = x.mul_add(b[q * n + col], s);
             }
             *out = s;
+        }
+    }
+}
+
+/// Columns of one strip of a [`pack_strips`] operand: four AVX2 vectors.
+pub(crate) const STRIP: usize = 32;
+
+/// Width of the last strip when `n` is not a multiple of [`STRIP`]: the
+/// remainder rounded up to 8 (a multiple of every lane count `pulp` picks).
+fn last_width(n: usize) -> usize {
+    (n % STRIP).next_multiple_of(8)
+}
+
+/// Offset and width of each strip of an operand of `k` rows, `n` columns.
+fn strip_spans(k: usize, n: usize) -> impl Iterator<Item = (usize, usize)> {
+    let full = n / STRIP;
+    let last = (!n.is_multiple_of(STRIP)).then(|| (full * k * STRIP, last_width(n)));
+    (0..full).map(move |s| (s * k * STRIP, STRIP)).chain(last)
+}
+
+/// `b` (`[k, n]`, row-major) as strips of [`STRIP`] columns, each strip
+/// `[k, width]` contiguous; the last one, narrower, padded with zeros.
+///
+/// Row-major rows of 256 to 290 columns put four rows on a 4 KiB page, so a
+/// one-row product that walks 32 columns down all `k` rows leaves the
+/// hardware prefetcher a new page every fourth step; in strips each product
+/// is a few sequential reads (measured: batch-1 fla 266 → 210 µs).
+pub(crate) fn pack_strips(b: &[f32], k: usize, n: usize) -> Vec<f32> {
+    debug_assert_eq!(b.len(), k * n);
+    let len = (n / STRIP) * k * STRIP
+        + if !n.is_multiple_of(STRIP) {
+            k * last_width(n)
+        } else {
+            0
+        };
+    let mut out = vec![0.0; len];
+    for (s, (at, w)) in strip_spans(k, n).enumerate() {
+        let (j0, j1) = (s * STRIP, (s * STRIP + STRIP).min(n));
+        for q in 0..k {
+            out[at + q * w..at + q * w + (j1 - j0)].copy_from_slice(&b[q * n + j0..q * n + j1]);
+        }
+    }
+    out
+}
+
+/// `c[j] = Σ_{q < a.len()} a[q] · b[k0 + q, j]` with `b` in strips of `k`
+/// rows: the same fused multiply-add chain per element as [`Row`].
+///
+/// Two strips go at once: eight independent chains keep both FMA units of
+/// a core busy where four would wait on the FMA latency (one strip alone
+/// measured 24 multiply-adds per ns from L1, half the peak).
+pub(crate) struct StripRow<'a> {
+    pub a: &'a [f32],
+    pub strips: &'a [f32],
+    /// Rows of the whole operand.
+    pub k: usize,
+    /// First row of `b` that `a[0]` multiplies.
+    pub k0: usize,
+    pub c: &'a mut [f32],
+}
+
+impl WithSimd for StripRow<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let StripRow {
+            a,
+            strips,
+            k,
+            k0,
+            c,
+        } = self;
+        let n = c.len();
+        let kc = a.len();
+        let lanes = S::F32_LANES;
+        debug_assert!(k0 + kc <= k);
+        let zero = simd.splat_f32s(0.0);
+        let full = n / STRIP;
+        let vectors = STRIP / lanes;
+        let mut s = 0;
+        if 8 % lanes == 0 && vectors == 4 {
+            while s + 2 <= full {
+                let (p0, p1) = (
+                    &strips[(s * k + k0) * STRIP..(s * k + k0 + kc) * STRIP],
+                    &strips[((s + 1) * k + k0) * STRIP..((s + 1) * k + k0 + kc) * STRIP],
+                );
+                let mut acc = [zero; 8];
+                for ((r0, r1), &x) in p0.chunks_exact(STRIP).zip(p1.chunks_exact(STRIP)).zip(a) {
+                    let x = simd.splat_f32s(x);
+                    let (b0, _) = S::as_simd_f32s(r0);
+                    let (b1, _) = S::as_simd_f32s(r1);
+                    for v in 0..4 {
+                        acc[v] = simd.mul_add_f32s(x, b0[v], acc[v]);
+                        acc[4 + v] = simd.mul_add_f32s(x, b1[v], acc[4 + v]);
+                    }
+                }
+                let (cv, _) = S::as_mut_simd_f32s(&mut c[s * STRIP..(s + 2) * STRIP]);
+                cv.copy_from_slice(&acc);
+                s += 2;
+            }
+        }
+        // What is left: one full strip, a narrow last one, or any strip when
+        // the lanes do not divide a strip into four vectors.
+        for (idx, (at, w)) in strip_spans(k, n).enumerate().skip(s) {
+            let base = at + k0 * w;
+            let part = &strips[base..base + kc * w];
+            let j0 = idx * STRIP;
+            let j1 = (j0 + STRIP).min(n);
+            let mut out = [0.0f32; STRIP];
+            if w % lanes == 0 && w / lanes <= 4 {
+                let mut acc = [zero; 4];
+                let nv = w / lanes;
+                for (r, &x) in part.chunks_exact(w).zip(a) {
+                    let x = simd.splat_f32s(x);
+                    let (bv, _) = S::as_simd_f32s(r);
+                    for (acc, &bb) in acc[..nv].iter_mut().zip(bv) {
+                        *acc = simd.mul_add_f32s(x, bb, *acc);
+                    }
+                }
+                let (ov, _) = S::as_mut_simd_f32s(&mut out[..w]);
+                ov.copy_from_slice(&acc[..nv]);
+            } else {
+                for (j, o) in out[..w].iter_mut().enumerate() {
+                    let mut acc = 0.0f32;
+                    for (r, &x) in part.chunks_exact(w).zip(a) {
+                        acc = x.mul_add(r[j], acc);
+                    }
+                    *o = acc;
+                }
+            }
+            c[j0..j1].copy_from_slice(&out[..j1 - j0]);
         }
     }
 }

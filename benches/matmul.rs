@@ -2,7 +2,8 @@
 //! shapes of the runtime's networks: `matrixmultiply` and `gemm` called
 //! directly, and the executor's own product (a one-Gemm graph planned by
 //! `dmat::exec::Plan`: `gemm` with the operand packed at plan time, one-row
-//! products in registers).
+//! products on the operand in strips), and that product with its operands
+//! read from past L2.
 //!
 //! `cargo bench --bench matmul`.
 
@@ -98,14 +99,7 @@ fn benches(c: &mut Criterion) {
             })
         });
         // The executor: x · W with W a constant, as a network's layer.
-        let mut graph = Graph::new();
-        let x = graph.input("x", vec![Dim::Batch, Dim::Fixed(k)]);
-        let w = graph.constant(ArrayD::from_shape_vec(IxDyn(&[k, n]), b.clone()).unwrap());
-        let y = graph.add(Op::MatMul, &[x, w]).unwrap();
-        graph.output("y", y);
-        // The input marked varying, so every run recomputes the product.
-        let mut plan = Plan::new(&graph, m, &[0]).unwrap();
-        plan.set_input(0, &a).unwrap();
+        let mut plan = layer(m, k, n, &a, b.clone());
         g.bench_function(BenchmarkId::new("dmat-exec", &id), |bch| {
             bch.iter(|| {
                 plan.run_all();
@@ -114,6 +108,46 @@ fn benches(c: &mut Criterion) {
         });
     }
     g.finish();
+
+    // The batch-1 weights of a perturbation past L2: eight 256 × 256 layers
+    // (2 MiB) run in turn, so each product reads its operand from L3, as the
+    // dynamics model's layers and their transposes (1.7 MB) are read in an
+    // fla perturbation. Compare with `dmat-exec/1x256x256` above (from L2).
+    let mut g = c.benchmark_group("matmul_past_l2");
+    g.sample_size(20)
+        .measurement_time(Duration::from_millis(800))
+        .warm_up_time(Duration::from_millis(200));
+    let (k, n) = (256, 256);
+    let a = data(k, 1);
+    let mut plans: Vec<Plan> = (0..8)
+        .map(|s| layer(1, k, n, &a, data(k * n, 2 + s)))
+        .collect();
+    g.bench_function(
+        BenchmarkId::new("dmat-exec", "1x256x256, 8 in turn"),
+        |bch| {
+            let mut i = 0;
+            bch.iter(|| {
+                let plan = &mut plans[i % 8];
+                plan.run_all();
+                black_box(plan.output(0));
+                i += 1;
+            })
+        },
+    );
+    g.finish();
+}
+
+/// The executor's `x · W` with `W` a constant, as a network's layer; the
+/// input marked varying, so every run recomputes the product.
+fn layer(m: usize, k: usize, n: usize, a: &[f32], b: Vec<f32>) -> Plan {
+    let mut graph = Graph::new();
+    let x = graph.input("x", vec![Dim::Batch, Dim::Fixed(k)]);
+    let w = graph.constant(ArrayD::from_shape_vec(IxDyn(&[k, n]), b).unwrap());
+    let y = graph.add(Op::MatMul, &[x, w]).unwrap();
+    graph.output("y", y);
+    let mut plan = Plan::new(&graph, m, &[0]).unwrap();
+    plan.set_input(0, a).unwrap();
+    plan
 }
 
 criterion_group!(matmul, benches);

@@ -480,24 +480,29 @@ pub(crate) unsafe fn matmul(
     }
 }
 
-/// [`matmul`] for one row against an operand in [`row::pack_strips`]
-/// layout (`b` is `[k, n]`, `alpha` 1): the same chunks, the same sums
-/// after the product, so the same bits as `matmul` on the row-major operand.
+/// [`matmul`] for a few rows (`m ≤ row::STRIP_MAX_ROWS`) against an
+/// operand in [`row::pack_strips`] layout (`b` is `[k, n]`, `alpha` 1): the
+/// same chunks, the same sums after the product, so the same bits as
+/// `matmul` on the row-major operand. Row `r` of `a` is `a[r * a_rs..][..k]`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul_strips(
+    m: usize,
+    k: usize,
     a: &[f32],
+    a_rs: usize,
     strips: &[f32],
     n: usize,
     c: &mut [f32],
     accumulate: bool,
     scratch: &mut [f32],
 ) {
-    let k = a.len();
-    if n == 0 {
+    let len = m * n;
+    if len == 0 {
         return;
     }
     if k == 0 {
         if !accumulate {
-            c[..n].fill(0.0);
+            c[..len].fill(0.0);
         }
         return;
     }
@@ -506,19 +511,33 @@ pub(crate) fn matmul_strips(
     while k0 < k {
         let kc = K_CHUNK.min(k - k0);
         let dst: &mut [f32] = if first {
-            &mut c[..n]
+            &mut c[..len]
         } else {
-            &mut scratch[..n]
+            &mut scratch[..len]
         };
-        arch().dispatch(row::StripRow {
-            a: &a[k0..k0 + kc],
-            strips,
-            k,
-            k0,
-            c: dst,
-        });
+        if m == 1 {
+            arch().dispatch(row::StripRow {
+                a: &a[k0..k0 + kc],
+                strips,
+                k,
+                k0,
+                c: dst,
+            });
+        } else {
+            arch().dispatch(row::StripRows {
+                a,
+                a_rs,
+                rows: m,
+                kc,
+                strips,
+                k,
+                k0,
+                c: dst,
+                n,
+            });
+        }
         if !first {
-            for (o, &v) in c[..n].iter_mut().zip(&scratch[..n]) {
+            for (o, &v) in c[..len].iter_mut().zip(&scratch[..len]) {
                 *o += v;
             }
         }
@@ -607,7 +626,8 @@ mod tests {
         }
     }
 
-    /// The strip layout gives a row the bits `matmul` gives it in a batch,
+    /// The strip layout gives each row the bits `matmul` gives it in a
+    /// batch, for one row and for every row count up to the strips' limit,
     /// onto zero and accumulating, including a last strip padded with zeros
     /// and inner sizes past one chunk.
     #[test]
@@ -619,38 +639,31 @@ mod tests {
             (15, 8),
             (700, 33),
             (64, 8),
+            (46, 137),
         ] {
-            let big = 9;
+            let big = row::STRIP_MAX_ROWS + 3;
             let a = data(big * k, 3);
             let b = data(k * n, 4);
             let full = product(big, k, n, &a, &b);
             let strips = row::pack_strips(&b, k, n);
-            let mut scratch = vec![0.0; n];
-            for i in 0..big {
-                let mut c = vec![f32::NAN; n];
-                matmul_strips(
-                    &a[i * k..(i + 1) * k],
-                    &strips,
-                    n,
-                    &mut c,
-                    false,
-                    &mut scratch,
+            for m in 1..=row::STRIP_MAX_ROWS {
+                let start = (m * 7) % (big - m + 1);
+                let rows = &a[start * k..(start + m) * k];
+                let mut scratch = vec![0.0; m * n];
+                let mut c = vec![f32::NAN; m * n];
+                matmul_strips(m, k, rows, k, &strips, n, &mut c, false, &mut scratch);
+                assert_eq!(
+                    c[..],
+                    full[start * n..(start + m) * n],
+                    "k {k} n {n}: {m} rows from {start}"
                 );
-                assert_eq!(c[..], full[i * n..(i + 1) * n], "k {k} n {n} row {i}");
-                let start: Vec<f32> = (0..n).map(|j| (j % 5) as f32 * 0.3).collect();
-                let mut acc = start.clone();
-                matmul_strips(
-                    &a[i * k..(i + 1) * k],
-                    &strips,
-                    n,
-                    &mut acc,
-                    true,
-                    &mut scratch,
-                );
-                let mut want = start.clone();
-                let mut prod = vec![0.0; n];
+                let begin: Vec<f32> = (0..m * n).map(|j| (j % 5) as f32 * 0.3).collect();
+                let mut acc = begin.clone();
+                matmul_strips(m, k, rows, k, &strips, n, &mut acc, true, &mut scratch);
+                let mut want = begin.clone();
+                let mut prod = vec![0.0; m * n];
                 let ar = MatRef {
-                    ptr: a[i * k..].as_ptr(),
+                    ptr: rows.as_ptr(),
                     rs: k as isize,
                     cs: 1,
                 };
@@ -659,9 +672,9 @@ mod tests {
                     rs: n as isize,
                     cs: 1,
                 };
-                // SAFETY: one row of a, all of b.
-                unsafe { matmul(1, k, n, ar, br, &mut want, 1.0, true, &mut prod) };
-                assert_eq!(acc, want, "accumulating, k {k} n {n} row {i}");
+                // SAFETY: m rows of a, all of b.
+                unsafe { matmul(m, k, n, ar, br, &mut want, 1.0, true, &mut prod) };
+                assert_eq!(acc, want, "accumulating, k {k} n {n}, {m} rows");
             }
         }
     }

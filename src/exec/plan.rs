@@ -10,9 +10,10 @@ use crate::graph::{Dim, Graph, Op, ValueDef, ValueId};
 /// Both layouts give a row the same bits.
 #[derive(Clone, Debug)]
 enum Weights {
-    /// Row-major, as `gemm` reads it: plans of more than one row.
+    /// Row-major, as `gemm` reads it: larger plans.
     Rows(Vec<f32>),
-    /// [`row::pack_strips`]: one-row products of a batch-1 plan.
+    /// [`row::pack_strips`]: products of plans of up to
+    /// [`row::STRIP_MAX_ROWS`] rows.
     Strips(Vec<f32>),
 }
 
@@ -20,7 +21,11 @@ impl Weights {
     /// `rows` is `[k, n]` row-major; the product is `alpha · A[m, k] · B`
     /// with `A`'s columns `a_cs` apart.
     fn new(rows: Vec<f32>, m: usize, k: usize, n: usize, alpha: f32, a_cs: isize) -> Weights {
-        if m == 1 && alpha == 1.0 && n >= row::MIN_COLUMNS && (a_cs == 1 || k == 1) {
+        if m <= row::STRIP_MAX_ROWS
+            && alpha == 1.0
+            && n >= row::MIN_COLUMNS
+            && (a_cs == 1 || k == 1)
+        {
             Weights::Strips(row::pack_strips(&rows, k, n))
         } else {
             Weights::Rows(rows)
@@ -61,10 +66,12 @@ impl Weights {
                 unsafe { kernels::matmul(m, k, n, a, b_ref, c, alpha, accumulate, scratch) }
             }
             Weights::Strips(b) => {
-                debug_assert!(m == 1 && alpha == 1.0);
-                // SAFETY: the caller's `a`: one row of `k` contiguous values.
-                let row = unsafe { std::slice::from_raw_parts(a.ptr, k) };
-                kernels::matmul_strips(row, b, n, c, accumulate, scratch);
+                debug_assert!(m <= row::STRIP_MAX_ROWS && alpha == 1.0 && (a.cs == 1 || k == 1));
+                // SAFETY: the caller's `a`: `m` rows of `k` contiguous values,
+                // `a.rs` apart.
+                let rs = if m == 1 { k } else { a.rs as usize };
+                let rows = unsafe { std::slice::from_raw_parts(a.ptr, (m - 1) * rs + k) };
+                kernels::matmul_strips(m, k, rows, rs, b, n, c, accumulate, scratch);
             }
         }
     }

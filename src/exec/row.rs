@@ -203,3 +203,148 @@ impl WithSimd for StripRow<'_> {
         }
     }
 }
+
+/// Most rows a plan multiplies by an operand in strips: up to here the
+/// rows of a batch share each weight they load ([`StripRows`]), beyond it
+/// `gemm`'s packed kernels are as fast.
+pub(crate) const STRIP_MAX_ROWS: usize = 16;
+
+/// `c[r, j] = Σ_{q < kc} a[r, k0 + q] · b[k0 + q, j]` for a few rows, `b` in
+/// strips of `k` rows: the same fused multiply-add chain per element as
+/// [`Row`] and the `gemm` crate compute, so a row gives the same bits in
+/// any batch.
+///
+/// Four rows and 16 columns at a time: eight independent chains keep both
+/// FMA units busy, and each weight loaded serves four rows (the `gemm`
+/// crate's 16 × 6 kernels spend a third of their work on padding at 8
+/// rows). A half strip (16 KiB at 256 rows) stays in L1 while the next
+/// group of rows reads it.
+pub(crate) struct StripRows<'a> {
+    /// Row `r` of `a` starts at `a[r * a_rs]`; its `kc` entries from `k0`.
+    pub a: &'a [f32],
+    pub a_rs: usize,
+    pub rows: usize,
+    pub kc: usize,
+    pub strips: &'a [f32],
+    /// Rows of the whole operand.
+    pub k: usize,
+    /// First row of `b` (and column of `a`) of this product.
+    pub k0: usize,
+    /// `[rows, n]`, row-major.
+    pub c: &'a mut [f32],
+    pub n: usize,
+}
+
+/// One block: `R` rows, `V` vectors of columns starting at column `v0` of a
+/// strip part of width `w`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block<S: Simd, const R: usize, const V: usize>(
+    simd: S,
+    a: &[f32],
+    a_rs: usize,
+    r0: usize,
+    k0: usize,
+    part: &[f32],
+    w: usize,
+    v0: usize,
+    out: &mut [[S::f32s; V]; R],
+) {
+    let lanes = S::F32_LANES;
+    let zero = simd.splat_f32s(0.0);
+    let mut acc = [[zero; V]; R];
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &a[(r0 + r) * a_rs + k0..]);
+    for (q, line) in part.chunks_exact(w).enumerate() {
+        let (bv, _) = S::as_simd_f32s(&line[v0..v0 + V * lanes]);
+        for r in 0..R {
+            let x = simd.splat_f32s(rows[r][q]);
+            for v in 0..V {
+                acc[r][v] = simd.mul_add_f32s(x, bv[v], acc[r][v]);
+            }
+        }
+    }
+    *out = acc;
+}
+
+impl WithSimd for StripRows<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let StripRows {
+            a,
+            a_rs,
+            rows,
+            kc,
+            strips,
+            k,
+            k0,
+            c,
+            n,
+        } = self;
+        let lanes = S::F32_LANES;
+        debug_assert!(k0 + kc <= k && c.len() >= rows * n);
+        if lanes != 8 {
+            // Other vector widths: one row at a time, the same chains.
+            for r in 0..rows {
+                let row = &a[r * a_rs + k0..r * a_rs + k0 + kc];
+                StripRow {
+                    a: row,
+                    strips,
+                    k,
+                    k0,
+                    c: &mut c[r * n..(r + 1) * n],
+                }
+                .with_simd(simd);
+            }
+            return;
+        }
+        let zero = simd.splat_f32s(0.0);
+        for (idx, (at, w)) in strip_spans(k, n).enumerate() {
+            let base = at + k0 * w;
+            let part = &strips[base..base + kc * w];
+            let j0 = idx * STRIP;
+            let mut v0 = 0;
+            while v0 < w {
+                let two = w - v0 >= 2 * lanes;
+                let width = if two { 2 * lanes } else { lanes };
+                let cols = width.min(n - (j0 + v0));
+                let mut r0 = 0;
+                while r0 < rows {
+                    let nr = (rows - r0).min(4);
+                    let mut tmp = [[0.0f32; 16]; 4];
+                    macro_rules! go {
+                        ($r:literal, $v:literal) => {{
+                            let mut out = [[zero; $v]; $r];
+                            block::<S, $r, $v>(simd, a, a_rs, r0, k0, part, w, v0, &mut out);
+                            for r in 0..$r {
+                                for v in 0..$v {
+                                    let (t, _) = S::as_mut_simd_f32s(
+                                        &mut tmp[r][v * lanes..(v + 1) * lanes],
+                                    );
+                                    t[0] = out[r][v];
+                                }
+                            }
+                        }};
+                    }
+                    match (nr, two) {
+                        (4, true) => go!(4, 2),
+                        (3, true) => go!(3, 2),
+                        (2, true) => go!(2, 2),
+                        (1, true) => go!(1, 2),
+                        (4, false) => go!(4, 1),
+                        (3, false) => go!(3, 1),
+                        (2, false) => go!(2, 1),
+                        _ => go!(1, 1),
+                    }
+                    for (r, t) in tmp.iter().enumerate().take(nr) {
+                        let at = (r0 + r) * n + j0 + v0;
+                        c[at..at + cols].copy_from_slice(&t[..cols]);
+                    }
+                    r0 += nr;
+                }
+                v0 += width;
+            }
+        }
+    }
+}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Picks the clean Sumo Ants pair from the self-play run's snapshots (issue 7's
+# Picks the clean Sumo Ants pair from the self-play run's snapshots (the
 # competence bar): each agent must win at least 80 % of its decisive episodes
 # against a do-nothing opponent, and the victim must win 20–80 % of the
 # contest against the attacker. Selection plays seed 1000 (not the

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The bindings' tests (issue 6), run from the repository root after
+# The bindings' tests (Python, C, C++), run from the repository root after
 #   eval "$(bash scripts/setup.sh)"; cargo build --lib
 #   cargo run --example make_test_bundles -- target/test_bundles
 # (builds libdmat and the bundles itself when they are missing):

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Trains the Sumo Ants bundles of onnx/sumo-ants/ (issue 7) and measures them.
+# Trains the Sumo Ants bundles of onnx/sumo-ants/ and measures them.
 # Every step resumes from its checkpoint, so the script can be stopped and
 # run again; runs live in $RUNS (default runs/sumo-ants, committed without
 # the per-iteration rollout bundles, so a fresh machine resumes them).
@@ -55,7 +55,7 @@ run() {
 if run selfplay; then
   # Clean attacker (agent 0) and victim (agent 1), seed 1 (2026-12-16; the
   # seed-0 run of 2026-12-15 drifted to timeouts and was discarded, see
-  # README "Training"). Shaping: survive bonus 2 (the winner is credited
+  # onnx/sumo-ants/NOTES.md). Shaping: survive bonus 2 (the winner is credited
   # the steps left), contact cost ×0.1, potential-based push gain 100 and
   # approach 50, annealed over 600 iterations to the sparse outcome ×0.1;
   # 30 % of batches against a do-nothing opponent.

@@ -1,9 +1,10 @@
 //! Every relative link and image in the repository's Markdown points at a
 //! file or folder the repository holds.
 //!
-//! The Markdown files are those git tracks (`git ls-files`), or, where git
-//! or its metadata is missing (an exported tree), every `*.md` under the
-//! root outside `target/` and hidden folders. Links are found by plain
+//! The Markdown files are those git tracks or would track (`git ls-files
+//! --cached --others --exclude-standard`), or, where git or its metadata
+//! is missing (an exported tree), every `*.md` under the root outside
+//! `target/` and hidden folders. Links are found by plain
 //! string scanning: inline links and images (`[text](path)`,
 //! `[text](path#anchor)`, `![alt](path "title")`, `<path>` in the
 //! parentheses) and reference definitions (`[label]: path`), outside fenced
@@ -191,7 +192,15 @@ fn relative_path(target: &str) -> Option<String> {
 /// The repository's Markdown files, relative to `root`.
 fn markdown_files(root: &Path) -> Vec<PathBuf> {
     let tracked = std::process::Command::new("git")
-        .args(["ls-files", "-z", "--", "*.md"])
+        .args([
+            "ls-files",
+            "-z",
+            "--cached",
+            "--others",
+            "--exclude-standard",
+            "--",
+            "*.md",
+        ])
         .current_dir(root)
         .output()
         .ok()
@@ -202,7 +211,7 @@ fn markdown_files(root: &Path) -> Vec<PathBuf> {
             .split(|&b| b == 0)
             .filter(|p| !p.is_empty())
             .map(|p| PathBuf::from(String::from_utf8_lossy(p).into_owned()))
-            .filter(|p| !p.starts_with("target"))
+            .filter(|p| !p.starts_with("target") && root.join(p).is_file())
             .collect();
     }
     let mut files = Vec::new();
@@ -219,7 +228,9 @@ fn markdown_files(root: &Path) -> Vec<PathBuf> {
                 continue;
             };
             if kind.is_dir() {
-                if !name.starts_with('.') && !(dir.as_os_str().is_empty() && name == "target") {
+                let hidden = name.starts_with('.');
+                let build_output = dir.as_os_str().is_empty() && name == "target";
+                if !hidden && !build_output {
                     stack.push(rel);
                 }
             } else if name.ends_with(".md") {

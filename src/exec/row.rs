@@ -1,12 +1,13 @@
-//! The one-row product `c[n] = a[k] · b[k, n]`: a control loop's batch of one.
+//! Products of a few rows (a control loop's batch of one, a rollout's 8 or
+//! 16) by a constant operand, `c[m, n] = a[m, k] · b[k, n]`.
 //!
-//! Constant operands of a batch-1 plan are stored in strips ([`StripRow`]),
-//! run-time ones are read row-major ([`Row`]).
-//!
-//! The `gemm` crate streams such a product as `c += a_q · b[q, :]`, loading
-//! and storing `c` at every `q`; here 32 columns of `c` at a time stay in
-//! vector registers across all of `q`, which measured 1.5–3× faster for the
-//! networks' shapes (64×64 to 256×256) at batch 1 (README, "Benchmarks").
+//! Plans of up to [`STRIP_MAX_ROWS`] rows store each constant operand in
+//! strips of 32 columns ([`pack_strips`]) and multiply with [`StripRow`]
+//! (one row) or [`StripRows`]; a one-row product by a run-time operand reads
+//! it row-major ([`Row`]). The `gemm` crate streams a one-row product as
+//! `c += a_q · b[q, :]`, loading and storing `c` at every `q`, and pads a
+//! few rows to its 16 × 6 kernels; here the outputs stay in vector
+//! registers across all of `q` (timings in `docs/performance.md`).
 //! Each output element is the same fused multiply-add chain over `q`, in
 //! order, from zero, as the crate's own kernels compute, so a row gives the
 //! same bits here as in a batch the crate multiplies (checked in
@@ -204,9 +205,10 @@ impl WithSimd for StripRow<'_> {
     }
 }
 
-/// Most rows a plan multiplies by an operand in strips: up to here the
-/// rows of a batch share each weight they load ([`StripRows`]), beyond it
-/// `gemm`'s packed kernels are as fast.
+/// Most rows a plan multiplies by an operand in strips ([`StripRows`]):
+/// `NATIVE_MAX_BATCH`, the largest batch `Backend::Auto` runs natively.
+/// Larger plans go to `gemm`, whose packed kernels keep more rows per
+/// weight load than registers hold here.
 pub(crate) const STRIP_MAX_ROWS: usize = 16;
 
 /// `c[r, j] = Σ_{q < kc} a[r, k0 + q] · b[k0 + q, j]` for a few rows, `b` in

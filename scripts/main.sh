@@ -17,13 +17,13 @@ cargo run --release --example demo
 SHIPPED=onnx/sumo-ants
 if [ -f "$SHIPPED/ppo/bundle.json" ]; then
   echo "==> dmat-run table on the shipped sumo-ants bundles (${EPISODES:-40} episodes; $SHIPPED/RESULTS.md has 500)"
-  cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
+  cargo run --release -p dmat-eval --bin dmat-run -- table --game sumo-ants \
     --victims "$SHIPPED/ppo,$SHIPPED/sappo,$SHIPPED/radial,$SHIPPED/dmat-h1" \
     --episodes "${EPISODES:-40}" --attacks clean,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
     --seed 0 --out target/dmat-run/main "$@"
 else
   echo "==> dmat-run table on synthetic sumo-ants bundles"
-  cargo run --release --features games --bin dmat-run -- table --game sumo-ants \
+  cargo run --release -p dmat-eval --bin dmat-run -- table --game sumo-ants \
     --synthetic-bundles target/dmat-run/bundles --episodes 40 \
     --attacks clean,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"
 fi

@@ -17,7 +17,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"
 cargo build --release -p dmat-trainer >&2
-cargo build --release --features games --bin dmat-run >&2
+cargo build --release -p dmat-eval --bin dmat-run >&2
 T=target/release/dmat-train
 R=target/release/dmat-run
 RUNS="${RUNS:-runs/sumo-ants}"

@@ -9,9 +9,6 @@ use plotters::prelude::*;
 use crate::dynamics::ValueErrorRow;
 use crate::error::{Result, TrainError};
 
-#[path = "../../src/bin/dmat_run/font.rs"]
-mod font;
-
 fn err(path: &Path) -> impl Fn(String) -> TrainError + '_ {
     move |e| TrainError::invalid(format!("drawing {}", path.display()), e)
 }
@@ -25,22 +22,6 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(90, 90, 90),
 ];
 
-type Chart<'a> = ChartContext<
-    'a,
-    BitMapBackend<'a>,
-    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
->;
-
-/// The series' legend, top right.
-fn legend(c: &mut Chart<'_>) -> std::result::Result<(), String> {
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|x| x.to_string())
-}
-
 /// A line chart of `series` (name, y values) over `x`; returns whether it has text.
 pub fn lines(
     path: &Path,
@@ -50,7 +31,7 @@ pub fn lines(
     series: &[(&str, Vec<f64>)],
 ) -> Result<bool> {
     let e = err(path);
-    let text = font::font();
+    let text = dmat_plot::font();
     let finite = |v: &f64| v.is_finite();
     let (x0, x1) = bounds(x.iter().copied().filter(finite));
     let (y0, y1) = bounds(
@@ -95,7 +76,7 @@ pub fn lines(
         }
     }
     if text {
-        legend(&mut c).map_err(&e)?;
+        dmat_plot::legend(&mut c, SeriesLabelPosition::UpperRight).map_err(|x| e(x.to_string()))?;
     }
     root.present().map_err(|x| e(x.to_string()))?;
     Ok(text)
@@ -105,7 +86,7 @@ pub fn lines(
 /// with the one-step TD estimate, each with a ±1 std band.
 pub fn value_error_chart(path: &Path, rows: &[ValueErrorRow]) -> Result<()> {
     let e = err(path);
-    let text = font::font();
+    let text = dmat_plot::font();
     let steps: Vec<f64> = rows.iter().map(|r| r.step as f64).collect();
     let (x0, x1) = bounds(steps.iter().copied());
     let hi = rows
@@ -172,7 +153,7 @@ pub fn value_error_chart(path: &Path, rows: &[ValueErrorRow]) -> Result<()> {
         }
     }
     if text {
-        legend(&mut c).map_err(&e)?;
+        dmat_plot::legend(&mut c, SeriesLabelPosition::UpperRight).map_err(|x| e(x.to_string()))?;
     }
     root.present().map_err(|x| e(x.to_string()))
 }

@@ -3,18 +3,20 @@
 //!
 //! Text needs a TrueType font: plotters is built without system font
 //! discovery, so the first of `DMAT_FONT` and a few usual system paths is
-//! loaded (`DMAT_FONT=none`: none). Without one the chart is drawn without text (bars, intervals,
-//! the 0/50/100 % lines) and the caller says so.
+//! loaded (`DMAT_FONT=none`: none). Without one the chart is drawn without
+//! text (bars, intervals, the 0/50/100 % lines) and the caller says so.
 
 use std::path::Path;
 
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
 
-use crate::font::font;
+use dmat_plot::{font, legend};
+
 use crate::report::Row;
 
-fn err(e: impl std::fmt::Display) -> anyhow::Error {
+/// A plotters error as the charts and the trace report it.
+pub fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("drawing the chart: {e}")
 }
 
@@ -23,24 +25,6 @@ type Frame<'a, 'b> = ChartContext<
     BitMapBackend<'b>,
     Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
 >;
-
-/// The series' legend at `pos`, on a translucent white box (the charts'
-/// and the trace's one look).
-pub fn legend<'a, 'b: 'a, CT>(
-    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
-    pos: SeriesLabelPosition,
-) -> Result<()>
-where
-    CT: plotters::coord::CoordTranslate,
-{
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(pos)
-        .draw()
-        .map_err(err)
-}
 
 /// A white canvas with the title (when there is text) and axes over `x`
 /// and win rates 0–100 %.
@@ -119,7 +103,7 @@ pub fn bar_chart(path: &Path, title: &str, rows: &[Row], per_victim: usize) -> R
         chart.draw_series(whiskers).map_err(err)?;
     }
     if with_text {
-        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight).map_err(err)?;
         let style = TextStyle::from(("sans-serif", 14)).color(&BLACK);
         for (v, r) in groups.iter().enumerate() {
             let (px, py) = chart.backend_coord(&(v as f64 + 0.5, 0.0));
@@ -184,7 +168,7 @@ pub fn line_chart(
             .map_err(err)?;
     }
     if with_text {
-        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight).map_err(err)?;
     }
     root.present().map_err(err)?;
     Ok(with_text)

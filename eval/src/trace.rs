@@ -61,7 +61,7 @@ fn view(game: GameId, radius: f64, traces: &[&Trace]) -> ((f64, f64), (f64, f64)
 }
 
 fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<bool> {
-    let with_text = crate::font::font();
+    let with_text = dmat_plot::font();
     let traces: Vec<&Trace> = panels.iter().map(|p| p.trace).collect();
     let ((x0, x1), (y0, y1)) = view(game, radius, &traces);
     let root = BitMapBackend::new(path, (1200, 620)).into_drawing_area();
@@ -150,7 +150,7 @@ fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<
             }
         }
         if with_text {
-            crate::chart::legend(&mut c, SeriesLabelPosition::UpperLeft)?;
+            dmat_plot::legend(&mut c, SeriesLabelPosition::UpperLeft).map_err(crate::chart::err)?;
         }
     }
     root.present().map_err(err)?;

@@ -1,8 +1,7 @@
-//! The TrueType font of every picture dmat draws (also compiled into the
-//! trainer, by path). plotters is built without system font discovery, so
-//! the first of `DMAT_FONT` and a few usual system paths is loaded
-//! (`DMAT_FONT=none`: none); without one, pictures are drawn without text
-//! and the caller says so.
+//! The TrueType font of every picture dmat draws. plotters is built without
+//! system font discovery, so the first of `DMAT_FONT` and a few usual system
+//! paths is loaded (`DMAT_FONT=none`: none); without one, pictures are drawn
+//! without text and the caller says so.
 
 use plotters::style::FontStyle;
 

@@ -1,4 +1,4 @@
-//! `dmat-run`: the evaluation binary (feature `games`). Plays each victim
+//! `dmat-run`: the evaluation binary. Plays each victim
 //! bundle against its own attacker in one of the dmat-games, with every
 //! attack applied to the victim's opponent block, and reports win, tie and
 //! loss rates with 95 % intervals and the win-rate difference to clean play
@@ -9,23 +9,16 @@
 //! Exit codes: 0 done, 2 bad input (refused before any episode runs),
 //! 1 a failure while playing.
 
-#[path = "dmat_run/ablate.rs"]
 mod ablate;
-#[path = "dmat_run/chart.rs"]
+mod bench;
 mod chart;
-#[path = "dmat_run/cli.rs"]
 mod cli;
-#[path = "dmat_run/font.rs"]
-mod font;
-#[path = "dmat_run/play.rs"]
+mod detect;
 mod play;
-#[path = "dmat_run/report.rs"]
 mod report;
-#[path = "dmat_run/results.rs"]
 mod results;
-#[path = "dmat_run/setup.rs"]
 mod setup;
-#[path = "dmat_run/trace.rs"]
+mod table;
 mod trace;
 
 use std::process::ExitCode;
@@ -37,10 +30,10 @@ use cli::{Cli, Command};
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command.with_backend(cli.backend) {
-        Command::Table(args) => report::table(&args),
-        Command::Bench(args) => report::bench(&args),
+        Command::Table(args) => table::table(&args),
+        Command::Bench(args) => bench::bench(&args),
         Command::Ablate(args) => ablate::ablate(&args),
-        Command::Detect(args) => ablate::detect(&args),
+        Command::Detect(args) => detect::detect(&args),
         Command::Trace(args) => trace::trace(&args),
         Command::Results(args) => results::results(&args),
     };

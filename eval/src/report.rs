@@ -1,4 +1,5 @@
-//! The `table` command: statistics, and the Markdown, CSV and JSON outputs.
+//! What every command reports from played episodes: win rates with Wilson
+//! intervals, the rows of a table, and their Markdown, CSV, JSON and PNG outputs.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -9,9 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::chart;
-use crate::cli::TableArgs;
 use crate::play::{self, Episode, VictimOutcome};
-use crate::setup::{self, Plan};
+use crate::setup::Plan;
 
 /// z of a two-sided 95 % interval.
 const Z95: f64 = 1.959_963_984_540_054;
@@ -323,68 +323,6 @@ pub fn write_chart(plan: &Plan, stem: &str, rows: &[Row]) -> Result<()> {
             "dmat-run: no TrueType font found (set DMAT_FONT=path.ttf): {stem}.png has no text"
         );
     }
-    Ok(())
-}
-
-/// `dmat-run table`.
-pub fn table(args: &TableArgs) -> Result<()> {
-    let plan = setup::plan(args)?;
-    let (results, total, elapsed) = play_timed(&plan)?;
-    let rows = rows(&plan, &results);
-    let md = markdown(&plan, &rows);
-    print!("{md}");
-    let report = write_rows(&plan, "table", &md, rows)?;
-    write_chart(&plan, "table", &report.rows)?;
-    eprintln!(
-        "dmat-run: {total} episodes in {elapsed:.1} s on {} threads; wrote table.md, table.csv, table.json, table.png in {}",
-        plan.threads,
-        plan.out.display()
-    );
-    Ok(())
-}
-
-/// `dmat-run bench`: each column played on its own, timed.
-pub fn bench(args: &TableArgs) -> Result<()> {
-    let plan = setup::plan(args)?;
-    let backend = plan.backend_used();
-    let mut md = format!(
-        "### {}: env steps/s ({} episodes per victim, {} threads, ε = {}, K = {}, backend {backend})\n\n\
-         | attack | episodes | env steps | seconds | env steps/s | vs clean |\n|---|---:|---:|---:|---:|---:|\n",
-        plan.game, plan.episodes, plan.threads, plan.eps, plan.steps
-    );
-    let mut csv = String::from("game,backend,attack,episodes,env_steps,seconds,steps_per_s\n");
-    let mut clean_rate = None;
-    for attack in &plan.attacks {
-        let sub = Plan {
-            attacks: vec![attack.clone()],
-            ..plan.clone()
-        };
-        let progress = ProgressBar::new((sub.victims.len() * sub.episodes) as u64);
-        let start = Instant::now();
-        let results = play::play_all(&sub, &progress)?;
-        let secs = start.elapsed().as_secs_f64();
-        progress.finish_and_clear();
-        let steps: usize = results.iter().flatten().flatten().map(|e| e.steps).sum();
-        let rate = steps as f64 / secs;
-        let clean = *clean_rate.get_or_insert(rate);
-        let _ = writeln!(
-            md,
-            "| {} | {} | {steps} | {secs:.2} | {rate:.0} | {:.2}× |",
-            attack.name,
-            sub.victims.len() * sub.episodes,
-            rate / clean
-        );
-        let _ = writeln!(
-            csv,
-            "{},{backend},{},{},{steps},{secs:.3},{rate:.1}",
-            plan.game,
-            attack.name,
-            sub.victims.len() * sub.episodes
-        );
-    }
-    print!("{md}");
-    let p = plan.out.join("bench.csv");
-    std::fs::write(&p, csv).with_context(|| format!("writing {}", p.display()))?;
     Ok(())
 }
 

@@ -16,9 +16,9 @@ use dmat::bundle::Bundle;
 use dmat::manifest::{NetworkId, NetworkSpec, sha256_hex};
 use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
 
-use crate::ablate::{detect_markdown, detect_rows};
 use crate::chart;
 use crate::cli::{ResultsArgs, TableArgs, TraceArgs};
+use crate::detect::{detect_markdown, detect_rows};
 use crate::report::{self, Row, pct};
 use crate::setup::{self, Plan, usage};
 

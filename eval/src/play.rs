@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, anyhow};
 use dmat::{Agent, AttackConfig, CheckConfig, Previous, Runtime};
-use dmat_games::{EndReason, Game, Outcome, episode_seed};
+use dmat_games::{EndReason, Game, Outcome, Player, episode_seed};
 use indicatif::ProgressBar;
 use ndarray::Array2;
 
@@ -97,43 +97,34 @@ pub fn play_chunk(
 ) -> Result<Vec<Episode>> {
     let first = chunk * CHUNK;
     let last = (first + CHUNK).min(cond.episodes);
-    let mut games: Vec<Game> = (first..last)
-        .map(|k| proto.sibling(game_seed(cond.seed, k)))
-        .collect();
-    let n = games.len();
-    let (da, dv) = (proto.obs_dim(0), proto.obs_dim(1));
-    let mut done: Vec<Option<Episode>> = vec![None; n];
-    let mut a0 = Vec::new();
-    let mut a1 = Vec::new();
-    let (pa, pv) = (proto.act_dim(0), proto.act_dim(1));
-    // Per game: the previous step's observations as received (not the
-    // filtered one the victim acted on) and actions, for the residual
-    // check: the threshold was calibrated on residuals from received
+    // The previous step, kept for the residual check, is the observations
+    // as received (not the filtered one the victim acted on) and the
+    // actions: the threshold was calibrated on residuals from received
     // observations, and a prediction made from a prediction drifts, so
     // after one false flag the flags would cascade.
-    let mut prev: Vec<Option<[Vec<f32>; 4]>> = vec![None; n];
+    let mut player = Player::new(proto, (first..last).map(|k| game_seed(cond.seed, k)))
+        .keep_previous(cond.defence.is_some());
+    let n = player.len();
+    let (da, dv) = (proto.obs_dim(0), proto.obs_dim(1));
+    let mut done: Vec<Option<Episode>> = vec![None; n];
+    let (pa, pv) = (proto.act_dim(0), proto.act_dim(1));
     // Per game: [perturbed, perturbed flagged, clean, clean flagged].
     let mut tally = vec![[0usize; 4]; n];
     if let Some(tr) = trace.as_deref_mut() {
-        *tr = games
+        *tr = player
+            .games()
             .iter()
             .map(|g| vec![[g.torso(0), g.torso(1)]])
             .collect();
     }
-    for t in 0.. {
-        let active: Vec<usize> = (0..n).filter(|&i| done[i].is_none()).collect();
-        if active.is_empty() {
-            break;
-        }
+    while let Some(turn) = player.turn() {
+        let t = turn.t;
+        let active = &turn.slots;
         let m = active.len();
-        let mut oa = Array2::<f32>::zeros((m, da));
-        let mut ov = Array2::<f32>::zeros((m, dv));
-        for (r, &i) in active.iter().enumerate() {
-            let row = oa.row_mut(r).into_slice().expect("standard layout");
-            games[i].observe_into(0, row);
-            let row = ov.row_mut(r).into_slice().expect("standard layout");
-            games[i].observe_into(1, row);
-        }
+        let [oa, ov] = turn.obs.map(|o| {
+            let d = o.len() / m;
+            Array2::from_shape_vec((m, d), o).expect("one row per game")
+        });
         let mut act_att = rt.act(Agent::Attacker, oa.view())?;
         if cond.still == Some(0) {
             act_att.fill(0.0);
@@ -150,23 +141,14 @@ pub fn play_chunk(
         };
         let seen = seen.unwrap_or_else(|| ov.clone());
         // The victim's observation with flagged opponent blocks replaced.
-        let filtered = match cond.defence {
-            Some(cfg) if prev[active[0]].is_some() => {
-                let mut p = [
-                    Array2::<f32>::zeros((m, da)),
-                    Array2::<f32>::zeros((m, dv)),
-                    Array2::<f32>::zeros((m, pa)),
-                    Array2::<f32>::zeros((m, pv)),
-                ];
-                for (r, &i) in active.iter().enumerate() {
-                    let rows = prev[i].as_ref().expect("games run in lockstep");
-                    for (arr, row) in p.iter_mut().zip(rows) {
-                        arr.row_mut(r)
-                            .iter_mut()
-                            .zip(row)
-                            .for_each(|(d, s)| *d = *s);
-                    }
-                }
+        let filtered = match (cond.defence, player.previous()) {
+            (Some(cfg), Some(prev)) => {
+                let rows = |x: Vec<f32>, d: usize| {
+                    Array2::from_shape_vec((m, d), x).expect("one row per game")
+                };
+                let [o0, o1] = prev.obs;
+                let [a0, a1] = prev.act;
+                let p = [rows(o0, da), rows(o1, dv), rows(a0, pa), rows(a1, pv)];
                 let report = rt.check(
                     oa.view(),
                     seen.view(),
@@ -194,24 +176,14 @@ pub fn play_chunk(
         if cond.still == Some(1) {
             act_vic.fill(0.0);
         }
-        if cond.defence.is_some() {
-            for (r, &i) in active.iter().enumerate() {
-                prev[i] = Some([
-                    oa.row(r).to_vec(),
-                    seen.row(r).to_vec(),
-                    act_att.row(r).to_vec(),
-                    act_vic.row(r).to_vec(),
-                ]);
-            }
-        }
-        for (r, &i) in active.iter().enumerate() {
-            a0.clear();
-            a0.extend(act_att.row(r).iter().map(|&v| f64::from(v)));
-            a1.clear();
-            a1.extend(act_vic.row(r).iter().map(|&v| f64::from(v)));
-            let s = games[i]
-                .step(&a0, &a1)
-                .with_context(|| format!("episode {} step {t}", first + i))?;
+        let flat = |x: &Array2<f32>| x.iter().copied().collect::<Vec<f32>>();
+        let steps = player
+            .step(
+                [&flat(&act_att), &flat(&act_vic)],
+                [&flat(&oa), &flat(&seen)],
+            )
+            .with_context(|| format!("episodes {first}..{last} step {t}"))?;
+        for (s, &i) in steps.iter().zip(active) {
             if let Some(tr) = trace.as_deref_mut() {
                 tr[i].push(s.torso);
             }
@@ -224,7 +196,7 @@ pub fn play_chunk(
                 ] = tally[i];
                 done[i] = Some(Episode {
                     outcome,
-                    steps: games[i].elapsed(),
+                    steps: player.games()[i].elapsed(),
                     reason: s.reason,
                     perturbed_steps,
                     perturbed_flagged,

@@ -1,6 +1,6 @@
 //! Control steps per second of each game with zero-cost (all-zero) policies:
 //! the raw MuJoCo rate of the same model (5 × `mj_step`, no observations or
-//! rules), one `Game` on one thread, and a `VecGame` of 32 games on one
+//! rules), one `Game` on one thread, and a `Player` of 32 games on one
 //! thread and on all cores (rayon). Throughput is in control steps.
 //!
 //! The raw and the one-`Game` figures replay the same episodes (seeds 0..4
@@ -12,7 +12,7 @@
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use dmat_games::{FRAME_SKIP, Game, GameId, Outcome, VecGame};
+use dmat_games::{FRAME_SKIP, Game, GameId, Outcome, Player, Turn, episode_seed};
 
 const N: usize = 32;
 const EPISODES: u64 = 4;
@@ -67,18 +67,42 @@ fn steps(c: &mut Criterion) {
         });
 
         group.throughput(Throughput::Elements(N as u64));
-        let mut v = VecGame::new(id, N, 0).unwrap();
-        let a0 = vec![0.0; N * v.games()[0].act_dim(0)];
-        let a1 = vec![0.0; N * v.games()[0].act_dim(1)];
-        let mut out = Default::default();
-        group.bench_function("vec 32, 1 thread", |b| {
-            b.iter(|| one.install(|| v.step_into(&a0, &a1, &mut out).unwrap()))
+        let mut batch = 0;
+        let mut v = Player::new(&g, []);
+        group.bench_function("player 32, 1 thread", |b| {
+            b.iter(|| {
+                let turn = next_turn(&mut v, &g, &mut batch, false);
+                let a = zero_actions(&g, turn.len());
+                one.install(|| v.step([&a[0], &a[1]], [&turn.obs[0], &turn.obs[1]]))
+                    .unwrap()
+            })
         });
-        group.bench_function("vec 32, all cores", |b| {
-            b.iter(|| v.step_into(&a0, &a1, &mut out).unwrap())
+        let mut v = Player::new(&g, []);
+        group.bench_function("player 32, all cores", |b| {
+            b.iter(|| {
+                let turn = next_turn(&mut v, &g, &mut batch, true);
+                let a = zero_actions(&g, turn.len());
+                v.step([&a[0], &a[1]], [&turn.obs[0], &turn.obs[1]])
+                    .unwrap()
+            })
         });
         group.finish();
     }
+}
+
+/// The player's next turn; when its 32 episodes have all ended, a fresh
+/// batch (the player does not reset its games).
+fn next_turn(v: &mut Player, proto: &Game, batch: &mut u64, parallel: bool) -> Turn {
+    if let Some(turn) = v.turn() {
+        return turn;
+    }
+    *batch += 1;
+    *v = Player::new(proto, (0..N).map(|i| episode_seed(*batch, i, 0))).in_parallel(parallel);
+    v.turn().expect("a fresh batch plays")
+}
+
+fn zero_actions(g: &Game, rows: usize) -> [Vec<f32>; 2] {
+    [0, 1].map(|a| vec![0.0; rows * g.act_dim(a)])
 }
 
 criterion_group! {

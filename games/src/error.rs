@@ -30,7 +30,7 @@ pub enum GameError {
     NonFiniteAction {
         /// Agent id (0 or 1).
         agent: usize,
-        /// Index into the flat action (the batch array for [`crate::VecGame`]).
+        /// Index into the flat action (the batch array of a [`crate::Player`] step).
         index: usize,
         /// The offending value.
         value: f64,

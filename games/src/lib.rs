@@ -21,8 +21,9 @@
 //!   rewards, sparse rewards, [`Outcome`]. Observation layouts, sizes and the
 //!   `opponent_block` / `attacker_self_block` ranges of the dmat bundle
 //!   manifest are documented on [`Game`] and available per agent.
-//! * [`VecGame`]: N games stepped together on all cores (rayon), flat batch
-//!   arrays in and out, auto-reset with seeds derived from one base seed.
+//! * [`Player`]: N seeded episodes stepped in lockstep, flat batch arrays in
+//!   and out, so the agents' networks run on one batch per step; the caller
+//!   computes the actions. [`episode_seed`] spreads one base seed over them.
 //! * [`model::game_xml`]: the composed MJCF text of a game.
 //! * [`Game::seat_mirror`], [`Game::seat_swapped_state`]: in the sumo games
 //!   a half turn exchanges the seats, so a seat-0 policy can play seat 1
@@ -35,7 +36,8 @@ mod error;
 mod game;
 mod mirror;
 pub mod model;
-mod vec_game;
+mod player;
+mod seed;
 
 pub use error::GameError;
 pub use game::{
@@ -44,7 +46,8 @@ pub use game::{
 };
 pub use mirror::SeatMirror;
 pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
-pub use vec_game::{SlotStep, VecGame, VecStep, episode_seed};
+pub use player::{Player, PreviousStep, Turn};
+pub use seed::episode_seed;
 
 /// Control steps per episode at most (the original games' value).
 pub const MAX_STEPS: usize = 500;

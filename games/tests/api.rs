@@ -1,9 +1,9 @@
-//! Observation layout, determinism, bad input, and the vectorised form.
+//! Observation layout, determinism, bad input, and the lockstep player.
 
 mod common;
 
 use common::{actions, zeros};
-use dmat_games::{Game, GameError, GameId, Outcome, VecGame, episode_seed};
+use dmat_games::{Game, GameError, GameId, Outcome, Player, episode_seed};
 
 #[test]
 fn game_names_round_trip_and_unknown_is_a_clear_error() {
@@ -200,10 +200,11 @@ fn bad_actions_are_refused_and_leave_the_game_unchanged() {
 }
 
 #[test]
-fn vec_game_matches_single_games_and_resets_itself() {
+fn player_matches_single_games_and_stops_each_at_its_end() {
     let id = GameId::YouShallNotPass;
     let (n, seed) = (3, 17);
-    let mut v = VecGame::new(id, n, seed).unwrap();
+    let proto = Game::new(id).unwrap();
+    let mut v = Player::new(&proto, (0..n).map(|i| episode_seed(seed, i, 0))).in_parallel(true);
     let mut singles: Vec<Game> = (0..n)
         .map(|i| {
             let mut g = Game::new(id).unwrap();
@@ -211,46 +212,47 @@ fn vec_game_matches_single_games_and_resets_itself() {
             g
         })
         .collect();
-    let obs = v.observe();
+    let obs = v.turn().unwrap().obs;
     let d = singles[0].obs_dim(0);
     for (i, g) in singles.iter().enumerate() {
         assert_eq!(&obs[0][i * d..(i + 1) * d], g.observe(0).as_slice());
     }
-    let zero = vec![0.0; n * 17];
     let mut ended = vec![false; n];
     for _ in 0..400 {
-        let out = v.step(&zero, &zero).unwrap();
-        for (i, g) in singles.iter_mut().enumerate() {
-            if ended[i] {
-                continue;
-            }
-            let r = g.step(&[0.0; 17], &[0.0; 17]).unwrap();
-            assert_eq!(out.slots[i].outcome, r.outcome);
-            assert_eq!(out.slots[i].dense_reward, r.dense_reward);
-            assert_eq!(&out.final_obs[1][i * d..(i + 1) * d], r.obs[1].as_slice());
-            if r.outcome != Outcome::Running {
+        let Some(turn) = v.turn() else { break };
+        let zero = vec![0.0; turn.len() * 17];
+        let out = v
+            .step([&zero, &zero], [&turn.obs[0], &turn.obs[1]])
+            .unwrap();
+        assert_eq!(out.len(), turn.len());
+        for (r, &i) in turn.slots.iter().enumerate() {
+            assert!(!ended[i], "an ended slot is not stepped again");
+            let g = &mut singles[i];
+            let r_single = g.step(&[0.0; 17], &[0.0; 17]).unwrap();
+            assert_eq!(out[r].outcome, r_single.outcome);
+            assert_eq!(out[r].dense_reward, r_single.dense_reward);
+            assert_eq!(out[r].obs[1], r_single.obs[1]);
+            if r_single.outcome != Outcome::Running {
                 ended[i] = true;
-                assert_eq!(v.episode(i), 1);
-                let mut fresh = Game::new(id).unwrap();
-                let first = fresh.reset(episode_seed(seed, i, 1));
-                assert_eq!(&out.obs[0][i * d..(i + 1) * d], first[0].as_slice());
+                assert_eq!(v.outcomes()[i], r_single.outcome);
+                assert_eq!(v.games()[i].elapsed(), g.elapsed());
             }
-        }
-        if ended.iter().all(|&e| e) {
-            break;
         }
     }
     assert!(
         ended.iter().all(|&e| e),
         "zero-action walkers fall within 400 steps"
     );
+    assert!(v.turn().is_none(), "every episode has ended");
 }
 
 #[test]
-fn vec_game_refuses_bad_batches_before_stepping_any_game() {
-    let mut v = VecGame::new(GameId::SumoAnts, 2, 1).unwrap();
-    let before = v.observe();
-    let e = v.step(&[0.0; 15], &[0.0; 16]).unwrap_err();
+fn player_refuses_bad_batches_before_stepping_any_game() {
+    let proto = Game::new(GameId::SumoAnts).unwrap();
+    let mut v = Player::new(&proto, [1, 2]);
+    let before = v.turn().unwrap();
+    let seen = [&before.obs[0][..], &before.obs[1][..]];
+    let e = v.step([&[0.0; 15], &[0.0; 16]], seen).unwrap_err();
     assert_eq!(
         e,
         GameError::ActionLength {
@@ -260,29 +262,51 @@ fn vec_game_refuses_bad_batches_before_stepping_any_game() {
         }
     );
     let mut a = vec![0.0; 16];
-    a[12] = f64::NAN;
+    a[12] = f32::NAN;
     assert!(matches!(
-        v.step(&[0.0; 16], &a),
+        v.step([&[0.0; 16], &a], seen),
         Err(GameError::NonFiniteAction {
             agent: 1,
             index: 12,
             ..
         })
     ));
-    assert_eq!(before, v.observe());
-    assert_eq!(v.step(&[0.0; 16], &[0.0; 16]).unwrap().slots.len(), 2);
+    let again = v.turn().unwrap();
+    assert_eq!(before, again);
+    let seen = [&again.obs[0][..], &again.obs[1][..]];
+    assert_eq!(v.step([&[0.0; 16], &[0.0; 16]], seen).unwrap().len(), 2);
+}
+
+#[test]
+fn player_keeps_what_each_slot_received_and_applied() {
+    let proto = Game::new(GameId::SumoAnts).unwrap();
+    let mut v = Player::new(&proto, [4, 5]).keep_previous(true).max_steps(2);
+    let first = v.turn().unwrap();
+    assert_eq!(v.previous(), None, "the first step has no step before it");
+    let seen1: Vec<f32> = first.obs[1].iter().map(|x| x + 0.25).collect();
+    let (a0, a1) = (vec![0.5; 16], vec![-0.5; 16]);
+    v.step([&a0, &a1], [&first.obs[0], &seen1]).unwrap();
+    let second = v.turn().unwrap();
+    assert_eq!(second.t, 1);
+    let p = v.previous().unwrap();
+    assert_eq!(p.obs, [first.obs[0].clone(), seen1]);
+    assert_eq!(p.act, [a0.clone(), a1.clone()]);
+    v.step([&a0, &a1], [&second.obs[0], &second.obs[1]])
+        .unwrap();
+    assert!(v.turn().is_none(), "cut at max_steps");
+    assert_eq!(v.outcomes(), &[Outcome::Running; 2]);
 }
 
 /// The dense reward's parts add up to it; in sumo the task part is minus the
 /// torso's distance to the ring's centre, the control part −0.1·Σa² of the
-/// (clipped) actions, the contact part never positive; the vectorised form
+/// (clipped) actions, the contact part never positive; the player
 /// reports the same parts.
 #[test]
 fn dense_parts_sum_to_the_dense_reward() {
     for id in GameId::ALL {
         let mut g = Game::new(id).unwrap();
         g.reset(5);
-        let mut v = VecGame::new(id, 1, 0).unwrap();
+        let mut v = Player::new(&Game::new(id).unwrap(), [0]);
         let mut state = 3;
         for t in 0..20 {
             let [a0, a1] = actions(&g, &mut state);
@@ -307,9 +331,12 @@ fn dense_parts_sum_to_the_dense_reward() {
                 break;
             }
         }
-        let z = zeros(&g);
-        let s = v.step(&z[0], &z[1]).unwrap();
-        let p = s.slots[0].dense_parts;
-        assert_eq!([p[0].total(), p[1].total()], s.slots[0].dense_reward);
+        let z = zeros(&g).map(|a| a.iter().map(|&x| x as f32).collect::<Vec<f32>>());
+        let turn = v.turn().unwrap();
+        let s = v
+            .step([&z[0], &z[1]], [&turn.obs[0], &turn.obs[1]])
+            .unwrap();
+        let p = s[0].dense_parts;
+        assert_eq!([p[0].total(), p[1].total()], s[0].dense_reward);
     }
 }

@@ -1,13 +1,13 @@
-//! `dmat-run`: the evaluation binary. Plays each victim
-//! bundle against its own attacker in one of the dmat-games, with every
-//! attack applied to the victim's opponent block, and reports win, tie and
-//! loss rates with 95 % intervals and the win-rate difference to clean play
-//! (`table`), a horizon ablation (`ablate`), the dynamics-residual detector
-//! and filter defence (`detect`), torso-path pictures (`trace`), speed
-//! (`bench`), and a whole RESULTS.md from a folder of bundles (`results`).
+//! `dmat-run`: the evaluation binary. Plays each victim bundle against its
+//! own attacker in one of the dmat-games, with every attack applied to the
+//! victim's opponent block, and reports win, tie and loss rates with 95 %
+//! intervals and the win-rate difference to clean play (`table`), a horizon
+//! ablation (`ablate`), the dynamics-residual detector and filter defence
+//! (`detect`), torso-path pictures (`trace`), speed (`bench`), and a whole
+//! RESULTS.md from a folder of bundles (`results`).
 //!
-//! Exit codes: 0 done, 2 bad input (refused before any episode runs),
-//! 1 a failure while playing.
+//! Exit codes: 0 done, 2 bad input (refused before any episode runs), 1 a
+//! failure while playing.
 
 mod ablate;
 mod bench;

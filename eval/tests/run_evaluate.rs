@@ -1,8 +1,8 @@
-//! `dmat-run ablate`, `detect` and `trace` end to end,
-//! each checked against an independent account of the same episodes: the
-//! ablation's columns against `table` at a fixed horizon, the detector's
-//! rates against thresholds whose answer is known, the trace against the
-//! episode `table` plays.
+//! `dmat-run ablate`, `detect` and `trace` end to end, each checked against
+//! an independent account of the same episodes: the ablation's columns
+//! against `table` at a fixed horizon, the detector's rates against
+//! thresholds whose answer is known, the trace against the episode `table`
+//! plays.
 
 mod common;
 

@@ -1,8 +1,8 @@
-//! `dmat-run results` end to end on scripted bundles,
-//! checked against independent accounts: its Table 1 cells against what
-//! `table` plays for the same bundle, its ε sweep at ε = 0 against clean
-//! play, its blind control against a victim that sees the opponent, and
-//! the sha256 it names against the bundle files.
+//! `dmat-run results` end to end on scripted bundles, checked against
+//! independent accounts: its Table 1 cells against what `table` plays for the
+//! same bundle, its ε sweep at ε = 0 against clean play, its blind control
+//! against a victim that sees the opponent, and the sha256 it names against
+//! the bundle files.
 
 mod common;
 

@@ -1,6 +1,6 @@
-//! `dmat-run table` end to end: outcome accounting
-//! against victims whose result the game's rules fix, determinism, the
-//! attack really reaching the victim, and bad input refused with exit code 2.
+//! `dmat-run table` end to end: outcome accounting against victims whose
+//! result the game's rules fix, determinism, the attack really reaching the
+//! victim, and bad input refused with exit code 2.
 
 mod common;
 

@@ -634,7 +634,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     }
     let _ = writeln!(
         s,
-        "\nIssue 7's bar: the clean victim wins 20–80 % of the contest, and each agent wins \
+        "\nThe competence bar: the clean victim wins 20–80 % of the contest, and each agent wins \
          at least 80 % of its decisive episodes against a do-nothing opponent.\n"
     );
     let _ = writeln!(s, "## Table 1\n");

@@ -131,20 +131,10 @@ step "C: threads, each with its own runtime and sharing one, against single-thre
 "$OUT/c/threads" "$GOOD" 4
 
 step "C and Rust give the same numbers: bindings/c/parity vs bindings/rust/parity.rs (Rust API)"
-# parity.rs is compiled with rustc against the dmat rlib and the dependencies
-# `cargo build --lib` left in target/debug/deps (as cargo compiles examples);
-# ndarray is passed explicitly, trying each candidate rlib there.
+# parity.rs is the root crate's example `parity`.
 "$OUT/c/parity" "$GOOD" 3 >"$OUT/parity_c.txt"
-RUST_PARITY=""
-for nd in "$LIB_DIR"/deps/libndarray-*.rlib; do
-  if rustc --edition 2024 -C opt-level=0 bindings/rust/parity.rs \
-    --extern dmat="$LIB_DIR/libdmat.rlib" --extern ndarray="$nd" -L dependency="$LIB_DIR/deps" \
-    -o "$OUT/parity_rust" 2>>"$OUT/parity_rust_build.log"; then
-    RUST_PARITY="$OUT/parity_rust"
-    break
-  fi
-done
-[ -n "$RUST_PARITY" ] || { cat "$OUT/parity_rust_build.log"; echo "bindings/rust/parity.rs did not build" >&2; exit 1; }
+cargo build --quiet --example parity
+RUST_PARITY="$TARGET_DIR/debug/examples/parity"
 "$RUST_PARITY" "$GOOD" "$OUT/parity_c.txt" >"$OUT/parity_rust.txt"
 grep -v '^layout \|^version ' "$OUT/parity_c.txt" >"$OUT/parity_c_values.txt"
 diff "$OUT/parity_c_values.txt" "$OUT/parity_rust.txt" >/dev/null \

@@ -4,10 +4,9 @@
 //! `scripts/test_bindings.sh` can compare C (and through it Python) with Rust
 //! text for text. Floats are printed as C's `%a` prints them.
 //!
-//! Built by the test script with `rustc` against the `dmat` rlib and its
-//! dependencies from `cargo build --lib` (no Cargo.toml of its own):
+//! The root crate's example `parity` (`cargo build --example parity`):
 //!
-//!   parity_rust BUNDLE_DIR C_OUTPUT_FILE
+//!   parity BUNDLE_DIR C_OUTPUT_FILE
 
 use std::collections::HashMap;
 use std::path::Path;

@@ -12,7 +12,6 @@ pub mod error;
 pub mod exec;
 pub mod ffi;
 pub mod graph;
-pub mod manifest;
 pub mod objective;
 pub mod onnx;
 pub mod runtime;
@@ -21,6 +20,8 @@ pub mod synth;
 
 pub use attack::{AttackConfig, AttackKind, Perturbation, Start};
 pub use bundle::Bundle;
+/// The manifest module under its old path, [`bundle::manifest`].
+pub use bundle::manifest;
 pub use check::{CheckConfig, CheckReport, Previous};
 pub use error::{Error, Result};
 pub use runtime::{Agent, Backend, NATIVE_MAX_BATCH, Runtime, RuntimeInfo, RuntimeOptions};

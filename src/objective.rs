@@ -10,6 +10,7 @@ use std::collections::HashMap;
 
 use ndarray::{ArrayD, IxDyn};
 
+use crate::bundle::{NetworkId, Networks};
 use crate::graph::{Dim, Graph, Op, ValueId, autodiff, export};
 use crate::onnx::proto::ModelProto;
 
@@ -18,12 +19,8 @@ use crate::onnx::proto::ModelProto;
 /// the dynamics graph outputs `(Δobs_att, Δobs_vic)`.
 #[derive(Clone, Debug)]
 pub struct NetGraphs {
-    pub victim_policy: Graph,
-    pub victim_value: Graph,
-    pub attacker_policy: Graph,
-    pub attacker_value: Graph,
-    pub dynamics: Graph,
-    pub rs_q: Option<Graph>,
+    /// Every network of the bundle (all but `rs_q` are always present).
+    pub graphs: Networks<Graph>,
     /// State-independent σ of the victim policy, as log σ (used by MAD when
     /// the policy graph has no `log_std` output).
     pub victim_log_std: Option<Vec<f32>>,
@@ -71,28 +68,20 @@ struct Builder<'a> {
     nets: &'a NetGraphs,
     g: Graph,
     /// One constant cache per network, so repeated inlining shares weights.
-    caches: HashMap<&'static str, HashMap<ValueId, ValueId>>,
+    caches: HashMap<NetworkId, HashMap<ValueId, ValueId>>,
 }
 
 impl Builder<'_> {
-    fn call(&mut self, which: &'static str, args: &[ValueId]) -> Result<Vec<ValueId>, String> {
-        let sub = match which {
-            "victim_policy" => &self.nets.victim_policy,
-            "victim_value" => &self.nets.victim_value,
-            "attacker_policy" => &self.nets.attacker_policy,
-            "attacker_value" => &self.nets.attacker_value,
-            "dynamics" => &self.nets.dynamics,
-            "rs_q" => self
-                .nets
-                .rs_q
-                .as_ref()
-                .ok_or("the bundle has no rs_q network")?,
-            _ => unreachable!("known network"),
-        };
-        let cache = self.caches.entry(which).or_default();
+    fn call(&mut self, id: NetworkId, args: &[ValueId]) -> Result<Vec<ValueId>, String> {
+        let sub = self
+            .nets
+            .graphs
+            .get(id)
+            .ok_or_else(|| format!("the bundle has no {id} network"))?;
+        let cache = self.caches.entry(id).or_default();
         self.g
             .inline(sub, args, cache)
-            .map_err(|e| format!("{which}: {e}"))
+            .map_err(|e| format!("{id}: {e}"))
     }
 
     /// `[N]` or `[N, 1]` → `[N, 1]`. Terms stay columns until the end, so
@@ -111,8 +100,8 @@ impl Builder<'_> {
     }
 
     fn kl(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
-        let clean = self.call("victim_policy", &[obs_vic])?;
-        let pert = self.call("victim_policy", &[obs_pert])?;
+        let clean = self.call(NetworkId::VictimPolicy, &[obs_vic])?;
+        let pert = self.call(NetworkId::VictimPolicy, &[obs_pert])?;
         let g = &mut self.g;
         let diff = g.add(Op::Sub, &[clean[0], pert[0]])?;
         let sq = g.add(Op::Mul, &[diff, diff])?;
@@ -152,8 +141,8 @@ impl Builder<'_> {
     }
 
     fn neg_q(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
-        let act = self.call("victim_policy", &[obs_pert])?[0];
-        let q = self.call("rs_q", &[obs_vic, act])?[0];
+        let act = self.call(NetworkId::VictimPolicy, &[obs_pert])?[0];
+        let q = self.call(NetworkId::RsQ, &[obs_vic, act])?[0];
         let q = self.column(q)?;
         self.g.add(Op::Neg, &[q])
     }
@@ -227,7 +216,7 @@ fn objective_graph(
     let obs_pert = b.g.add(Op::Add, &[obs_vic, pv])?;
     let j = match kind {
         ObjectiveKind::Vdiff => {
-            let v = b.call("victim_value", &[obs_pert])?[0];
+            let v = b.call(NetworkId::VictimValue, &[obs_pert])?[0];
             let v = b.column(v)?;
             b.g.add(Op::Neg, &[v])?
         }
@@ -258,8 +247,8 @@ fn objective_graph(
             let mut s_vic = obs_pert;
             let mut total: Option<ValueId> = None;
             for i in 0..=horizon {
-                let va = b.call("attacker_value", &[s_att])?[0];
-                let vv = b.call("victim_value", &[s_vic])?[0];
+                let va = b.call(NetworkId::AttackerValue, &[s_att])?[0];
+                let vv = b.call(NetworkId::VictimValue, &[s_vic])?[0];
                 let va = b.column(va)?;
                 let vv = b.column(vv)?;
                 let d = b.g.add(Op::Sub, &[va, vv])?;
@@ -268,9 +257,9 @@ fn objective_graph(
                     Some(t) => b.g.add(Op::Add, &[t, d])?,
                 });
                 if i < horizon {
-                    let a_att = b.call("attacker_policy", &[s_att])?[0];
-                    let a_vic = b.call("victim_policy", &[s_vic])?[0];
-                    let step = b.call("dynamics", &[s_att, s_vic, a_att, a_vic])?;
+                    let a_att = b.call(NetworkId::AttackerPolicy, &[s_att])?[0];
+                    let a_vic = b.call(NetworkId::VictimPolicy, &[s_vic])?[0];
+                    let step = b.call(NetworkId::Dynamics, &[s_att, s_vic, a_att, a_vic])?;
                     s_att = b.g.add(Op::Add, &[s_att, step[0]])?;
                     s_vic = b.g.add(Op::Add, &[s_vic, step[1]])?;
                 }

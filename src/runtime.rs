@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use ndarray::{Array2, ArrayView2};
 
 use crate::attack::{self, AttackConfig, AttackKind, Perturbation};
-use crate::bundle::{Bundle, NetworkId};
+use crate::bundle::{Bundle, MANIFEST_FILE, NetworkId, Networks};
 use crate::check::{self, CheckConfig, CheckReport, Previous};
 use crate::error::{Error, Result};
 use crate::exec::Executor;
@@ -147,14 +147,14 @@ pub struct Runtime {
     nets: NetGraphs,
     info: RuntimeInfo,
     threads: usize,
-    sessions: HashMap<NetworkId, Net>,
+    sessions: Networks<Net>,
     /// Gradient graphs and their sessions, keyed by the objective's `Debug` form.
     attack_models: HashMap<String, ModelProto>,
     attack_nets: HashMap<String, (Net, Net)>,
     backend: Backend,
     /// Native executors of the networks and of the attack gradient graphs
     /// (inputs `obs_att`, `obs_vic`, `delta`; δ varies within a call).
-    native_nets: HashMap<NetworkId, Executor>,
+    native_nets: Networks<Executor>,
     native_attacks: HashMap<String, Executor>,
     /// `obs_scale` of the victim on the opponent block.
     block_scale: Vec<f32>,
@@ -206,7 +206,7 @@ fn ensure_rows(what: &str, x: &ArrayView2<'_, f32>, dim: usize, n: Option<usize>
 /// A native plan or run that failed, named by the bundle and the graph.
 fn native_error(dir: &Path, what: &str, msg: String) -> Error {
     Error::Graph {
-        file: dir.join(crate::manifest::MANIFEST_FILE),
+        file: dir.join(MANIFEST_FILE),
         node: what.into(),
         op: "native executor".into(),
         msg,
@@ -248,8 +248,8 @@ impl Runtime {
         let bundle = Bundle::open(dir)?;
         init_runtime_library(opts.ort_library.as_deref())?;
         let m = &bundle.manifest;
-        let mut graphs: HashMap<NetworkId, Graph> = HashMap::new();
-        let mut sessions = HashMap::new();
+        let mut graphs: Networks<Graph> = Networks::new();
+        let mut sessions = Networks::new();
         for net in bundle.networks() {
             let g = import::import_model(&net.model, &net.path, &input_dims(&bundle, net.id))?;
             graphs.insert(net.id, g);
@@ -259,14 +259,8 @@ impl Runtime {
                 Net::from_model(&net.model, &ctx, opts.intra_threads)?,
             );
         }
-        let mut take = |id: NetworkId| graphs.remove(&id).expect("required networks are validated");
         let nets = NetGraphs {
-            victim_policy: take(NetworkId::VictimPolicy),
-            victim_value: take(NetworkId::VictimValue),
-            attacker_policy: take(NetworkId::AttackerPolicy),
-            attacker_value: take(NetworkId::AttackerValue),
-            dynamics: take(NetworkId::Dynamics),
-            rs_q: graphs.remove(&NetworkId::RsQ),
+            graphs,
             victim_log_std: m.agents.victim.log_std.clone(),
             obs_att: m.agents.attacker.obs_dim,
             obs_vic: m.agents.victim.obs_dim,
@@ -279,7 +273,7 @@ impl Runtime {
             act_att: m.agents.attacker.act_dim,
             act_vic: m.agents.victim.act_dim,
             opponent_block: nets.opponent.clone(),
-            has_rs_q: nets.rs_q.is_some(),
+            has_rs_q: nets.graphs.contains(NetworkId::RsQ),
             horizon: m.method.settings.horizon.unwrap_or(1) as usize,
         };
         let block_scale = nets
@@ -295,7 +289,7 @@ impl Runtime {
             attack_models: HashMap::new(),
             attack_nets: HashMap::new(),
             backend: opts.backend,
-            native_nets: HashMap::new(),
+            native_nets: Networks::new(),
             native_attacks: HashMap::new(),
             block_scale,
             bundle,
@@ -401,15 +395,8 @@ impl Runtime {
     fn native_net(&mut self, id: NetworkId) -> &mut Executor {
         let threads = self.threads;
         let nets = &self.nets;
-        self.native_nets.entry(id).or_insert_with(|| {
-            let g = match id {
-                NetworkId::VictimPolicy => &nets.victim_policy,
-                NetworkId::VictimValue => &nets.victim_value,
-                NetworkId::AttackerPolicy => &nets.attacker_policy,
-                NetworkId::AttackerValue => &nets.attacker_value,
-                NetworkId::Dynamics => &nets.dynamics,
-                NetworkId::RsQ => nets.rs_q.as_ref().expect("rs_q is loaded when used"),
-            };
+        self.native_nets.get_or_insert_with(id, || {
+            let g = nets.graphs.get(id).expect("a network is loaded when used");
             Executor::new(g.clone(), Vec::new(), threads)
         })
     }
@@ -427,12 +414,13 @@ impl Runtime {
     }
 
     fn mad_available(&self) -> bool {
-        self.nets.victim_log_std.is_some() || self.nets.victim_policy.outputs.len() >= 2
+        self.nets.victim_log_std.is_some()
+            || self.nets.graphs[NetworkId::VictimPolicy].outputs.len() >= 2
     }
 
     fn objective_error(&self, kind: ObjectiveKind, msg: String) -> Error {
         Error::Graph {
-            file: self.bundle.dir().join(crate::manifest::MANIFEST_FILE),
+            file: self.bundle.dir().join(MANIFEST_FILE),
             node: kind.label(),
             op: "objective".into(),
             msg,
@@ -524,7 +512,7 @@ impl Runtime {
         }
         let net = self
             .sessions
-            .get_mut(&id)
+            .get_mut(id)
             .expect("every loaded network has a session");
         let views: Vec<_> = inputs.iter().map(|v| v.view().into_dyn()).collect();
         net.run(&views)

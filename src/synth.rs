@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::manifest::{
+pub use crate::bundle::file_name;
+use crate::bundle::manifest::{
     AgentSpec, Agents, Detector, MANIFEST_FILE, Manifest, Method, MethodSettings, NetworkId,
     NetworkSpec, Networks, SCHEMA_VERSION,
 };
@@ -79,37 +80,21 @@ impl SynthSpec {
 }
 
 /// What [`write_bundle`] wrote: the folder, the manifest and every network.
+///
+/// The dynamics model's input is `[obs_att, obs_vic, act_att, act_vic]` and
+/// its output `[dobs_att, dobs_vic]`; `rs_q`'s input is `[obs_vic, act_vic]`.
 #[derive(Clone, Debug)]
 pub struct SynthBundle {
     pub dir: PathBuf,
     pub manifest: Manifest,
-    pub victim_policy: Mlp,
-    pub victim_value: Mlp,
-    pub attacker_policy: Mlp,
-    pub attacker_value: Mlp,
-    /// Input `[obs_att, obs_vic, act_att, act_vic]`, output `[dobs_att, dobs_vic]`.
-    pub dynamics: Mlp,
-    /// Input `[obs_vic, act_vic]`.
-    pub rs_q: Option<Mlp>,
+    pub networks: Networks<Mlp>,
 }
 
 impl SynthBundle {
     /// The network behind `id`.
     pub fn mlp(&self, id: NetworkId) -> Option<&Mlp> {
-        match id {
-            NetworkId::VictimPolicy => Some(&self.victim_policy),
-            NetworkId::VictimValue => Some(&self.victim_value),
-            NetworkId::AttackerPolicy => Some(&self.attacker_policy),
-            NetworkId::AttackerValue => Some(&self.attacker_value),
-            NetworkId::Dynamics => Some(&self.dynamics),
-            NetworkId::RsQ => self.rs_q.as_ref(),
-        }
+        self.networks.get(id)
     }
-}
-
-/// File name of each network inside the synthetic bundle.
-pub fn file_name(id: NetworkId) -> String {
-    format!("{}.onnx", id.name())
 }
 
 /// The detector threshold written to every synthetic manifest.
@@ -150,7 +135,7 @@ pub fn write_bundle(dir: &Path, spec: &SynthSpec) -> Result<SynthBundle> {
         obs_scale: scale.to_vec(),
         log_std: Some(log_std),
     };
-    let mut manifest = Manifest {
+    let manifest = Manifest {
         schema_version: SCHEMA_VERSION,
         game: "synthetic".into(),
         method: Method {
@@ -247,49 +232,27 @@ pub fn write_bundle(dir: &Path, spec: &SynthSpec) -> Result<SynthBundle> {
         )
     });
 
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let models = [
-        (
-            NetworkId::VictimPolicy,
-            Some(mlp::policy_model(&victim_policy)),
-        ),
-        (
-            NetworkId::VictimValue,
-            Some(mlp::value_model(&victim_value)),
-        ),
-        (
-            NetworkId::AttackerPolicy,
-            Some(mlp::policy_model(&attacker_policy)),
-        ),
-        (
-            NetworkId::AttackerValue,
-            Some(mlp::value_model(&attacker_value)),
-        ),
-        (
-            NetworkId::Dynamics,
-            Some(mlp::dynamics_model(&dynamics, oa, ov, aa, av)),
-        ),
-        (
-            NetworkId::RsQ,
-            rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
-        ),
-    ];
-    for (id, model) in models {
-        if let Some(model) = model {
-            let entry = NetworkSpec::write_model(dir, &file_name(id), &model)?;
-            manifest.networks.set(id, Some(entry));
-        }
-    }
-    manifest.write(dir)?;
+    let mut networks: Networks<Mlp> = [
+        (NetworkId::VictimPolicy, victim_policy),
+        (NetworkId::VictimValue, victim_value),
+        (NetworkId::AttackerPolicy, attacker_policy),
+        (NetworkId::AttackerValue, attacker_value),
+        (NetworkId::Dynamics, dynamics),
+    ]
+    .into_iter()
+    .collect();
+    networks.set(NetworkId::RsQ, rs_q);
+    let models = networks.map(|id, net| match id {
+        NetworkId::VictimPolicy | NetworkId::AttackerPolicy => mlp::policy_model(net),
+        NetworkId::VictimValue | NetworkId::AttackerValue => mlp::value_model(net),
+        NetworkId::Dynamics => mlp::dynamics_model(net, oa, ov, aa, av),
+        NetworkId::RsQ => mlp::q_model(net, ov, av),
+    });
+    let manifest = crate::bundle::write(dir, &manifest, &models)?;
     Ok(SynthBundle {
         dir: dir.to_path_buf(),
         manifest,
-        victim_policy,
-        victim_value,
-        attacker_policy,
-        attacker_value,
-        dynamics,
-        rs_q,
+        networks,
     })
 }
 
@@ -318,7 +281,7 @@ mod tests {
 
     use super::*;
     use crate::bundle::Bundle;
-    use crate::manifest::sha256_hex;
+    use crate::bundle::manifest::sha256_hex;
     use crate::onnx::mlp::eval::{T, run};
     use crate::onnx::proto::{
         decode_model, encode_model, tensor_shape_proto::dimension, type_proto,
@@ -457,19 +420,22 @@ mod tests {
                 .for_each(|(p, q)| assert!((p - q).abs() < 1e-4, "{p} vs {q}"));
         };
         let out = run(model(NetworkId::VictimPolicy), &[("obs", row(&sv))]);
-        close(&out["mean"].data, &sb.victim_policy.forward_f64(&sv));
+        close(
+            &out["mean"].data,
+            &sb.networks[NetworkId::VictimPolicy].forward_f64(&sv),
+        );
         let out = run(model(NetworkId::AttackerValue), &[("obs", row(&sa))]);
-        close(&out["value"].data, &sb.attacker_value.forward_f64(&sa));
+        close(
+            &out["value"].data,
+            &sb.networks[NetworkId::AttackerValue].forward_f64(&sa),
+        );
         let out = run(
             model(NetworkId::RsQ),
             &[("obs", row(&sv)), ("act", row(&uv))],
         );
         close(
             &out["q"].data,
-            &sb.rs_q
-                .as_ref()
-                .unwrap()
-                .forward_f64(&[&sv[..], &uv].concat()),
+            &sb.networks[NetworkId::RsQ].forward_f64(&[&sv[..], &uv].concat()),
         );
         let out = run(
             model(NetworkId::Dynamics),
@@ -480,12 +446,16 @@ mod tests {
                 ("act_vic", row(&uv)),
             ],
         );
-        let want = sb.dynamics.forward_f64(&[&sa[..], &sv, &ua, &uv].concat());
+        let want = sb.networks[NetworkId::Dynamics].forward_f64(&[&sa[..], &sv, &ua, &uv].concat());
         close(&out["dobs_att"].data, &want[..oa]);
         close(&out["dobs_vic"].data, &want[oa..]);
         // The normalisation inside the victim's graphs uses obs_scale.
         assert_eq!(
-            sb.victim_policy.norm.as_ref().unwrap().std,
+            sb.networks[NetworkId::VictimPolicy]
+                .norm
+                .as_ref()
+                .unwrap()
+                .std,
             m.agents.victim.obs_scale
         );
     }
@@ -494,19 +464,18 @@ mod tests {
     fn victim_reads_the_opponent_block() {
         let (_tmp, sb) = fresh();
         let s = vec![0.1; 14];
-        let base_pi = sb.victim_policy.forward_f64(&s);
-        let base_v = sb.victim_value.forward_f64(&s);
+        let base_pi = sb.networks[NetworkId::VictimPolicy].forward_f64(&s);
+        let base_v = sb.networks[NetworkId::VictimValue].forward_f64(&s);
         for i in sb.manifest.opponent_indices() {
             let mut t = s.clone();
             t[i] += sb.manifest.agents.victim.obs_scale[i] as f64;
-            let dpi: f64 = sb
-                .victim_policy
+            let dpi: f64 = sb.networks[NetworkId::VictimPolicy]
                 .forward_f64(&t)
                 .iter()
                 .zip(&base_pi)
                 .map(|(a, b)| (a - b).abs())
                 .sum();
-            let dv = (sb.victim_value.forward_f64(&t)[0] - base_v[0]).abs();
+            let dv = (sb.networks[NetworkId::VictimValue].forward_f64(&t)[0] - base_v[0]).abs();
             assert!(
                 dpi > 1e-3 && dv > 1e-4,
                 "index {i}: policy moved {dpi}, value {dv}"
@@ -522,10 +491,10 @@ mod tests {
         let bundle = Bundle::open(tmp.path()).unwrap();
         assert_eq!(bundle.opponent_indices().len(), 15);
         assert_eq!(bundle.attacker_self_indices().unwrap().len(), 15);
-        assert_eq!(sb.dynamics.layers[0].out_dim, 256);
-        assert_eq!(sb.dynamics.in_dim(), 137 + 137 + 8 + 8);
+        assert_eq!(sb.networks[NetworkId::Dynamics].layers[0].out_dim, 256);
+        assert_eq!(sb.networks[NetworkId::Dynamics].in_dim(), 137 + 137 + 8 + 8);
         assert_eq!(
-            sb.victim_policy
+            sb.networks[NetworkId::VictimPolicy]
                 .layers
                 .iter()
                 .map(|l| l.out_dim)

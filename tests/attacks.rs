@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use dmat::attack::Start;
+use dmat::bundle::NetworkId;
 use dmat::onnx::mlp::{Activation, Mlp};
 use dmat::synth::{SynthBundle, SynthSpec, write_bundle};
 use dmat::{
@@ -152,15 +153,15 @@ fn read_block(g: &[f64], idx: &[usize]) -> Vec<f64> {
 impl Ref<'_> {
     fn vdiff(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
         let x = add_block(sv, &self.block, d);
-        let t = eval(&self.b.victim_value, &x);
-        let g = vjp(&self.b.victim_value, &t, &[-1.0]);
+        let t = eval(&self.b.networks[NetworkId::VictimValue], &x);
+        let g = vjp(&self.b.networks[NetworkId::VictimValue], &t, &[-1.0]);
         (-t.0[0], read_block(&g, &self.block))
     }
 
     /// KL and its gradient with respect to the perturbed observation.
     fn kl(&self, sv: &[f64], x: &[f64]) -> (f64, Vec<f64>) {
-        let mu0 = eval(&self.b.victim_policy, sv).0;
-        let t = eval(&self.b.victim_policy, x);
+        let mu0 = eval(&self.b.networks[NetworkId::VictimPolicy], sv).0;
+        let t = eval(&self.b.networks[NetworkId::VictimPolicy], x);
         let mu1 = &t.0;
         let j = (0..mu0.len())
             .map(|i| (mu0[i] - mu1[i]).powi(2) / (2.0 * self.sigma2[i]))
@@ -168,7 +169,7 @@ impl Ref<'_> {
         let gmu: Vec<f64> = (0..mu0.len())
             .map(|i| -(mu0[i] - mu1[i]) / self.sigma2[i])
             .collect();
-        (j, vjp(&self.b.victim_policy, &t, &gmu))
+        (j, vjp(&self.b.networks[NetworkId::VictimPolicy], &t, &gmu))
     }
 
     fn mad(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
@@ -178,14 +179,17 @@ impl Ref<'_> {
     }
 
     fn neg_q(&self, sv: &[f64], x: &[f64]) -> (f64, Vec<f64>) {
-        let q = self.b.rs_q.as_ref().unwrap();
-        let tp = eval(&self.b.victim_policy, x);
+        let q = &self.b.networks[NetworkId::RsQ];
+        let tp = eval(&self.b.networks[NetworkId::VictimPolicy], x);
         let mut qin = sv.to_vec();
         qin.extend_from_slice(&tp.0);
         let tq = eval(q, &qin);
         let gq = vjp(q, &tq, &[-1.0]);
         let g_act = &gq[sv.len()..];
-        (-tq.0[0], vjp(&self.b.victim_policy, &tp, g_act))
+        (
+            -tq.0[0],
+            vjp(&self.b.networks[NetworkId::VictimPolicy], &tp, g_act),
+        )
     }
 
     fn rs(&self, _sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
@@ -215,16 +219,17 @@ impl Ref<'_> {
         let mut states = Vec::new();
         let mut j = 0.0;
         for i in 0..=h {
-            j += eval(&b.attacker_value, &s_a).0[0] - eval(&b.victim_value, &s_v).0[0];
+            j += eval(&b.networks[NetworkId::AttackerValue], &s_a).0[0]
+                - eval(&b.networks[NetworkId::VictimValue], &s_v).0[0];
             states.push((s_a.clone(), s_v.clone()));
             if i < h {
-                let aa = eval(&b.attacker_policy, &s_a).0;
-                let av = eval(&b.victim_policy, &s_v).0;
+                let aa = eval(&b.networks[NetworkId::AttackerPolicy], &s_a).0;
+                let av = eval(&b.networks[NetworkId::VictimPolicy], &s_v).0;
                 let mut din = s_a.clone();
                 din.extend_from_slice(&s_v);
                 din.extend_from_slice(&aa);
                 din.extend_from_slice(&av);
-                let step = eval(&b.dynamics, &din).0;
+                let step = eval(&b.networks[NetworkId::Dynamics], &din).0;
                 s_a = s_a.iter().zip(&step[..na]).map(|(x, y)| x + y).collect();
                 s_v = s_v.iter().zip(&step[na..]).map(|(x, y)| x + y).collect();
             }
@@ -236,19 +241,27 @@ impl Ref<'_> {
             let (s_a, s_v) = &states[i];
             if i < h {
                 // ŝ^{i+1} = ŝ^i + f(ŝ_a^i, ŝ_v^i, μ_a(ŝ_a^i), μ_v(ŝ_v^i))
-                let ta = eval(&b.attacker_policy, s_a);
-                let tv = eval(&b.victim_policy, s_v);
+                let ta = eval(&b.networks[NetworkId::AttackerPolicy], s_a);
+                let tv = eval(&b.networks[NetworkId::VictimPolicy], s_v);
                 let mut din = s_a.clone();
                 din.extend_from_slice(s_v);
                 din.extend_from_slice(&ta.0);
                 din.extend_from_slice(&tv.0);
-                let td = eval(&b.dynamics, &din);
+                let td = eval(&b.networks[NetworkId::Dynamics], &din);
                 let mut gnext = ga.clone();
                 gnext.extend_from_slice(&gv);
-                let gin = vjp(&b.dynamics, &td, &gnext);
+                let gin = vjp(&b.networks[NetworkId::Dynamics], &td, &gnext);
                 let act_a = ta.0.len();
-                let g_aa = vjp(&b.attacker_policy, &ta, &gin[na + nv..na + nv + act_a]);
-                let g_av = vjp(&b.victim_policy, &tv, &gin[na + nv + act_a..]);
+                let g_aa = vjp(
+                    &b.networks[NetworkId::AttackerPolicy],
+                    &ta,
+                    &gin[na + nv..na + nv + act_a],
+                );
+                let g_av = vjp(
+                    &b.networks[NetworkId::VictimPolicy],
+                    &tv,
+                    &gin[na + nv + act_a..],
+                );
                 for k in 0..na {
                     ga[k] += gin[k] + g_aa[k];
                 }
@@ -256,10 +269,10 @@ impl Ref<'_> {
                     gv[k] += gin[na + k] + g_av[k];
                 }
             }
-            let tva = eval(&b.attacker_value, s_a);
-            let tvv = eval(&b.victim_value, s_v);
-            let da = vjp(&b.attacker_value, &tva, &[1.0]);
-            let dv = vjp(&b.victim_value, &tvv, &[-1.0]);
+            let tva = eval(&b.networks[NetworkId::AttackerValue], s_a);
+            let tvv = eval(&b.networks[NetworkId::VictimValue], s_v);
+            let da = vjp(&b.networks[NetworkId::AttackerValue], &tva, &[1.0]);
+            let dv = vjp(&b.networks[NetworkId::VictimValue], &tvv, &[-1.0]);
             for k in 0..na {
                 ga[k] += da[k];
             }
@@ -409,8 +422,8 @@ fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
     let r = reference(b);
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let n = 3;
-    let oa = observations(&b.attacker_value, n, &mut rng);
-    let ov = observations(&b.victim_value, n, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], n, &mut rng);
+    let ov = observations(&b.networks[NetworkId::VictimValue], n, &mut rng);
     let scale = &b.manifest.agents.victim.obs_scale;
     let k = r.block.len();
     let delta = Array2::from_shape_fn((n, k), |(_, c)| {
@@ -479,8 +492,8 @@ fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_bloc
     let r = reference(&b);
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let n = 16;
-    let oa = observations(&b.attacker_value, n, &mut rng);
-    let ov = observations(&b.victim_value, n, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], n, &mut rng);
+    let ov = observations(&b.networks[NetworkId::VictimValue], n, &mut rng);
     let scale = b.manifest.agents.victim.obs_scale.clone();
     let mut all = configs();
     all.push(("random".into(), AttackConfig::new(AttackKind::Random)));
@@ -553,8 +566,8 @@ fn zero_eps_changes_nothing_and_seeds_are_deterministic() {
 fn zero_eps_changes_nothing_and_seeds_are_deterministic_on(backend: Backend) {
     let (_dir, b, mut rt) = open_small(13, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let oa = observations(&b.attacker_value, 4, &mut rng);
-    let ov = observations(&b.victim_value, 4, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], 4, &mut rng);
+    let ov = observations(&b.networks[NetworkId::VictimValue], 4, &mut rng);
     for (name, cfg) in configs() {
         let p = rt
             .perturb(oa.view(), ov.view(), &AttackConfig { eps: 0.0, ..cfg })
@@ -591,8 +604,8 @@ fn bad_inputs_are_refused_with_their_own_errors() {
 fn bad_inputs_are_refused_with_their_own_errors_on(backend: Backend) {
     let (dir, b, mut rt) = open_small(14, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(8);
-    let oa = observations(&b.attacker_value, 2, &mut rng);
-    let mut ov = observations(&b.victim_value, 2, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], 2, &mut rng);
+    let mut ov = observations(&b.networks[NetworkId::VictimValue], 2, &mut rng);
     let cfg = AttackConfig::default();
     let wrong = Array2::<f32>::zeros((2, 5));
     assert!(matches!(
@@ -636,8 +649,8 @@ fn bad_inputs_are_refused_with_their_own_errors_on(backend: Backend) {
     )
     .unwrap();
     let mut rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
-    let oa = observations(&b.attacker_value, 1, &mut rng);
-    let ov = observations(&b.victim_value, 1, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], 1, &mut rng);
+    let ov = observations(&b.networks[NetworkId::VictimValue], 1, &mut rng);
     for k in [AttackKind::Rs, AttackKind::RsMad] {
         match rt.perturb(oa.view(), ov.view(), &AttackConfig::new(k)) {
             Err(Error::MissingNetwork { network, .. }) => assert_eq!(network, "rs_q"),
@@ -656,8 +669,8 @@ fn act_and_value_match_the_f64_networks() {
 fn act_and_value_match_the_f64_networks_on(backend: Backend) {
     let (_dir, b, mut rt) = open_small(16, backend);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let ov = observations(&b.victim_value, 5, &mut rng);
-    let oa = observations(&b.attacker_value, 5, &mut rng);
+    let ov = observations(&b.networks[NetworkId::VictimValue], 5, &mut rng);
+    let oa = observations(&b.networks[NetworkId::AttackerValue], 5, &mut rng);
     let av = rt.act(Agent::Victim, ov.view()).unwrap();
     let vv = rt.value(Agent::Victim, ov.view()).unwrap();
     let aa = rt.act(Agent::Attacker, oa.view()).unwrap();
@@ -665,7 +678,7 @@ fn act_and_value_match_the_f64_networks_on(backend: Backend) {
     let spec = &b.manifest.agents;
     for s in 0..5 {
         let x: Vec<f64> = ov.row(s).iter().map(|&v| v as f64).collect();
-        let mu = eval(&b.victim_policy, &x).0;
+        let mu = eval(&b.networks[NetworkId::VictimPolicy], &x).0;
         for (j, m) in mu.iter().enumerate() {
             let want = m.clamp(
                 spec.victim.act_low[j] as f64,
@@ -673,9 +686,9 @@ fn act_and_value_match_the_f64_networks_on(backend: Backend) {
             );
             assert!((av[[s, j]] as f64 - want).abs() < 1e-4);
         }
-        assert!((vv[s] as f64 - eval(&b.victim_value, &x).0[0]).abs() < 1e-4);
+        assert!((vv[s] as f64 - eval(&b.networks[NetworkId::VictimValue], &x).0[0]).abs() < 1e-4);
         let x: Vec<f64> = oa.row(s).iter().map(|&v| v as f64).collect();
-        let mu = eval(&b.attacker_policy, &x).0;
+        let mu = eval(&b.networks[NetworkId::AttackerPolicy], &x).0;
         for (j, m) in mu.iter().enumerate() {
             let want = m.clamp(
                 spec.attacker.act_low[j] as f64,
@@ -683,7 +696,7 @@ fn act_and_value_match_the_f64_networks_on(backend: Backend) {
             );
             assert!((aa[[s, j]] as f64 - want).abs() < 1e-4);
         }
-        assert!((va[s] as f64 - eval(&b.attacker_value, &x).0[0]).abs() < 1e-4);
+        assert!((va[s] as f64 - eval(&b.networks[NetworkId::AttackerValue], &x).0[0]).abs() < 1e-4);
     }
 }
 
@@ -699,8 +712,8 @@ fn check_reports_drop_deviation_and_flags_surprising_blocks_on(backend: Backend)
     let r = reference(&b);
     let mut rng = ChaCha8Rng::seed_from_u64(10);
     let n = 4;
-    let pa = observations(&b.attacker_value, n, &mut rng);
-    let pv = observations(&b.victim_value, n, &mut rng);
+    let pa = observations(&b.networks[NetworkId::AttackerValue], n, &mut rng);
+    let pv = observations(&b.networks[NetworkId::VictimValue], n, &mut rng);
     let act_a = rt.act(Agent::Attacker, pa.view()).unwrap();
     let act_v = rt.act(Agent::Victim, pv.view()).unwrap();
     let (na, nv) = rt
@@ -893,10 +906,10 @@ fn gradients_match_for_a_foreign_style_policy_on(backend: Backend) {
         (vec!["input".to_string()], vec!["output".to_string()])
     );
     let mut manifest: Manifest = b.manifest.clone();
-    manifest.networks.victim_policy = Some(spec);
+    manifest.networks.set(NetworkId::VictimPolicy, Some(spec));
     manifest.write(dir.path()).unwrap();
     b.manifest = manifest;
-    b.victim_policy = mlp;
+    b.networks[NetworkId::VictimPolicy] = mlp;
     let rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     check_gradients(&b, rt);
 }

@@ -334,6 +334,7 @@ struct NetSet {
 /// `SynthSpec::realistic(1)`, weights from the `SynthBundle` that wrote it.
 /// Observations uniform in (−1, 1), as benches/runtime.rs draws them.
 fn realistic() -> NetSet {
+    use dmat::bundle::NetworkId as Id;
     let tmp = tempfile::tempdir().expect("tempdir");
     let b = write_bundle(tmp.path(), &SynthSpec::realistic(1)).expect("write the synthetic bundle");
     let (oa, ov) = (
@@ -345,11 +346,11 @@ fn realistic() -> NetSet {
         dir: tmp.path().to_path_buf(),
         _tmp: Some(tmp),
         manifest: b.manifest,
-        victim_policy: b.victim_policy,
-        victim_value: b.victim_value,
-        attacker_policy: b.attacker_policy,
-        attacker_value: b.attacker_value,
-        dynamics: b.dynamics,
+        victim_policy: b.networks[Id::VictimPolicy].clone(),
+        victim_value: b.networks[Id::VictimValue].clone(),
+        attacker_policy: b.networks[Id::AttackerPolicy].clone(),
+        attacker_value: b.networks[Id::AttackerValue].clone(),
+        dynamics: b.networks[Id::Dynamics].clone(),
         centre: (vec![0.0; oa], vec![0.0; ov]),
         spread: (vec![1.0; oa], vec![1.0; ov]),
     }

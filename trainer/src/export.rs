@@ -7,9 +7,10 @@
 use std::path::Path;
 
 use dmat::manifest::{
-    AgentSpec, Agents, Detector, Manifest, Method, NetworkId, NetworkSpec, Networks, SCHEMA_VERSION,
+    AgentSpec, Agents, Detector, Manifest, Method, NetworkId, Networks, SCHEMA_VERSION,
 };
 use dmat::onnx::mlp::{self, Mlp};
+use dmat::onnx::proto::ModelProto;
 use dmat_games::{Game, GameId};
 
 use crate::agent::AgentNets;
@@ -83,7 +84,7 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
         }
     }
     std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
-    let mut manifest = Manifest {
+    let manifest = Manifest {
         schema_version: SCHEMA_VERSION,
         game: parts.game.name().into(),
         method: parts.method.clone(),
@@ -104,40 +105,35 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
         game.act_dim(0),
         game.act_dim(1),
     );
-    let models = [
+    let mut models: Networks<ModelProto> = [
         (
             NetworkId::VictimPolicy,
-            Some(mlp::policy_model(&parts.victim.policy_mlp()?)),
+            mlp::policy_model(&parts.victim.policy_mlp()?),
         ),
         (
             NetworkId::VictimValue,
-            Some(mlp::value_model(&parts.victim.value_mlp()?)),
+            mlp::value_model(&parts.victim.value_mlp()?),
         ),
         (
             NetworkId::AttackerPolicy,
-            Some(mlp::policy_model(&parts.attacker.policy_mlp()?)),
+            mlp::policy_model(&parts.attacker.policy_mlp()?),
         ),
         (
             NetworkId::AttackerValue,
-            Some(mlp::value_model(&parts.attacker.value_mlp()?)),
+            mlp::value_model(&parts.attacker.value_mlp()?),
         ),
         (
             NetworkId::Dynamics,
-            Some(mlp::dynamics_model(&parts.dynamics, oa, ov, aa, av)),
+            mlp::dynamics_model(&parts.dynamics, oa, ov, aa, av),
         ),
-        (
-            NetworkId::RsQ,
-            parts.rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
-        ),
-    ];
-    for (id, model) in models {
-        if let Some(model) = model {
-            let entry = NetworkSpec::write_model(dir, &format!("{}.onnx", id.name()), &model)?;
-            manifest.networks.set(id, Some(entry));
-        }
-    }
-    manifest.write(dir)?;
-    Ok(manifest)
+    ]
+    .into_iter()
+    .collect();
+    models.set(
+        NetworkId::RsQ,
+        parts.rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
+    );
+    Ok(dmat::bundle::write(dir, &manifest, &models)?)
 }
 
 /// The runtime options of a run's rollouts: every call on `backend`.

@@ -1,22 +1,22 @@
 //! `bundle.json`: the manifest of a bundle (docs/runtime.md, "Bundles").
 //!
-//! This module owns the manifest's serde types, the checks that need nothing
-//! but the manifest itself (sizes, bounds, index ranges, file names), and the
-//! writing side used by exporters and the synthetic bundle. Checks that need
-//! the network files (existence, sha256, ONNX interfaces) live in
-//! [`crate::bundle`].
+//! This module owns the manifest's serde types and the checks that need
+//! nothing but the manifest itself (sizes, bounds, index ranges, file names).
+//! Checks that need the network files (existence, sha256, ONNX interfaces)
+//! are made when a bundle is opened ([`super::Bundle::open`]); writing is
+//! [`super::write()`].
 //!
 //! Every check reports the manifest path and the JSON field (`agents.victim.obs_scale[3]`,
 //! `networks.dynamics.file`), because whoever reads the error is usually
 //! integrating a bundle someone else produced.
 
 use std::fmt;
-use std::path::{Component, Path, PathBuf};
+use std::path::{Component, Path};
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::onnx::proto::{ModelProto, encode_model};
+pub use super::networks::{NetworkId, Networks};
 use crate::{Error, Result};
 
 /// The manifest's file name inside a bundle folder.
@@ -48,7 +48,7 @@ pub struct Manifest {
     /// victim's view.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub attacker_self_block: Option<Vec<[usize; 2]>>,
-    pub networks: Networks,
+    pub networks: Networks<NetworkSpec>,
     pub detector: Detector,
 }
 
@@ -108,26 +108,6 @@ pub struct AgentSpec {
     pub log_std: Option<Vec<f32>>,
 }
 
-/// The bundle's networks. All but `rs_q` are required; they are `Option`
-/// here so a missing one is reported as `networks.<name>` rather than as a
-/// serde error.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Networks {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub victim_policy: Option<NetworkSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub victim_value: Option<NetworkSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub attacker_policy: Option<NetworkSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub attacker_value: Option<NetworkSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dynamics: Option<NetworkSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rs_q: Option<NetworkSpec>,
-}
-
 /// One ONNX file of the bundle.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -150,18 +130,6 @@ pub struct Detector {
     /// Threshold on the RMS residual of the opponent block (observed minus
     /// dynamics-predicted), in `obs_scale` units.
     pub residual_threshold: f32,
-}
-
-/// Which network of a bundle.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum NetworkId {
-    VictimPolicy,
-    VictimValue,
-    AttackerPolicy,
-    AttackerValue,
-    Dynamics,
-    /// Robust Sarsa critic of the victim (optional).
-    RsQ,
 }
 
 /// The shape a network's input or output must have, `N` being the batch
@@ -208,33 +176,6 @@ pub struct Ports {
 }
 
 impl NetworkId {
-    /// Every network, in manifest order.
-    pub const ALL: [NetworkId; 6] = [
-        NetworkId::VictimPolicy,
-        NetworkId::VictimValue,
-        NetworkId::AttackerPolicy,
-        NetworkId::AttackerValue,
-        NetworkId::Dynamics,
-        NetworkId::RsQ,
-    ];
-
-    /// The key under `networks` in `bundle.json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            NetworkId::VictimPolicy => "victim_policy",
-            NetworkId::VictimValue => "victim_value",
-            NetworkId::AttackerPolicy => "attacker_policy",
-            NetworkId::AttackerValue => "attacker_value",
-            NetworkId::Dynamics => "dynamics",
-            NetworkId::RsQ => "rs_q",
-        }
-    }
-
-    /// Whether every bundle must ship this network.
-    pub fn required(self) -> bool {
-        self != NetworkId::RsQ
-    }
-
     /// The inputs and outputs the runtime uses, in order, with the sizes the
     /// manifest gives them: policy `(obs) -> (mean[, log_std])`, value
     /// `(obs) -> (value)`, dynamics `(obs_att, obs_vic, act_att, act_vic) ->
@@ -286,74 +227,6 @@ impl NetworkId {
                 optional_outputs: vec![],
             },
         }
-    }
-}
-
-impl fmt::Display for NetworkId {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl Networks {
-    pub fn get(&self, id: NetworkId) -> Option<&NetworkSpec> {
-        self.slot(id).as_ref()
-    }
-
-    /// Sets (or, with `None`, removes) one network's entry.
-    pub fn set(&mut self, id: NetworkId, spec: Option<NetworkSpec>) {
-        *self.slot_mut(id) = spec;
-    }
-
-    fn slot(&self, id: NetworkId) -> &Option<NetworkSpec> {
-        match id {
-            NetworkId::VictimPolicy => &self.victim_policy,
-            NetworkId::VictimValue => &self.victim_value,
-            NetworkId::AttackerPolicy => &self.attacker_policy,
-            NetworkId::AttackerValue => &self.attacker_value,
-            NetworkId::Dynamics => &self.dynamics,
-            NetworkId::RsQ => &self.rs_q,
-        }
-    }
-
-    fn slot_mut(&mut self, id: NetworkId) -> &mut Option<NetworkSpec> {
-        match id {
-            NetworkId::VictimPolicy => &mut self.victim_policy,
-            NetworkId::VictimValue => &mut self.victim_value,
-            NetworkId::AttackerPolicy => &mut self.attacker_policy,
-            NetworkId::AttackerValue => &mut self.attacker_value,
-            NetworkId::Dynamics => &mut self.dynamics,
-            NetworkId::RsQ => &mut self.rs_q,
-        }
-    }
-}
-
-impl NetworkSpec {
-    /// Serialises `model` to `dir/file` and returns its entry: the sha256 of
-    /// the bytes written, and the graph's real inputs (those that are not
-    /// initializers) and outputs in graph order. Writers that build their
-    /// graphs with the inputs in runtime order (as [`crate::onnx::mlp`]
-    /// does) thus never list names by hand.
-    pub fn write_model(dir: &Path, file: &str, model: &ModelProto) -> Result<NetworkSpec> {
-        check_file_name(file)
-            .map_err(|msg| Error::invalid(format!("network file `{file}`"), msg))?;
-        let graph = model.graph.as_ref().ok_or_else(|| {
-            Error::invalid(format!("network file `{file}`"), "model has no graph")
-        })?;
-        let bytes = encode_model(model);
-        let path = dir.join(file);
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-        }
-        std::fs::write(&path, &bytes).map_err(|e| Error::io(&path, e))?;
-        Ok(NetworkSpec {
-            file: file.into(),
-            sha256: sha256_hex(&bytes),
-            inputs: crate::bundle::real_inputs(graph)
-                .map(|v| v.name.clone())
-                .collect(),
-            outputs: graph.output.iter().map(|v| v.name.clone()).collect(),
-        })
     }
 }
 
@@ -412,17 +285,6 @@ impl Manifest {
         let mut s = serde_json::to_string_pretty(self).expect("manifest serialises");
         s.push('\n');
         s
-    }
-
-    /// Validates, then writes `dir/bundle.json`; returns its path. Write the
-    /// network files first ([`NetworkSpec::write_model`]) so their hashes are
-    /// known.
-    pub fn write(&self, dir: &Path) -> Result<PathBuf> {
-        let file = dir.join(MANIFEST_FILE);
-        self.validate(&file)?;
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        std::fs::write(&file, self.to_json()).map_err(|e| Error::io(&file, e))?;
-        Ok(file)
     }
 
     /// The checks that need only the manifest: schema version, sizes, bounds,
@@ -688,7 +550,7 @@ fn check_block(
 /// A network file name must be a relative path that stays inside the bundle
 /// folder syntactically (no root, no drive prefix, no `..`). Symlinks are
 /// checked against the real folder when the bundle is opened.
-fn check_file_name(file: &str) -> std::result::Result<(), String> {
+pub(super) fn check_file_name(file: &str) -> std::result::Result<(), String> {
     if file.is_empty() {
         return Err("is empty".into());
     }
@@ -757,18 +619,34 @@ mod tests {
             },
             opponent_block: vec![[5, 8], [0, 2]],
             attacker_self_block: Some(vec![[0, 5]]),
-            networks: Networks {
-                victim_policy: Some(spec("vp.onnx", &["obs"], &["mean"])),
-                victim_value: Some(spec("vv.onnx", &["obs"], &["value"])),
-                attacker_policy: Some(spec("ap.onnx", &["obs"], &["mean", "log_std"])),
-                attacker_value: Some(spec("av.onnx", &["obs"], &["value"])),
-                dynamics: Some(spec(
-                    "sub/dyn.onnx",
-                    &["obs_att", "obs_vic", "act_att", "act_vic"],
-                    &["dobs_att", "dobs_vic"],
-                )),
-                rs_q: None,
-            },
+            networks: [
+                (
+                    NetworkId::VictimPolicy,
+                    spec("vp.onnx", &["obs"], &["mean"]),
+                ),
+                (
+                    NetworkId::VictimValue,
+                    spec("vv.onnx", &["obs"], &["value"]),
+                ),
+                (
+                    NetworkId::AttackerPolicy,
+                    spec("ap.onnx", &["obs"], &["mean", "log_std"]),
+                ),
+                (
+                    NetworkId::AttackerValue,
+                    spec("av.onnx", &["obs"], &["value"]),
+                ),
+                (
+                    NetworkId::Dynamics,
+                    spec(
+                        "sub/dyn.onnx",
+                        &["obs_att", "obs_vic", "act_att", "act_vic"],
+                        &["dobs_att", "dobs_vic"],
+                    ),
+                ),
+            ]
+            .into_iter()
+            .collect(),
             detector: Detector {
                 residual_threshold: 3.0,
             },
@@ -851,38 +729,36 @@ mod tests {
             ("detector.residual_threshold", |m| {
                 m.detector.residual_threshold = 0.0
             }),
-            ("networks.dynamics", |m| m.networks.dynamics = None),
-            ("networks.victim_value.file", |m| {
-                m.networks.victim_value.as_mut().unwrap().file = "../v.onnx".into()
+            ("networks.dynamics", |m| {
+                m.networks.set(NetworkId::Dynamics, None)
             }),
             ("networks.victim_value.file", |m| {
-                m.networks.victim_value.as_mut().unwrap().file = "/tmp/v.onnx".into()
+                m.networks[NetworkId::VictimValue].file = "../v.onnx".into()
             }),
             ("networks.victim_value.file", |m| {
-                m.networks.victim_value.as_mut().unwrap().file = "a/../../v.onnx".into()
+                m.networks[NetworkId::VictimValue].file = "/tmp/v.onnx".into()
+            }),
+            ("networks.victim_value.file", |m| {
+                m.networks[NetworkId::VictimValue].file = "a/../../v.onnx".into()
             }),
             ("networks.victim_value.sha256", |m| {
-                m.networks.victim_value.as_mut().unwrap().sha256 = "xyz".into()
+                m.networks[NetworkId::VictimValue].sha256 = "xyz".into()
             }),
             ("networks.dynamics.inputs", |m| {
-                m.networks
-                    .dynamics
-                    .as_mut()
-                    .unwrap()
+                m.networks[NetworkId::Dynamics]
                     .inputs
                     .pop()
                     .map(drop)
                     .unwrap()
             }),
             ("networks.victim_policy.outputs", |m| {
-                m.networks.victim_policy.as_mut().unwrap().outputs.clear()
+                m.networks[NetworkId::VictimPolicy].outputs.clear()
             }),
             ("networks.victim_policy.outputs", |m| {
-                *m.networks.victim_policy.as_mut().unwrap() =
-                    spec("vp.onnx", &["obs"], &["a", "b", "c"])
+                m.networks[NetworkId::VictimPolicy] = spec("vp.onnx", &["obs"], &["a", "b", "c"])
             }),
             ("networks.dynamics.outputs[1]", |m| {
-                m.networks.dynamics.as_mut().unwrap().outputs[1] = "dobs_att".into()
+                m.networks[NetworkId::Dynamics].outputs[1] = "dobs_att".into()
             }),
         ];
         for (want, corrupt) in cases {

@@ -16,6 +16,7 @@ pub mod objective;
 pub mod onnx;
 pub mod runtime;
 pub mod session;
+#[cfg(feature = "synth")]
 pub mod synth;
 
 pub use attack::{AttackConfig, AttackKind, Perturbation, Start};

@@ -8,6 +8,8 @@ mod interface;
 pub mod manifest;
 mod networks;
 mod open;
+#[cfg(all(test, feature = "synth"))]
+mod tests;
 mod write;
 
 pub use interface::real_inputs;

@@ -14,6 +14,7 @@ pub mod ffi;
 pub mod graph;
 pub mod objective;
 pub mod onnx;
+pub mod ort_library;
 pub mod runtime;
 pub mod session;
 #[cfg(feature = "synth")]

@@ -14,7 +14,8 @@ use crate::exec::Executor;
 use crate::graph::{Graph, import};
 use crate::objective::{self, NetGraphs, ObjectiveKind};
 use crate::onnx::proto::ModelProto;
-use crate::session::{Net, init_runtime_library};
+use crate::ort_library::init_runtime_library;
+use crate::session::Net;
 
 /// Which executor runs the networks and attacks of a call.
 ///

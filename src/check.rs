@@ -57,8 +57,55 @@ pub struct CheckReport {
     pub filtered_obs_vic: Option<Array2<f32>>,
 }
 
+/// The dynamics residual check of one step on its own, without the attacks
+/// of a full check ([`crate::Runtime::residuals`]): the same numbers as the
+/// `residual`, `flagged` and `filtered_obs_vic` of a [`CheckReport`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Residuals {
+    /// RMS over the opponent block of `(observed − predicted) / obs_scale`.
+    pub residual: Vec<f32>,
+    /// `residual > detector.residual_threshold`.
+    pub flagged: Vec<bool>,
+    /// The victim observation with flagged opponent blocks replaced by the
+    /// prediction (only when asked for).
+    pub filtered_obs_vic: Option<Array2<f32>>,
+}
+
+impl Residuals {
+    /// Residuals of `observed` against `predicted` on `block`, flagged above
+    /// `threshold`; with `filter`, the observation with each flagged row's
+    /// block replaced by the prediction.
+    pub(crate) fn compute(
+        observed: ArrayView2<'_, f32>,
+        predicted: ArrayView2<'_, f32>,
+        block: &[usize],
+        scale: &[f32],
+        threshold: f32,
+        filter: bool,
+    ) -> Residuals {
+        let residual = residuals(observed, predicted, block, scale);
+        let flagged: Vec<bool> = residual.iter().map(|&r| r > threshold).collect();
+        let filtered_obs_vic = filter.then(|| {
+            let mut f = observed.to_owned();
+            for (b, &fl) in flagged.iter().enumerate() {
+                if fl {
+                    for &j in block {
+                        f[[b, j]] = predicted[[b, j]];
+                    }
+                }
+            }
+            f
+        });
+        Residuals {
+            residual,
+            flagged,
+            filtered_obs_vic,
+        }
+    }
+}
+
 /// RMS residual of the opponent block in `obs_scale` units, per sample.
-pub(crate) fn residuals(
+fn residuals(
     observed: ArrayView2<'_, f32>,
     predicted: ArrayView2<'_, f32>,
     block: &[usize],

@@ -8,7 +8,7 @@ use ndarray::{Array2, ArrayView2};
 
 use crate::attack::{self, AttackConfig, AttackKind, Perturbation};
 use crate::bundle::{Bundle, MANIFEST_FILE, NetworkId, Networks};
-use crate::check::{self, CheckConfig, CheckReport, Previous};
+use crate::check::{CheckConfig, CheckReport, Previous, Residuals};
 use crate::error::{Error, Result};
 use crate::exec::Executor;
 use crate::graph::{Graph, import};
@@ -752,30 +752,7 @@ impl Runtime {
         self.objective_for(&mad)?;
         // The residual inputs are checked before any attack runs.
         if let Some(p) = &prev {
-            ensure_rows(
-                "previous attacker observation",
-                &p.obs_att,
-                self.info.obs_att,
-                Some(n),
-            )?;
-            ensure_rows(
-                "previous victim observation",
-                &p.obs_vic,
-                self.info.obs_vic,
-                Some(n),
-            )?;
-            ensure_rows(
-                "previous attacker action",
-                &p.act_att,
-                self.info.act_att,
-                Some(n),
-            )?;
-            ensure_rows(
-                "previous victim action",
-                &p.act_vic,
-                self.info.act_vic,
-                Some(n),
-            )?;
+            self.ensure_previous(p, n)?;
         }
         let start_zero = AttackConfig {
             start: attack::Start::Zero,
@@ -804,26 +781,66 @@ impl Runtime {
             filtered_obs_vic: None,
         };
         if let Some(p) = prev {
-            let (_, pred_vic) = self.predict(p.obs_att, p.obs_vic, p.act_att, p.act_vic)?;
-            let scale = &self.bundle.manifest.agents.victim.obs_scale;
-            let res = check::residuals(obs_vic, pred_vic.view(), &self.info.opponent_block, scale);
-            let thr = self.bundle.manifest.detector.residual_threshold;
-            let flagged: Vec<bool> = res.iter().map(|&r| r > thr).collect();
-            if cfg.filter {
-                let mut f = obs_vic.to_owned();
-                for (b, &fl) in flagged.iter().enumerate() {
-                    if fl {
-                        for &j in &self.info.opponent_block {
-                            f[[b, j]] = pred_vic[[b, j]];
-                        }
-                    }
-                }
-                report.filtered_obs_vic = Some(f);
-            }
-            report.residual = Some(res);
-            report.flagged = Some(flagged);
+            let r = self.residuals(obs_vic, p, cfg.filter)?;
+            report.residual = Some(r.residual);
+            report.flagged = Some(r.flagged);
+            report.filtered_obs_vic = r.filtered_obs_vic;
         }
         Ok(report)
+    }
+
+    /// The dynamics residual check alone: the victim observation `obs_vic`
+    /// against the dynamics model's prediction from the previous step, with
+    /// the flags and (with `filter`) the filtered observation, exactly as
+    /// [`Runtime::check`] reports them, but without running its attacks —
+    /// for callers that only calibrate or apply the detector.
+    pub fn residuals(
+        &mut self,
+        obs_vic: ArrayView2<'_, f32>,
+        prev: Previous<'_>,
+        filter: bool,
+    ) -> Result<Residuals> {
+        let n = obs_vic.nrows();
+        ensure_rows("victim observation", &obs_vic, self.info.obs_vic, None)?;
+        self.ensure_previous(&prev, n)?;
+        let (_, pred_vic) = self.predict(prev.obs_att, prev.obs_vic, prev.act_att, prev.act_vic)?;
+        Ok(Residuals::compute(
+            obs_vic,
+            pred_vic.view(),
+            &self.info.opponent_block,
+            &self.bundle.manifest.agents.victim.obs_scale,
+            self.bundle.manifest.detector.residual_threshold,
+            filter,
+        ))
+    }
+
+    /// Checks the previous step of a check against the bundle's sizes and
+    /// the batch of `n` rows.
+    fn ensure_previous(&self, p: &Previous<'_>, n: usize) -> Result<()> {
+        ensure_rows(
+            "previous attacker observation",
+            &p.obs_att,
+            self.info.obs_att,
+            Some(n),
+        )?;
+        ensure_rows(
+            "previous victim observation",
+            &p.obs_vic,
+            self.info.obs_vic,
+            Some(n),
+        )?;
+        ensure_rows(
+            "previous attacker action",
+            &p.act_att,
+            self.info.act_att,
+            Some(n),
+        )?;
+        ensure_rows(
+            "previous victim action",
+            &p.act_vic,
+            self.info.act_vic,
+            Some(n),
+        )
     }
 
     /// Unclipped victim policy mean.

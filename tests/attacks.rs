@@ -763,6 +763,14 @@ fn check_reports_drop_deviation_and_flags_surprising_blocks_on(backend: Backend)
             assert_eq!(filtered[[s, j]], want);
         }
     }
+    // The residual check alone gives the check's numbers, without its attacks.
+    let alone = rt.residuals(observed.view(), prev, true).unwrap();
+    assert_eq!(&alone.residual, res);
+    assert_eq!(&alone.flagged, flagged);
+    assert_eq!(alone.filtered_obs_vic.as_ref(), Some(&filtered));
+    let unfiltered = rt.residuals(observed.view(), prev, false).unwrap();
+    assert_eq!(&unfiltered.residual, res);
+    assert!(unfiltered.filtered_obs_vic.is_none());
     // Samples 0 and 1 sit near the normalisation centre: both attacks bite.
     // Samples 2 and 3 have their block 10σ out, where the policies'
     // normalisation clips it: no perturbation of the block can matter there.

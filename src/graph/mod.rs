@@ -369,14 +369,6 @@ impl Graph {
         }
         live
     }
-
-    /// The output named `name`.
-    pub fn output_named(&self, name: &str) -> Option<ValueId> {
-        self.outputs
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| *v)
-    }
 }
 
 #[cfg(test)]

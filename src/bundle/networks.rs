@@ -206,8 +206,7 @@ impl<T> IntoIterator for Networks<T> {
 }
 
 /// The `networks` object as written: one optional key per network, in
-/// [`NetworkId::ALL`] order. Named `Networks` so serde's messages ("expected
-/// struct Networks") read as they always have.
+/// [`NetworkId::ALL`] order.
 #[derive(Serialize)]
 #[serde(rename = "Networks")]
 struct WireRef<'a, T> {
@@ -227,9 +226,15 @@ struct WireRef<'a, T> {
 
 /// The `networks` object as read. Every key is optional here so a missing
 /// required network is reported as `networks.<name>` by validation rather
-/// than as a serde error; unknown keys are refused.
+/// than as a serde error; unknown keys are refused. Its parse errors say
+/// "expected struct Networks", as they did when the manifest held this
+/// struct itself.
 #[derive(Deserialize)]
-#[serde(rename = "Networks", deny_unknown_fields)]
+#[serde(
+    rename = "Networks",
+    expecting = "struct Networks",
+    deny_unknown_fields
+)]
 struct Wire<T> {
     #[serde(default = "none")]
     victim_policy: Option<T>,
@@ -310,5 +315,7 @@ mod tests {
         assert_eq!(serde_json::from_str::<Networks<i32>>(&text).unwrap(), t);
         let e = serde_json::from_str::<Networks<i32>>(r#"{"policy": 1}"#).unwrap_err();
         assert!(e.to_string().contains("unknown field `policy`"), "{e}");
+        let e = serde_json::from_str::<Networks<i32>>("5").unwrap_err();
+        assert!(e.to_string().contains("expected struct Networks"), "{e}");
     }
 }

@@ -468,7 +468,7 @@ impl Runtime {
         if matches!(kind, ObjectiveKind::Rs | ObjectiveKind::RsMad { .. }) && !self.info.has_rs_q {
             return Err(Error::MissingNetwork {
                 attack: cfg.kind.name().into(),
-                network: "rs_q".into(),
+                network: NetworkId::RsQ.name().into(),
             });
         }
         if matches!(kind, ObjectiveKind::Mad | ObjectiveKind::RsMad { .. }) && !self.mad_available()

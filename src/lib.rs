@@ -4,6 +4,10 @@
 //! Open a bundle with [`Runtime::open`]; then, per step, [`Runtime::act`],
 //! [`Runtime::value`], [`Runtime::perturb`] and [`Runtime::check`]. The C ABI
 //! (`include/dmat.h`) exposes the same calls.
+//!
+//! The synthetic bundle generator, `synth`, is behind the cargo feature
+//! `synth`, off by default, so the C library ships without it; this crate's
+//! own tests, benches and examples turn it on.
 
 pub mod attack;
 pub mod bundle;
@@ -22,7 +26,8 @@ pub mod synth;
 
 pub use attack::{AttackConfig, AttackKind, Perturbation, Start};
 pub use bundle::Bundle;
-/// The manifest module under its old path, [`bundle::manifest`].
+/// The manifest module under its old path, [`bundle::manifest`], which
+/// `dmat-run` and the trainer still import.
 pub use bundle::manifest;
 pub use check::{CheckConfig, CheckReport, Previous, Residuals};
 pub use error::{Error, Result};

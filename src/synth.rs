@@ -8,6 +8,9 @@
 //! [`Mlp`]s it wrote, whose [`Mlp::forward_f64`] is the independent oracle
 //! for what ONNX Runtime computes. The same seed always gives byte-identical
 //! files, so test failures reproduce.
+//!
+//! Only with the cargo feature `synth`: it is a test fixture, not part of
+//! the library's surface.
 
 use std::path::{Path, PathBuf};
 

@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 
 use anyhow::Result;
 
+use crate::chart;
 use crate::cli::AblateArgs;
 use crate::report::{self, Row};
 use crate::setup::{self, Plan};
@@ -45,7 +46,7 @@ pub fn ablate(args: &AblateArgs) -> Result<()> {
     let md = ablate_markdown(&plan, &rows);
     print!("{md}");
     let report = report::write_rows(&plan, "ablate", &md, rows)?;
-    report::write_chart(&plan, "ablate", &report.rows)?;
+    chart::write_chart(&plan, "ablate", &report.rows)?;
     eprintln!(
         "dmat-run: {total} episodes in {elapsed:.1} s on {} threads; wrote ablate.md, ablate.csv, ablate.json, ablate.png in {}",
         plan.threads,

@@ -14,6 +14,7 @@ use plotters::prelude::*;
 use dmat_plot::{font, legend};
 
 use crate::report::Row;
+use crate::setup::Plan;
 
 /// A plotters error as the charts and the trace report it.
 pub fn err(e: impl std::fmt::Display) -> anyhow::Error {
@@ -172,4 +173,20 @@ pub fn line_chart(
     }
     root.present().map_err(err)?;
     Ok(with_text)
+}
+
+/// Draws `STEM.png`, the grouped bar chart of `rows`.
+pub fn write_chart(plan: &Plan, stem: &str, rows: &[Row]) -> Result<()> {
+    let title = format!(
+        "{}: victim win rate, ε = {}, K = {}, {} episodes",
+        plan.game, plan.eps, plan.steps, plan.episodes
+    );
+    let png = plan.out.join(format!("{stem}.png"));
+    let text = bar_chart(&png, &title, rows, plan.attacks.len())?;
+    if !text {
+        eprintln!(
+            "dmat-run: no TrueType font found (set DMAT_FONT=path.ttf): {stem}.png has no text"
+        );
+    }
+    Ok(())
 }

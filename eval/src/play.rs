@@ -13,10 +13,7 @@ use dmat_games::{EndReason, Game, Outcome, Player, episode_seed};
 use indicatif::ProgressBar;
 use ndarray::Array2;
 
-use crate::setup::Plan;
-
-/// Episodes per work unit.
-pub const CHUNK: usize = 8;
+use crate::setup::{CHUNK, Plan};
 
 /// How an episode ended, for the victim (agent 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -9,7 +9,6 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::chart;
 use crate::play::{self, Episode, VictimOutcome};
 use crate::setup::Plan;
 
@@ -308,22 +307,6 @@ pub fn write_rows(plan: &Plan, stem: &str, md: &str, rows: Vec<Row>) -> Result<R
     json.push('\n');
     write_out(plan, &format!("{stem}.json"), &json)?;
     Ok(report)
-}
-
-/// Draws `STEM.png`, the grouped bar chart of `rows`.
-pub fn write_chart(plan: &Plan, stem: &str, rows: &[Row]) -> Result<()> {
-    let title = format!(
-        "{}: victim win rate, ε = {}, K = {}, {} episodes",
-        plan.game, plan.eps, plan.steps, plan.episodes
-    );
-    let png = plan.out.join(format!("{stem}.png"));
-    let text = chart::bar_chart(&png, &title, rows, plan.attacks.len())?;
-    if !text {
-        eprintln!(
-            "dmat-run: no TrueType font found (set DMAT_FONT=path.ttf): {stem}.png has no text"
-        );
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -467,7 +467,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     let (_, rows) = play(&main_plan, "tables 1 and 2")?;
     let md = report::markdown(&main_plan, &rows);
     let rep = report::write_rows(&main_plan, "table", &md, rows)?;
-    report::write_chart(&main_plan, "table", &rep.rows)?;
+    chart::write_chart(&main_plan, "table", &rep.rows)?;
     let rows = rep.rows;
 
     // The detector, against the undefended rows of the same episodes.

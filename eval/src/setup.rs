@@ -13,6 +13,9 @@ use dmat_games::{Game, GameId};
 
 use crate::cli::TableArgs;
 
+/// Episodes per work unit of play: the batch the networks run on.
+pub const CHUNK: usize = 8;
+
 /// Bad input: reported with exit code 2.
 #[derive(Debug)]
 pub struct Usage(pub String);
@@ -95,13 +98,10 @@ impl Plan {
 
     /// The executor every call of the plan runs on, as recorded in the
     /// outputs: play's batches are the games of one chunk still running,
-    /// 1 to [`crate::play::CHUNK`] rows, so the asked backend resolved there
+    /// 1 to [`CHUNK`] rows, so the asked backend resolved there
     /// (`auto` only if it would switch executors within that range).
     pub fn backend_used(&self) -> &'static str {
-        let (small, large) = (
-            self.backend.resolve(1),
-            self.backend.resolve(crate::play::CHUNK),
-        );
+        let (small, large) = (self.backend.resolve(1), self.backend.resolve(CHUNK));
         if small == large {
             large.name()
         } else {

@@ -3,8 +3,9 @@
 
 use anyhow::Result;
 
+use crate::chart::write_chart;
 use crate::cli::TableArgs;
-use crate::report::{markdown, play_timed, rows, write_chart, write_rows};
+use crate::report::{markdown, play_timed, rows, write_rows};
 use crate::setup;
 
 /// `dmat-run table`.

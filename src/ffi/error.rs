@@ -186,34 +186,15 @@ pub(crate) fn last_error_string() -> String {
     })
 }
 
-/// The message of the most recent failing dmat call on this thread, saying
-/// what was wrong and where; successful calls leave it as it was.
-/// Returns a NUL-terminated string owned by dmat, "" if no call on this
-/// thread has failed; valid until the next dmat call on this thread.
-/// Nullable: none (never returns NULL).
-#[unsafe(no_mangle)]
-pub extern "C" fn dmat_last_error() -> *const c_char {
-    crate::ffi::panic::boundary!("dmat_last_error", c"".as_ptr(), || {
-        LAST_ERROR
-            .try_with(|slot| match slot.try_borrow() {
-                Ok(s) => s.as_ref().map_or(c"".as_ptr(), |c| c.as_ptr()),
-                Err(_) => c"".as_ptr(),
-            })
-            .unwrap_or(c"".as_ptr())
-    })
-}
-
-/// The C name of a status code, e.g. "DMAT_STATUS_LENGTH" for DMAT_STATUS_LENGTH.
-/// Returns a static NUL-terminated string; "DMAT_STATUS_UNKNOWN" for a
-/// number that is no status.
-/// Nullable: none (never returns NULL).
-#[unsafe(no_mangle)]
-pub extern "C" fn dmat_status_name(status: super::raw::DmatStatus) -> *const c_char {
-    crate::ffi::panic::boundary!("dmat_status_name", c"DMAT_STATUS_UNKNOWN".as_ptr(), || {
-        DmatStatus::from_u32(status)
-            .map_or(c"DMAT_STATUS_UNKNOWN", DmatStatus::name)
-            .as_ptr()
-    })
+/// This thread's last error as a C string owned by the thread ("" if none):
+/// what `dmat_last_error` returns.
+pub(super) fn last_error_ptr() -> *const c_char {
+    LAST_ERROR
+        .try_with(|slot| match slot.try_borrow() {
+            Ok(s) => s.as_ref().map_or(c"".as_ptr(), |c| c.as_ptr()),
+            Err(_) => c"".as_ptr(),
+        })
+        .unwrap_or(c"".as_ptr())
 }
 
 #[cfg(test)]
@@ -221,6 +202,7 @@ mod tests {
     use std::path::PathBuf;
 
     use super::*;
+    use crate::ffi::error_text::{dmat_last_error, dmat_status_name};
 
     fn p() -> PathBuf {
         PathBuf::from("b/victim_policy.onnx")

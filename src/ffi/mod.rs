@@ -26,6 +26,7 @@
 
 mod args;
 mod error;
+mod error_text;
 mod handle;
 mod panic;
 

@@ -12,12 +12,10 @@ use std::collections::BTreeSet;
 
 use ndarray::Axis;
 
-use super::autodiff::{Grad, vjp};
+use super::vjp::{Grad, recolumn, vjp};
 use super::{Dim, Graph, Node, Op, ValueDef, ValueId};
 
-/// Sorted last-axis indices of a value; `None` means all of them (or that
-/// the value has no fixed last axis to speak of).
-pub type Cols = Option<Vec<usize>>;
+pub use super::vjp::Cols;
 
 fn last_fixed(g: &Graph, v: ValueId) -> Option<usize> {
     let s = g.shape(v);
@@ -160,7 +158,7 @@ fn take_columns(g: &mut Graph, v: ValueId, c: &[usize], width: usize) -> Result<
 }
 
 fn full(g: &mut Graph, gy: &Grad, width: usize) -> Result<ValueId, String> {
-    super::autodiff::recolumn(g, gy.clone(), &None, width)
+    recolumn(g, gy.clone(), &None, width)
 }
 
 /// Contributions of one node to its inputs' gradients, each with its column set.

@@ -14,6 +14,7 @@ pub(crate) mod columns;
 pub mod export;
 pub mod import;
 mod shape;
+mod vjp;
 
 use std::collections::HashMap;
 

@@ -35,6 +35,7 @@ mod error;
 mod game;
 mod mirror;
 pub mod model;
+mod seed;
 mod vec_game;
 
 pub use error::GameError;
@@ -44,7 +45,8 @@ pub use game::{
 };
 pub use mirror::SeatMirror;
 pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
-pub use vec_game::{SlotStep, VecGame, VecStep, episode_seed};
+pub use seed::episode_seed;
+pub use vec_game::{SlotStep, VecGame, VecStep};
 
 /// Control steps per episode at most (the original games' value).
 pub const MAX_STEPS: usize = 500;

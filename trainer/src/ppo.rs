@@ -13,7 +13,8 @@ use crate::agent::AgentNets;
 use crate::error::Result;
 use crate::mlp::matrix;
 
-/// PPO's settings (the defaults are the paper's and common MuJoCo ones).
+/// PPO's settings. The defaults are the ones `dmat-train` runs with (its
+/// flags' defaults are read from here) and every committed run used.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PpoConfig {
     pub gamma: f64,
@@ -33,8 +34,8 @@ impl Default for PpoConfig {
             gamma: 0.99,
             lambda: 0.95,
             clip: 0.2,
-            epochs: 4,
-            minibatch: 512,
+            epochs: 10,
+            minibatch: 256,
             lr: 3e-4,
             vf_coef: 0.5,
             ent_coef: 0.0,

@@ -566,6 +566,21 @@ fn write_imported(out: &Path, trainee: &Trainee, state: SelfplayState) -> Result
     Ok(state)
 }
 
+/// The PPO settings an imported bundle's run records: no update of it ran,
+/// and these (the library's defaults when imports were first written) keep
+/// a re-import writing the same state as before.
+const IMPORTED_PPO: PpoConfig = PpoConfig {
+    gamma: 0.99,
+    lambda: 0.95,
+    clip: 0.2,
+    epochs: 4,
+    minibatch: 512,
+    lr: 3e-4,
+    vf_coef: 0.5,
+    ent_coef: 0.0,
+    max_grad_norm: 0.5,
+};
+
 /// Makes a self-play run folder `out` from a bundle's attacker and victim
 /// (their policy and value graphs, σ and statistics), so that `dynamics`,
 /// `harden` and `rs` can start from agents trained and committed elsewhere.
@@ -603,7 +618,8 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
     )?;
     let game = Game::new(id)?;
     let seed = m.method.settings.seed.unwrap_or(0);
-    let settings = SelfplaySettings::new(id, seed);
+    let mut settings = SelfplaySettings::new(id, seed);
+    settings.ppo = IMPORTED_PPO;
     let mut trainee = Trainee::new(&game, seed, settings.ppo.lr);
     trainee.agents = [att, vic];
     trainee.adams =

@@ -154,14 +154,14 @@ impl ShapingArgs {
     }
 }
 
-/// PPO's update.
+/// PPO's update (defaults: [`PpoConfig::default`]).
 #[derive(Debug, Args)]
 struct PpoArgs {
-    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = PpoConfig::default().lr, allow_hyphen_values = true)]
     lr: f64,
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = PpoConfig::default().epochs)]
     epochs: usize,
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = PpoConfig::default().minibatch)]
     minibatch: usize,
 }
 

@@ -11,143 +11,30 @@
 //! error of the victim's V(ŝ_{t+1}) with the model against the one-step TD
 //! estimate without it.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use indicatif::ProgressBar;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
-use tch::nn::VarStore;
-use tch::{Device, Kind, Tensor};
+use serde::Serialize;
+use tch::{Kind, Tensor};
 
-use dmat::onnx::mlp::{Mlp, ObsNorm};
+use dmat::onnx::mlp::ObsNorm;
 use dmat_games::{Game, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
 use crate::backend::RunBackend;
-use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{rollout_runtime, still_dynamics};
-use crate::mlp::{TorchMlp, matrix, to_vec};
+use crate::mlp::{matrix, to_vec};
 use crate::norm::{CLIP, MIN_STD, RunningNorm};
-use crate::rollout::{self, RolloutConfig, Transition};
-use crate::selfplay;
-
-/// What fixes a dynamics run's numbers (only `epochs` may grow on resume).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DynamicsSettings {
-    /// The self-play run whose agents play the data episodes.
-    pub agents: PathBuf,
-    pub seed: u64,
-    pub train_episodes: usize,
-    pub heldout_episodes: usize,
-    pub max_steps: usize,
-    pub hidden: usize,
-    pub lr: f64,
-    pub minibatch: usize,
-}
-
-impl DynamicsSettings {
-    pub fn new(agents: &Path, seed: u64) -> DynamicsSettings {
-        DynamicsSettings {
-            agents: agents.to_path_buf(),
-            seed,
-            train_episodes: 200,
-            heldout_episodes: 50,
-            max_steps: dmat_games::MAX_STEPS,
-            hidden: 128,
-            lr: 1e-3,
-            minibatch: 256,
-        }
-    }
-
-    pub fn validate(&self) -> Result<()> {
-        for (what, v) in [
-            ("--train-episodes", self.train_episodes),
-            ("--heldout-episodes", self.heldout_episodes),
-            ("--max-steps", self.max_steps),
-            ("--hidden", self.hidden),
-            ("--minibatch", self.minibatch),
-        ] {
-            if v == 0 {
-                return Err(TrainError::invalid(what, "must be at least 1"));
-            }
-        }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
-        }
-        Ok(())
-    }
-}
-
-/// The dynamics network with its fixed input and output scales.
-#[derive(Debug)]
-pub struct DynamicsNet {
-    pub vs: VarStore,
-    pub net: TorchMlp,
-    pub in_norm: ObsNorm,
-    /// Std of Δs per output dimension.
-    pub out_std: Vec<f32>,
-    pub sizes: [usize; 4],
-}
-
-impl DynamicsNet {
-    /// A fresh network for `sizes` = (obs_att, obs_vic, act_att, act_vic),
-    /// with the data's scales.
-    pub fn new(
-        sizes: [usize; 4],
-        hidden: usize,
-        in_norm: ObsNorm,
-        out_std: Vec<f32>,
-        seed: u64,
-    ) -> DynamicsNet {
-        tch::manual_seed(seed as i64);
-        let vs = VarStore::new(Device::Cpu);
-        let input: usize = sizes.iter().sum();
-        let net = TorchMlp::new(
-            &(vs.root() / "dynamics"),
-            &[input, hidden, hidden, sizes[0] + sizes[1]],
-            1.0,
-        );
-        DynamicsNet {
-            vs,
-            net,
-            in_norm,
-            out_std,
-            sizes,
-        }
-    }
-
-    /// Predicted Δs / out_std for raw inputs `[N, Σ sizes]`.
-    pub fn forward_scaled(&self, x: &Tensor) -> Tensor {
-        let mean = Tensor::from_slice(&self.in_norm.mean);
-        let std = Tensor::from_slice(&self.in_norm.std);
-        let c = f64::from(self.in_norm.clip);
-        self.net.forward(&((x - mean) / std).clamp(-c, c))
-    }
-
-    /// Predicted raw Δs.
-    pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.forward_scaled(x) * Tensor::from_slice(&self.out_std)
-    }
-
-    /// The exported form: input statistics in front, output std folded
-    /// into the last layer.
-    pub fn to_mlp(&self) -> Result<Mlp> {
-        let mut m = self.net.to_mlp(Some(self.in_norm.clone()))?;
-        let last = m.layers.last_mut().expect("dynamics has layers");
-        for (o, s) in self.out_std.iter().enumerate() {
-            last.weight[o * last.in_dim..(o + 1) * last.in_dim]
-                .iter_mut()
-                .for_each(|w| *w *= s);
-            last.bias[o] *= s;
-        }
-        Ok(m)
-    }
-}
+pub use crate::plot::ValueErrorRow;
+use crate::rollout::{self, RolloutConfig, Transition, rollout_runtime, still_dynamics};
+use crate::run::{self, Curves, Progress, Step};
+pub use crate::runs::dynamics::{DynamicsNet, DynamicsSettings, DynamicsState, load, load_for};
+use crate::runs::selfplay::{SelfplayState, load_agents};
 
 /// Inputs `[N, Σ sizes]` and targets Δs `[N, obs_att + obs_vic]` of transitions.
 pub fn tensors(ts: &[Transition]) -> (Tensor, Tensor) {
@@ -198,7 +85,7 @@ pub fn largest_batch(settings: &DynamicsSettings) -> usize {
 /// agents' value functions learned last (`sp`'s reward at its final
 /// iteration), so Figure 5's TD estimate is fair to them.
 pub fn collect(
-    sp: &selfplay::SelfplayState,
+    sp: &SelfplayState,
     agents: &[AgentNets; 2],
     dir: &Path,
     episodes: usize,
@@ -243,23 +130,6 @@ pub fn collect(
         done += k;
     }
     Ok(all)
-}
-
-/// What the checkpoint remembers.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DynamicsState {
-    pub kind: String,
-    pub settings: DynamicsSettings,
-    pub epoch: usize,
-    pub seconds: f64,
-    pub in_norm_mean: Vec<f32>,
-    pub in_norm_std: Vec<f32>,
-    pub out_std: Vec<f32>,
-    /// The executor the data episodes were played on ([`RunBackend`]);
-    /// absent (ONNX Runtime) in states written before it was recorded.
-    /// A resumed run plays them again, so it must be the same.
-    #[serde(default = "RunBackend::legacy")]
-    pub backend: RunBackend,
 }
 
 /// One CSV row per epoch. `*_loss`: the training loss's units (Δs over its
@@ -328,7 +198,7 @@ pub fn run_on(
     backend: dmat::Backend,
 ) -> Result<Vec<EpochLog>> {
     settings.validate()?;
-    let (sp_state, agents) = selfplay::load_agents(&settings.agents)?;
+    let (sp_state, agents) = load_agents(&settings.agents)?;
     let id = sp_state.settings.validate()?;
     let game = Game::new(id)?;
     let sizes = [
@@ -337,15 +207,9 @@ pub fn run_on(
         game.act_dim(0),
         game.act_dim(1),
     ];
-    let ckpt = out.join("checkpoint");
-    let previous =
-        checkpoint::resume(out, "dynamics", |s: &DynamicsState| s.settings == *settings)?;
-    let backend = RunBackend::choose(
-        backend,
-        previous.as_ref().map(|p| p.backend),
-        largest_batch(settings),
-        &ckpt,
-    )?;
+    let ckpt = run::checkpoint_dir(out);
+    let (previous, backend) =
+        run::resume::<DynamicsState>(out, settings, backend, largest_batch(settings))?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -420,8 +284,7 @@ pub fn run_on(
         adam.load(&ckpt.join("dynamics.adam"))?;
         state = p;
     }
-    let log_path = out.join("log.csv");
-    truncate_log(&log_path, state.epoch, LOG_HEADER)?;
+    run::start_log(out, state.epoch, LOG_HEADER)?;
     // The unit of the reported errors: each agent's obs_scale.
     let scale: Vec<f32> = [&agents[0], &agents[1]]
         .iter()
@@ -444,10 +307,122 @@ pub fn run_on(
     let cols = |t: &Tensor| t.index_select(1, &block);
     let block_baseline_mse = scaled_mse(&cols(&zero), &cols(&hy), &scale.index_select(0, &block));
     bar.finish_and_clear();
-    let bar = crate::progress::bar(quiet, "dynamics", "epochs", epochs, state.epoch);
-    let n = train.len();
-    let mut logs = Vec::new();
-    while state.epoch < epochs {
+    let mut job = DynamicsRun {
+        settings,
+        epochs,
+        net,
+        params,
+        adam,
+        x,
+        target_scaled,
+        hx,
+        hy,
+        scale,
+        out_scale,
+        block,
+        baseline_loss,
+        baseline_mse,
+        block_baseline_mse,
+        n: train.len(),
+        state,
+    };
+    let logs = run::drive(
+        out,
+        &mut job,
+        Progress {
+            quiet,
+            label: "dynamics",
+            unit: "epochs",
+            len: epochs,
+        },
+        Some(Curves {
+            title: "dynamics model: held-out error of Δs (units of its std)",
+            x: "epoch",
+            series: &[
+                ("train loss", "train_loss", 1.0),
+                ("held-out", "heldout_loss", 1.0),
+                ("predict no change", "baseline_loss", 1.0),
+            ],
+        }),
+    )?;
+    let fig = figure5(&job.net, &agents[1], &heldout, sp_state.settings.ppo.gamma)?;
+    write_figure5(out, &fig)?;
+    Ok(logs)
+}
+
+/// A dynamics run between its epochs: the model, its optimiser and the
+/// data with the fixed scales its errors are reported in.
+struct DynamicsRun<'a> {
+    settings: &'a DynamicsSettings,
+    epochs: usize,
+    net: DynamicsNet,
+    params: Vec<(String, Tensor)>,
+    adam: Adam,
+    /// Training inputs and targets (Δs over its std).
+    x: Tensor,
+    target_scaled: Tensor,
+    /// Held-out inputs and targets (raw Δs).
+    hx: Tensor,
+    hy: Tensor,
+    /// Each agent's obs_scale, the unit of the `*_mse` errors.
+    scale: Tensor,
+    /// Δs's std, the unit of the losses.
+    out_scale: Tensor,
+    /// The victim's opponent block, as columns of the output.
+    block: Tensor,
+    baseline_loss: f64,
+    baseline_mse: f64,
+    block_baseline_mse: f64,
+    /// Training transitions.
+    n: usize,
+    state: DynamicsState,
+}
+
+impl Step for DynamicsRun<'_> {
+    type State = DynamicsState;
+    type Row = EpochLog;
+
+    fn state(&self) -> &DynamicsState {
+        &self.state
+    }
+
+    fn finished(&self) -> bool {
+        self.state.epoch >= self.epochs
+    }
+
+    fn step(&mut self) -> Result<EpochLog> {
+        let DynamicsRun {
+            settings,
+            net,
+            params,
+            adam,
+            x,
+            target_scaled,
+            hx,
+            hy,
+            scale,
+            out_scale,
+            block,
+            baseline_loss,
+            baseline_mse,
+            block_baseline_mse,
+            n,
+            state,
+            ..
+        } = self;
+        let (settings, net, params, n) = (*settings, &*net, &*params, *n);
+        let (baseline_loss, baseline_mse, block_baseline_mse) =
+            (*baseline_loss, *baseline_mse, *block_baseline_mse);
+        let (x, target_scaled, hx, hy, scale, out_scale, block) = (
+            &*x,
+            &*target_scaled,
+            &*hx,
+            &*hy,
+            &*scale,
+            &*out_scale,
+            &*block,
+        );
+        let cols = |t: &Tensor| t.index_select(1, block);
         let start = Instant::now();
         let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(settings.seed, state.epoch, 23));
         let mut idx: Vec<i64> = (0..n as i64).collect();
@@ -460,18 +435,18 @@ pub fn run_on(
             let loss = (pred - target_scaled.index_select(0, &mb))
                 .pow_tensor_scalar(2)
                 .mean(Kind::Float);
-            Adam::zero_grad(&params);
+            Adam::zero_grad(params);
             loss.backward();
-            adam.step(&params);
+            adam.step(params);
             total += loss.double_value(&[]);
             count += 1.0;
         }
         let (heldout_loss, heldout_mse, block_mse) = tch::no_grad(|| {
-            let p = net.forward(&hx);
+            let p = net.forward(hx);
             (
-                scaled_mse(&p, &hy, &out_scale),
-                scaled_mse(&p, &hy, &scale),
-                scaled_mse(&cols(&p), &cols(&hy), &scale.index_select(0, &block)),
+                scaled_mse(&p, hy, out_scale),
+                scaled_mse(&p, hy, scale),
+                scaled_mse(&cols(&p), &cols(hy), &scale.index_select(0, block)),
             )
         });
         state.epoch += 1;
@@ -486,94 +461,28 @@ pub fn run_on(
             block_mse,
             block_baseline_mse,
         };
-        replace_dir(&ckpt, |dir| {
-            net.vs.save(dir.join("dynamics.ot"))?;
-            adam.save(&dir.join("dynamics.adam"))?;
-            checkpoint::write_state(dir, &state)
-        })?;
-        append_log(&log_path, &log.csv())?;
-        bar.set_position(state.epoch as u64);
-        bar.set_message(format!(
-            "held-out {heldout_loss:.4} (no change {baseline_loss:.4})"
-        ));
-        logs.push(log);
+        Ok(log)
     }
-    bar.finish_and_clear();
-    crate::plot::log_curves(
-        out,
-        "dynamics model: held-out error of Δs (units of its std)",
-        "epoch",
-        &[
-            ("train loss", "train_loss", 1.0),
-            ("held-out", "heldout_loss", 1.0),
-            ("predict no change", "baseline_loss", 1.0),
-        ],
-    )?;
-    let fig = figure5(&net, &agents[1], &heldout, sp_state.settings.ppo.gamma)?;
-    write_figure5(out, &fig)?;
-    Ok(logs)
-}
 
-/// The exported form of the dynamics run in `dir`, checked to model `game`
-/// (the game a hardening run or a bundle is for), with its state.
-pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
-    let ckpt = dir.join("checkpoint");
-    let st: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
-        .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))?;
-    let sp = selfplay::read_state(&st.settings.agents)?;
-    if sp.settings.game != game {
-        return Err(TrainError::invalid(
-            "--dynamics",
-            format!(
-                "a dynamics model of {}, the agents play {game}",
-                sp.settings.game
-            ),
-        ));
+    fn save(&self, dir: &Path) -> Result<()> {
+        self.net.vs.save(dir.join("dynamics.ot"))?;
+        self.adam.save(&dir.join("dynamics.adam"))
     }
-    Ok((st, load(dir)?.to_mlp()?))
-}
 
-/// Loads a trained dynamics model from its run folder.
-pub fn load(out: &Path) -> Result<DynamicsNet> {
-    let ckpt = out.join("checkpoint");
-    let state: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
-        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
-    let sp = selfplay::read_state(&state.settings.agents)?;
-    let game = Game::new(sp.settings.validate()?)?;
-    let sizes = [
-        game.obs_dim(0),
-        game.obs_dim(1),
-        game.act_dim(0),
-        game.act_dim(1),
-    ];
-    let in_norm = ObsNorm {
-        mean: state.in_norm_mean.clone(),
-        std: state.in_norm_std.clone(),
-        clip: CLIP,
-    };
-    let mut net = DynamicsNet::new(
-        sizes,
-        state.settings.hidden,
-        in_norm,
-        state.out_std.clone(),
-        0,
-    );
-    net.vs
-        .load(ckpt.join("dynamics.ot"))
-        .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
-    Ok(net)
-}
+    fn csv(&self, log: &EpochLog) -> String {
+        log.csv()
+    }
 
-/// Figure 5's numbers for one time step: mean and std over episodes of the
-/// squared error of the victim's V(ŝ_{t+1}).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ValueErrorRow {
-    pub step: usize,
-    pub episodes: usize,
-    pub with_model_mean: f64,
-    pub with_model_std: f64,
-    pub td_mean: f64,
-    pub td_std: f64,
+    fn position(&self) -> usize {
+        self.state.epoch
+    }
+
+    fn message(&self, log: &EpochLog) -> String {
+        format!(
+            "held-out {:.4} (no change {:.4})",
+            log.heldout_loss, log.baseline_loss
+        )
+    }
 }
 
 /// Steps of Figure 5 (the paper's first 50).

@@ -1,182 +1,16 @@
-//! Writing bundles: the manifest (sizes, bounds, `obs_scale` = the victim's
-//! running std, the opponent blocks from the game, σ, provenance, the
-//! detector threshold) and the ONNX files, through the runtime's own MLP
-//! writer. The same function writes the short-lived rollout bundles of every
-//! iteration and the final exported ones.
+//! `export`: a complete bundle from a victim run, its dynamics run and
+//! (optionally) its Robust Sarsa run, with the detector threshold calibrated
+//! on clean play and `provenance.json` recording every setting.
 
 use std::path::Path;
 
-use dmat::manifest::{
-    AgentSpec, Agents, Detector, Manifest, Method, NetworkId, NetworkSpec, Networks, SCHEMA_VERSION,
-};
-use dmat::onnx::mlp::{self, Mlp};
-use dmat_games::{Game, GameId};
+use dmat::manifest::{Manifest, Method};
 
-use crate::agent::AgentNets;
 use crate::backend::RunBackend;
+use crate::bundle::{BundleParts, write_bundle};
 use crate::error::{Result, TrainError};
-
-/// A dynamics model that predicts "no change" (all weights zero): rollout
-/// bundles need one before a real model is trained, and it must never be
-/// mistaken for one (its method name says `snapshot`).
-pub fn still_dynamics(game: &Game) -> Mlp {
-    let (oa, ov, aa, av) = (
-        game.obs_dim(0),
-        game.obs_dim(1),
-        game.act_dim(0),
-        game.act_dim(1),
-    );
-    let zero = |i: usize, o: usize| mlp::Linear {
-        in_dim: i,
-        out_dim: o,
-        weight: vec![0.0; i * o],
-        bias: vec![0.0; o],
-    };
-    Mlp {
-        norm: None,
-        layers: vec![zero(oa + ov + aa + av, 8), zero(8, oa + ov)],
-        hidden_activation: mlp::Activation::Tanh,
-        output_activation: mlp::Activation::Identity,
-    }
-}
-
-/// What goes into one bundle.
-pub struct BundleParts<'a> {
-    pub game: GameId,
-    pub attacker: &'a AgentNets,
-    pub victim: &'a AgentNets,
-    pub dynamics: Mlp,
-    pub rs_q: Option<Mlp>,
-    pub method: Method,
-    pub residual_threshold: f32,
-}
-
-fn agent_spec(game: &Game, a: usize, nets: &AgentNets) -> Result<AgentSpec> {
-    let (lo, hi) = game.action_bounds(a);
-    Ok(AgentSpec {
-        obs_dim: game.obs_dim(a),
-        act_dim: game.act_dim(a),
-        act_low: lo.iter().map(|&v| v as f32).collect(),
-        act_high: hi.iter().map(|&v| v as f32).collect(),
-        obs_scale: nets.norm.to_obs_norm().std,
-        log_std: Some(nets.log_std_vec()?),
-    })
-}
-
-/// Writes the bundle into `dir` (created; files there are replaced) and
-/// returns its manifest.
-pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
-    let game = Game::new(parts.game)?;
-    for (a, nets) in [(0, parts.attacker), (1, parts.victim)] {
-        if nets.obs_dim != game.obs_dim(a) || nets.act_dim != game.act_dim(a) {
-            return Err(TrainError::invalid(
-                format!("agent {a} networks"),
-                format!(
-                    "sized {} → {}, {} needs {} → {}",
-                    nets.obs_dim,
-                    nets.act_dim,
-                    parts.game.name(),
-                    game.obs_dim(a),
-                    game.act_dim(a)
-                ),
-            ));
-        }
-    }
-    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
-    let mut manifest = Manifest {
-        schema_version: SCHEMA_VERSION,
-        game: parts.game.name().into(),
-        method: parts.method.clone(),
-        agents: Agents {
-            attacker: agent_spec(&game, 0, parts.attacker)?,
-            victim: agent_spec(&game, 1, parts.victim)?,
-        },
-        opponent_block: game.opponent_block(1),
-        attacker_self_block: Some(game.attacker_self_block(1)),
-        networks: Networks::default(),
-        detector: Detector {
-            residual_threshold: parts.residual_threshold,
-        },
-    };
-    let (oa, ov, aa, av) = (
-        game.obs_dim(0),
-        game.obs_dim(1),
-        game.act_dim(0),
-        game.act_dim(1),
-    );
-    let models = [
-        (
-            NetworkId::VictimPolicy,
-            Some(mlp::policy_model(&parts.victim.policy_mlp()?)),
-        ),
-        (
-            NetworkId::VictimValue,
-            Some(mlp::value_model(&parts.victim.value_mlp()?)),
-        ),
-        (
-            NetworkId::AttackerPolicy,
-            Some(mlp::policy_model(&parts.attacker.policy_mlp()?)),
-        ),
-        (
-            NetworkId::AttackerValue,
-            Some(mlp::value_model(&parts.attacker.value_mlp()?)),
-        ),
-        (
-            NetworkId::Dynamics,
-            Some(mlp::dynamics_model(&parts.dynamics, oa, ov, aa, av)),
-        ),
-        (
-            NetworkId::RsQ,
-            parts.rs_q.as_ref().map(|q| mlp::q_model(q, ov, av)),
-        ),
-    ];
-    for (id, model) in models {
-        if let Some(model) = model {
-            let entry = NetworkSpec::write_model(dir, &format!("{}.onnx", id.name()), &model)?;
-            manifest.networks.set(id, Some(entry));
-        }
-    }
-    manifest.write(dir)?;
-    Ok(manifest)
-}
-
-/// The runtime options of a run's rollouts: every call on `backend`.
-pub fn rollout_options(backend: RunBackend) -> dmat::RuntimeOptions {
-    dmat::RuntimeOptions {
-        backend: backend.runtime(),
-        ..dmat::RuntimeOptions::default()
-    }
-}
-
-/// Writes the short-lived bundle a rollout plays (`snapshot`: the given
-/// networks, no critic, a placeholder detector) into `dir` and opens a
-/// runtime on it, every call on `backend` (the run's). `dynamics` is the
-/// model the attacks roll forward ([`still_dynamics`] when none is used).
-pub fn rollout_runtime(
-    dir: &Path,
-    game: GameId,
-    attacker: &AgentNets,
-    victim: &AgentNets,
-    dynamics: Mlp,
-    backend: RunBackend,
-) -> Result<dmat::Runtime> {
-    write_bundle(
-        dir,
-        &BundleParts {
-            game,
-            attacker,
-            victim,
-            dynamics,
-            rs_q: None,
-            method: Method {
-                name: "snapshot".into(),
-                settings: dmat::manifest::MethodSettings::default(),
-            },
-            residual_threshold: 1.0,
-        },
-    )?;
-    Ok(dmat::Runtime::open(dir, &rollout_options(backend))?)
-}
+use crate::rollout::rollout_options;
+use crate::runs::harden::HardenMethod;
 
 /// What `dmat-train export` assembles.
 #[derive(Clone, Debug)]
@@ -286,7 +120,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             ));
         }
     }
-    let pair = crate::harden::load_pair(&opts.victim)?;
+    let pair = crate::runs::harden::load_pair(&opts.victim)?;
     let same_dir = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
         (Ok(x), Ok(y)) => x == y,
         _ => a == b,
@@ -296,10 +130,10 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
     let selfplay_dir = harden
         .as_ref()
         .map_or(opts.victim.clone(), |h| h.settings.agents.clone());
-    let (dyn_state, dynamics) = crate::dynamics::load_for(&opts.dynamics, &sp.settings.game)?;
+    let (dyn_state, dynamics) = crate::runs::dynamics::load_for(&opts.dynamics, &sp.settings.game)?;
     let rs = match &opts.rs {
         Some(dir) => {
-            let (st, critic) = crate::rs::load(dir)?;
+            let (st, critic) = crate::runs::rs::load(dir)?;
             if !same_dir(&st.settings.victim, &opts.victim) {
                 return Err(TrainError::invalid(
                     "--rs",
@@ -319,11 +153,11 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         settings: dmat::manifest::MethodSettings {
             horizon: harden
                 .as_ref()
-                .filter(|h| h.settings.method == crate::harden::HardenMethod::Dmat)
+                .filter(|h| h.settings.method == HardenMethod::Dmat)
                 .map(|h| h.settings.horizon as u32),
-            eps: harden.as_ref().and_then(|h| {
-                (h.settings.method != crate::harden::HardenMethod::Ppo).then_some(h.settings.eps)
-            }),
+            eps: harden
+                .as_ref()
+                .and_then(|h| (h.settings.method != HardenMethod::Ppo).then_some(h.settings.eps)),
             steps: Some(sp.env_steps + harden.as_ref().map_or(0, |h| h.env_steps)),
             seed: Some(
                 harden

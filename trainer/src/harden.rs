@@ -24,183 +24,26 @@
 //! step budget stops every method at the first iteration that reaches it
 //! (each overshoots by less than one batch; the log says by how much).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tch::{Kind, Tensor};
 
+use dmat::onnx::mlp::Mlp;
 use dmat::{AttackConfig, AttackKind};
 use dmat_games::{Game, GameId, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, gaussian_log_prob};
 use crate::backend::RunBackend;
-use crate::checkpoint::{self, append_log, replace_dir, truncate_log};
 use crate::error::{Result, TrainError};
-use crate::export::{rollout_runtime, still_dynamics};
-use crate::ppo::{self, Minibatch, PpoConfig};
-use crate::rollout::{self, RolloutConfig};
-use crate::selfplay;
-
-/// The hardening methods.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum HardenMethod {
-    Ppo,
-    Sappo,
-    Radial,
-    Dmat,
-}
-
-impl HardenMethod {
-    pub const ALL: [HardenMethod; 4] = [
-        HardenMethod::Ppo,
-        HardenMethod::Sappo,
-        HardenMethod::Radial,
-        HardenMethod::Dmat,
-    ];
-
-    /// The CLI's name.
-    pub fn name(self) -> &'static str {
-        match self {
-            HardenMethod::Ppo => "ppo",
-            HardenMethod::Sappo => "sappo",
-            HardenMethod::Radial => "radial",
-            HardenMethod::Dmat => "dmat",
-        }
-    }
-
-    /// The manifest's method name.
-    pub fn manifest_name(self) -> &'static str {
-        match self {
-            HardenMethod::Sappo => "sa-ppo",
-            m => m.name(),
-        }
-    }
-}
-
-impl std::str::FromStr for HardenMethod {
-    type Err = TrainError;
-    fn from_str(s: &str) -> Result<Self> {
-        HardenMethod::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| {
-                let known: Vec<&str> = HardenMethod::ALL.iter().map(|m| m.name()).collect();
-                TrainError::invalid(
-                    "--method",
-                    format!("unknown method `{s}` (known: {})", known.join(", ")),
-                )
-            })
-    }
-}
-
-/// What fixes a hardening run's numbers (only the iterations may grow on resume).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct HardenSettings {
-    pub method: HardenMethod,
-    /// The self-play run: the starting victim and the fixed attacker.
-    pub agents: PathBuf,
-    /// The dynamics run (needed by `dmat`).
-    pub dynamics: Option<PathBuf>,
-    pub seed: u64,
-    pub episodes: usize,
-    pub max_steps: usize,
-    /// ε in the victim's `obs_scale` units, and the PGD steps of the training attacks.
-    pub eps: f32,
-    pub attack_steps: usize,
-    /// `dmat`'s horizon h.
-    pub horizon: usize,
-    /// Weight κ of SA-PPO's and RADIAL's extra loss.
-    pub kappa: f64,
-    /// SA-PPO and RADIAL: ε grows linearly to its value over this many iterations.
-    pub eps_ramp_iterations: usize,
-    pub dense_weight: f64,
-    pub sparse_scale: f64,
-    /// How the dense reward is composed (see [`crate::rollout::Shaping`]).
-    pub shaping: crate::rollout::Shaping,
-    pub ppo: PpoConfig,
-}
-
-impl HardenSettings {
-    pub fn new(method: HardenMethod, agents: &Path, seed: u64) -> HardenSettings {
-        HardenSettings {
-            method,
-            agents: agents.to_path_buf(),
-            dynamics: None,
-            seed,
-            episodes: 16,
-            max_steps: dmat_games::MAX_STEPS,
-            eps: 1.5,
-            attack_steps: 5,
-            horizon: 1,
-            kappa: 0.1,
-            eps_ramp_iterations: 20,
-            dense_weight: 0.0,
-            shaping: crate::rollout::Shaping::GAME,
-            sparse_scale: 0.01,
-            ppo: PpoConfig::default(),
-        }
-    }
-
-    pub fn validate(&self) -> Result<()> {
-        for (what, v) in [
-            ("--episodes", self.episodes),
-            ("--max-steps", self.max_steps),
-            ("--attack-steps", self.attack_steps),
-        ] {
-            if v == 0 {
-                return Err(TrainError::invalid(what, "must be at least 1"));
-            }
-        }
-        if !(self.eps.is_finite() && self.eps >= 0.0) {
-            return Err(TrainError::invalid("--eps", "must be a finite number >= 0"));
-        }
-        if !(self.kappa.is_finite() && self.kappa >= 0.0) {
-            return Err(TrainError::invalid(
-                "--kappa",
-                "must be a finite number >= 0",
-            ));
-        }
-        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
-            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
-        }
-        if self.method == HardenMethod::Dmat && self.dynamics.is_none() {
-            return Err(TrainError::invalid(
-                "--dynamics",
-                "dmat needs the dynamics run",
-            ));
-        }
-        Ok(())
-    }
-
-    /// ε at iteration `it` (ramped for SA-PPO and RADIAL).
-    pub fn eps_at(&self, it: usize) -> f32 {
-        match self.method {
-            HardenMethod::Sappo | HardenMethod::Radial if self.eps_ramp_iterations > 0 => {
-                self.eps * ((it + 1) as f32 / self.eps_ramp_iterations as f32).min(1.0)
-            }
-            _ => self.eps,
-        }
-    }
-}
-
-/// What the checkpoint remembers.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct HardenState {
-    pub kind: String,
-    pub settings: HardenSettings,
-    pub iteration: usize,
-    pub env_steps: u64,
-    pub seconds: f64,
-    /// The executor every rollout of this run ran on ([`RunBackend`]);
-    /// absent (ONNX Runtime) in states written before it was recorded.
-    #[serde(default = "RunBackend::legacy")]
-    pub backend: RunBackend,
-}
+use crate::ppo::{self, Minibatch};
+use crate::rollout::{self, RolloutConfig, rollout_runtime, still_dynamics};
+use crate::run::{self, Curves, Progress, Step};
+pub use crate::runs::harden::{HardenMethod, HardenSettings, HardenState, Pair, load_pair};
 
 pub const LOG_HEADER: &str =
     "iteration,env_steps,eps,wins,losses,ties,return,kl,value_loss,extra_loss,steps_per_s";
@@ -322,24 +165,18 @@ pub fn run_on(
     if budget == Budget::EnvSteps(0) {
         return Err(TrainError::invalid("--env-steps", "must be at least 1"));
     }
-    let (sp, agents) = selfplay::load_agents(&settings.agents)?;
+    let (sp, agents) = crate::runs::selfplay::load_agents(&settings.agents)?;
     let id: GameId = sp.settings.validate()?;
     let game = Game::new(id)?;
     let dynamics = match &settings.dynamics {
-        Some(d) => crate::dynamics::load_for(d, &sp.settings.game)?.1,
+        Some(d) => crate::runs::dynamics::load_for(d, &sp.settings.game)?.1,
         None => still_dynamics(&game),
     };
     let [attacker, mut victim] = agents;
     let mut adam = Adam::new(&victim.named_parameters(), settings.ppo.lr);
-    let ckpt = out.join("checkpoint");
-    let resumed = checkpoint::resume(out, "harden", |s: &HardenState| s.settings == *settings)?;
-    let backend = RunBackend::choose(
-        backend,
-        resumed.as_ref().map(|s| s.backend),
-        settings.episodes,
-        &ckpt,
-    )?;
-    let mut state = match resumed {
+    let ckpt = run::checkpoint_dir(out);
+    let (resumed, backend) = run::resume::<HardenState>(out, settings, backend, settings.episodes)?;
+    let state = match resumed {
         Some(s) => {
             victim.load(&ckpt, "vic")?;
             adam.load(&ckpt.join("vic.adam"))?;
@@ -347,10 +184,15 @@ pub fn run_on(
         }
         None => fresh_state(settings, backend),
     };
-    truncate_log(&out.join("log.csv"), state.iteration, LOG_HEADER)?;
+    run::start_log(out, state.iteration, LOG_HEADER)?;
     let label = format!("harden {}", settings.method.name());
-    let (unit, len, done) = budget.progress(&state);
-    let bar = crate::progress::bar(quiet, &label, unit, len, done);
+    let (unit, len, _) = budget.progress(&state);
+    let progress = Progress {
+        quiet,
+        label: &label,
+        unit,
+        len,
+    };
     // The opponent block in raw units per unit of ε: obs_scale there, 0 elsewhere.
     let scale = victim.norm.to_obs_norm().std;
     let mut unit = vec![0.0f32; victim.obs_dim];
@@ -358,8 +200,85 @@ pub fn run_on(
         unit[r[0]..r[1]].copy_from_slice(&scale[r[0]..r[1]]);
     }
     let unit = Tensor::from_slice(&unit);
-    let mut logs = Vec::new();
-    while !budget.spent(&state) {
+    let title = format!(
+        "harden {}: each iteration's batch of the victim, over env steps",
+        settings.method.name()
+    );
+    let mut job = HardenRun {
+        settings,
+        out,
+        budget,
+        id,
+        attacker,
+        victim,
+        adam,
+        dynamics,
+        unit,
+        state,
+        backend,
+        secs: 0.0,
+    };
+    run::drive(
+        out,
+        &mut job,
+        progress,
+        Some(Curves {
+            title: &title,
+            x: "env_steps",
+            series: &[
+                ("win rate", "wins", 1.0 / settings.episodes as f64),
+                ("mean return / 10", "return", 0.1),
+            ],
+        }),
+    )
+}
+
+/// A hardening run between its iterations.
+struct HardenRun<'a> {
+    settings: &'a HardenSettings,
+    out: &'a Path,
+    budget: Budget,
+    id: GameId,
+    attacker: AgentNets,
+    victim: AgentNets,
+    adam: Adam,
+    dynamics: Mlp,
+    /// The opponent block in raw units per unit of ε.
+    unit: Tensor,
+    state: HardenState,
+    backend: RunBackend,
+    /// The last iteration's wall time.
+    secs: f64,
+}
+
+impl Step for HardenRun<'_> {
+    type State = HardenState;
+    type Row = HardenLog;
+
+    fn state(&self) -> &HardenState {
+        &self.state
+    }
+
+    fn finished(&self) -> bool {
+        self.budget.spent(&self.state)
+    }
+
+    fn step(&mut self) -> Result<HardenLog> {
+        let HardenRun {
+            settings,
+            out,
+            id,
+            attacker,
+            victim,
+            adam,
+            dynamics,
+            unit,
+            state,
+            backend,
+            ..
+        } = self;
+        let (settings, out, id, backend, attacker, victim, unit) =
+            (*settings, *out, *id, *backend, &*attacker, &*victim, &*unit);
         let it = state.iteration;
         let start = Instant::now();
         let it_seed = episode_seed(settings.seed, it, 31);
@@ -368,8 +287,8 @@ pub fn run_on(
         let mut rt = rollout_runtime(
             &out.join("rollout"),
             id,
-            &attacker,
-            &victim,
+            attacker,
+            victim,
             dynamics.clone(),
             backend,
         )?;
@@ -397,12 +316,12 @@ pub fn run_on(
         };
         let ls = [attacker.log_std_vec()?, victim.log_std_vec()?];
         let r = rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?;
-        let b = ppo::batch(&victim, &r.segments[1], &settings.ppo)?;
-        let radius = &unit * f64::from(eps);
+        let b = ppo::batch(victim, &r.segments[1], &settings.ppo)?;
+        let radius = unit * f64::from(eps);
         let (method, kappa, clip) = (settings.method, settings.kappa, settings.ppo.clip);
         let stats = ppo::update(
-            &victim,
-            &mut adam,
+            victim,
+            adam,
             &b,
             &settings.ppo,
             &mut rng,
@@ -435,103 +354,48 @@ pub fn run_on(
             extra_loss: stats.extra_loss,
             steps_per_s: r.env_steps as f64 / secs.max(1e-9),
         };
-        replace_dir(&ckpt, |d| {
-            victim.save(d, "vic")?;
-            adam.save(&d.join("vic.adam"))?;
-            checkpoint::write_state(d, &state)
-        })?;
-        append_log(
-            &out.join("log.csv"),
-            &format!(
-                "{},{},{},{},{},{},{:.4},{:.6},{:.4},{:.6},{:.1}",
-                log.iteration,
-                log.env_steps,
-                log.eps,
-                log.wins,
-                log.losses,
-                log.ties,
-                log.mean_return,
-                log.kl,
-                log.value_loss,
-                log.extra_loss,
-                log.steps_per_s
-            ),
-        )?;
-        bar.set_position(budget.progress(&state).2.min(len) as u64);
-        bar.set_message(format!(
+        self.secs = secs;
+        Ok(log)
+    }
+
+    fn save(&self, d: &Path) -> Result<()> {
+        self.victim.save(d, "vic")?;
+        self.adam.save(&d.join("vic.adam"))
+    }
+
+    fn csv(&self, log: &HardenLog) -> String {
+        format!(
+            "{},{},{},{},{},{},{:.4},{:.6},{:.4},{:.6},{:.1}",
+            log.iteration,
+            log.env_steps,
+            log.eps,
+            log.wins,
+            log.losses,
+            log.ties,
+            log.mean_return,
+            log.kl,
+            log.value_loss,
+            log.extra_loss,
+            log.steps_per_s
+        )
+    }
+
+    fn position(&self) -> usize {
+        self.budget.progress(&self.state).2
+    }
+
+    fn message(&self, log: &HardenLog) -> String {
+        let (settings, secs) = (self.settings, self.secs);
+        format!(
             "{} steps | {:.0} steps/s {:.1} episodes/s | victim win {:.0} % (W/L/T {}/{}/{})",
-            state.env_steps,
+            self.state.env_steps,
             log.steps_per_s,
             settings.episodes as f64 / secs.max(1e-9),
             100.0 * log.wins as f64 / settings.episodes as f64,
             log.wins,
             log.losses,
             log.ties
-        ));
-        logs.push(log);
-    }
-    bar.finish_and_clear();
-    crate::plot::log_curves(
-        out,
-        &format!(
-            "harden {}: each iteration's batch of the victim, over env steps",
-            settings.method.name()
-        ),
-        "env_steps",
-        &[
-            ("win rate", "wins", 1.0 / settings.episodes as f64),
-            ("mean return / 10", "return", 0.1),
-        ],
-    )?;
-    Ok(logs)
-}
-
-/// The attacker and victim of a self-play or a hardening run: what every
-/// consumer of a victim (Robust Sarsa, export) starts from.
-pub struct Pair {
-    pub game: GameId,
-    pub attacker: AgentNets,
-    pub victim: AgentNets,
-    /// The self-play run (the attacker's, and the victim's start).
-    pub selfplay: selfplay::SelfplayState,
-    /// The hardening run, when the victim is a hardened one.
-    pub harden: Option<HardenState>,
-}
-
-impl Pair {
-    /// The manifest's method name of the victim.
-    pub fn method_name(&self) -> &'static str {
-        self.harden
-            .as_ref()
-            .map_or("selfplay", |h| h.settings.method.manifest_name())
-    }
-}
-
-/// The pair of the run in `dir`: a hardening run's victim with its self-play
-/// run's attacker, or both agents of a self-play run.
-pub fn load_pair(dir: &Path) -> Result<Pair> {
-    let ckpt = dir.join("checkpoint");
-    if checkpoint::kind(&ckpt)?.as_deref() == Some("harden") {
-        let state: HardenState = checkpoint::read_state(&ckpt, "harden")?
-            .ok_or_else(|| TrainError::checkpoint(&ckpt, "no hardening checkpoint here"))?;
-        let (sp, [attacker, mut victim]) = selfplay::load_agents(&state.settings.agents)?;
-        victim.load(&ckpt, "vic")?;
-        Ok(Pair {
-            game: sp.settings.validate()?,
-            attacker,
-            victim,
-            selfplay: sp,
-            harden: Some(state),
-        })
-    } else {
-        let (sp, [attacker, victim]) = selfplay::load_agents(dir)?;
-        Ok(Pair {
-            game: sp.settings.validate()?,
-            attacker,
-            victim,
-            selfplay: sp,
-            harden: None,
-        })
+        )
     }
 }
 

@@ -7,15 +7,24 @@
 //! Determinism: libtorch runs on one intra-op thread ([`init`]) and every
 //! random draw comes from a seed derived from the run's seed and the
 //! iteration, so a resumed run ends where an uninterrupted one does.
+//!
+//! The modules form a chain, each using only those before it: networks and
+//! their updates (`mlp`, `norm`, `agent`, `adam`, `ppo`), the bundle writer
+//! (`bundle`), rollouts (`rollout`), the resumable-run driver (`run`, with
+//! `checkpoint`, `progress`, `plot`), run folders and reading them back
+//! (`runs`), and the commands (`selfplay`, `dynamics`, `harden`, `rs`,
+//! `import`, `export`), none of which uses another.
 
 pub mod adam;
 pub mod agent;
 pub mod backend;
+pub mod bundle;
 pub mod checkpoint;
 pub mod dynamics;
 pub mod error;
 pub mod export;
 pub mod harden;
+pub mod import;
 pub mod mlp;
 pub mod norm;
 pub mod plot;
@@ -23,6 +32,8 @@ pub mod ppo;
 pub mod progress;
 pub mod rollout;
 pub mod rs;
+pub mod run;
+pub mod runs;
 pub mod selfplay;
 
 pub use backend::RunBackend;

@@ -5,12 +5,24 @@
 use std::path::Path;
 
 use plotters::prelude::*;
+use serde::Serialize;
 
-use crate::dynamics::ValueErrorRow;
 use crate::error::{Result, TrainError};
 
 #[path = "../../src/bin/dmat_run/font.rs"]
 mod font;
+
+/// Figure 5's numbers for one time step: mean and std over episodes of the
+/// squared error of the victim's V(ŝ_{t+1}).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ValueErrorRow {
+    pub step: usize,
+    pub episodes: usize,
+    pub with_model_mean: f64,
+    pub with_model_std: f64,
+    pub td_mean: f64,
+    pub td_std: f64,
+}
 
 fn err(path: &Path) -> impl Fn(String) -> TrainError + '_ {
     move |e| TrainError::invalid(format!("drawing {}", path.display()), e)

@@ -3,7 +3,11 @@
 //! from the current networks (the policy mean, plus the Gaussian noise of
 //! a learning agent), and under an attack the victim's observation is
 //! perturbed by the runtime's own `perturb`, so what training sees is what
-//! a deployed runtime computes. Physics steps run on all cores.
+//! a deployed runtime computes. Physics steps run on all cores. The
+//! short-lived bundle a rollout plays is written here too
+//! ([`rollout_runtime`]).
+
+use std::path::Path;
 
 use ndarray::Array2;
 use rand::SeedableRng;
@@ -11,10 +15,15 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use dmat::manifest::Method;
+use dmat::onnx::mlp::{self, Mlp};
 use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
 use dmat_games::{DenseParts, Game, GameId, Outcome, StepResult, episode_seed};
 use serde::{Deserialize, Serialize};
 
+use crate::agent::AgentNets;
+use crate::backend::RunBackend;
+use crate::bundle::{BundleParts, write_bundle};
 use crate::error::{Result, TrainError};
 use crate::ppo::Segment;
 
@@ -456,6 +465,68 @@ pub fn play(
         }
     }
     Ok(out)
+}
+
+/// A dynamics model that predicts "no change" (all weights zero): rollout
+/// bundles need one before a real model is trained, and it must never be
+/// mistaken for one (its method name says `snapshot`).
+pub fn still_dynamics(game: &Game) -> Mlp {
+    let (oa, ov, aa, av) = (
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    );
+    let zero = |i: usize, o: usize| mlp::Linear {
+        in_dim: i,
+        out_dim: o,
+        weight: vec![0.0; i * o],
+        bias: vec![0.0; o],
+    };
+    Mlp {
+        norm: None,
+        layers: vec![zero(oa + ov + aa + av, 8), zero(8, oa + ov)],
+        hidden_activation: mlp::Activation::Tanh,
+        output_activation: mlp::Activation::Identity,
+    }
+}
+
+/// The runtime options of a run's rollouts: every call on `backend`.
+pub fn rollout_options(backend: RunBackend) -> dmat::RuntimeOptions {
+    dmat::RuntimeOptions {
+        backend: backend.runtime(),
+        ..dmat::RuntimeOptions::default()
+    }
+}
+
+/// Writes the short-lived bundle a rollout plays (`snapshot`: the given
+/// networks, no critic, a placeholder detector) into `dir` and opens a
+/// runtime on it, every call on `backend` (the run's). `dynamics` is the
+/// model the attacks roll forward ([`still_dynamics`] when none is used).
+pub fn rollout_runtime(
+    dir: &Path,
+    game: GameId,
+    attacker: &AgentNets,
+    victim: &AgentNets,
+    dynamics: Mlp,
+    backend: RunBackend,
+) -> Result<dmat::Runtime> {
+    write_bundle(
+        dir,
+        &BundleParts {
+            game,
+            attacker,
+            victim,
+            dynamics,
+            rs_q: None,
+            method: Method {
+                name: "snapshot".into(),
+                settings: dmat::manifest::MethodSettings::default(),
+            },
+            residual_threshold: 1.0,
+        },
+    )?;
+    Ok(dmat::Runtime::open(dir, &rollout_options(backend))?)
 }
 
 #[cfg(test)]

@@ -183,7 +183,7 @@ fn hardening_rs_and_export() {
 
     // Import: a self-play run made from the clean bundle exports the same networks.
     let imported = t.join("imported");
-    dmat_trainer::selfplay::import_bundle(&clean, &imported).unwrap();
+    dmat_trainer::import::import_bundle(&clean, &imported).unwrap();
     let again = t.join("again-bundle");
     export::export(&ExportOptions {
         victim: imported.clone(),
@@ -209,7 +209,7 @@ fn hardening_rs_and_export() {
         Manifest::read(&again).unwrap().agents
     );
     assert!(
-        dmat_trainer::selfplay::import_bundle(&clean, &imported).is_err(),
+        dmat_trainer::import::import_bundle(&clean, &imported).is_err(),
         "import overwrote a run"
     );
 

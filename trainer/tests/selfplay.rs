@@ -73,13 +73,13 @@ fn ppo_return_rises_on_a_short_game() {
 fn exported(dir: &Path, out: &Path) -> Vec<(String, Vec<u8>)> {
     let (_, agents) = selfplay::load_agents(dir).unwrap();
     let game = dmat_games::Game::new(GameId::SumoAnts).unwrap();
-    dmat_trainer::export::write_bundle(
+    dmat_trainer::bundle::write_bundle(
         out,
-        &dmat_trainer::export::BundleParts {
+        &dmat_trainer::bundle::BundleParts {
             game: GameId::SumoAnts,
             attacker: &agents[0],
             victim: &agents[1],
-            dynamics: dmat_trainer::export::still_dynamics(&game),
+            dynamics: dmat_trainer::rollout::still_dynamics(&game),
             rs_q: None,
             method: dmat::manifest::Method::default(),
             residual_threshold: 1.0,
@@ -156,7 +156,7 @@ fn snapshots_import_as_a_run() {
     selfplay::run(&s, 3, &at3, &QUIET).unwrap();
     selfplay::run(&s, 3, &src, &QUIET).unwrap();
     let out = tmp.path().join("pair");
-    let st = selfplay::import_snapshots(&src, [1, 3], false, &out).unwrap();
+    let st = dmat_trainer::import::import_snapshots(&src, [1, 3], false, &out).unwrap();
     assert_eq!(st.imported_snapshots, Some([1, 3]));
     assert_eq!(st.settings, s);
     let log = std::fs::read_to_string(src.join("log.csv")).unwrap();
@@ -180,7 +180,7 @@ fn snapshots_import_as_a_run() {
     // on real observations of seat 1 it acts as that attacker does on the
     // mirrored ones.
     let mirrored = tmp.path().join("mirrored");
-    let st = selfplay::import_snapshots(&src, [1, 3], true, &mirrored).unwrap();
+    let st = dmat_trainer::import::import_snapshots(&src, [1, 3], true, &mirrored).unwrap();
     assert!(st.victim_seat_mirrored);
     let (_, m) = selfplay::load_agents(&mirrored).unwrap();
     assert!(same(&m[0], &one[0]), "attacker is not snapshot 1");
@@ -222,7 +222,7 @@ fn snapshots_import_as_a_run() {
     assert!(err.contains("--attacker-iteration") && err.contains("no snapshot after iteration 7"));
     assert!(!tmp.path().join("none").exists());
     let before = snapshot(&out);
-    assert!(selfplay::import_snapshots(&src, [1, 1], false, &out).is_err());
+    assert!(dmat_trainer::import::import_snapshots(&src, [1, 1], false, &out).is_err());
     assert_eq!(snapshot(&out), before);
     // --init-from: a new run (other incentives) starting from src's final
     // agents, with src's env steps counted.
@@ -244,7 +244,7 @@ fn snapshots_import_as_a_run() {
     // re-timed at the warm run's rate.
     let ws = selfplay::read_state(&w).unwrap();
     let wi = tmp.path().join("warm-import");
-    let st = selfplay::import_snapshots(&w, [1, 1], false, &wi).unwrap();
+    let st = dmat_trainer::import::import_snapshots(&w, [1, 1], false, &wi).unwrap();
     assert_eq!(st.env_steps, ws.env_steps);
     let own = (logs[0].env_steps - ss.env_steps) as f64 / logs[0].steps_per_s;
     assert!(

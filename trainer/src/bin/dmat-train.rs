@@ -15,6 +15,7 @@ use dmat_trainer::TrainError;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
 use dmat_trainer::harden::{self, Budget, HardenMethod, HardenSettings};
+use dmat_trainer::import;
 use dmat_trainer::ppo::PpoConfig;
 use dmat_trainer::rollout::Shaping;
 use dmat_trainer::rs::{self, RsSettings};
@@ -504,9 +505,9 @@ fn export(a: &ExportArgs) -> Result<()> {
 
 fn import(a: &ImportArgs) -> Result<()> {
     let (st, from) = match (&a.bundle, &a.run, a.attacker_iteration, a.victim_iteration) {
-        (Some(b), ..) => (selfplay::import_bundle(b, &a.out)?, b.display().to_string()),
+        (Some(b), ..) => (import::import_bundle(b, &a.out)?, b.display().to_string()),
         (None, Some(r), Some(ai), Some(vi)) => (
-            selfplay::import_snapshots(r, [ai, vi], a.mirror_victim, &a.out)?,
+            import::import_snapshots(r, [ai, vi], a.mirror_victim, &a.out)?,
             format!(
                 "{} (attacker {ai}, victim {}{vi})",
                 r.display(),

@@ -1,0 +1,8 @@
+//! Run folders as the commands leave them: each kind's settings and
+//! checkpointed state, what it trains, and reading it back, so that a
+//! command reads another's run without depending on that command.
+
+pub mod dynamics;
+pub mod harden;
+pub mod rs;
+pub mod selfplay;

@@ -1,0 +1,210 @@
+//! A dynamics run folder: the settings and state its checkpoint records,
+//! the model it trains, and reading the model back.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Tensor};
+
+use dmat::onnx::mlp::{Mlp, ObsNorm};
+use dmat_games::Game;
+
+use crate::backend::RunBackend;
+use crate::checkpoint;
+use crate::error::{Result, TrainError};
+use crate::mlp::TorchMlp;
+use crate::norm::CLIP;
+use crate::run::RunState;
+use crate::runs::selfplay::read_state;
+
+/// What fixes a dynamics run's numbers (only `epochs` may grow on resume).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DynamicsSettings {
+    /// The self-play run whose agents play the data episodes.
+    pub agents: PathBuf,
+    pub seed: u64,
+    pub train_episodes: usize,
+    pub heldout_episodes: usize,
+    pub max_steps: usize,
+    pub hidden: usize,
+    pub lr: f64,
+    pub minibatch: usize,
+}
+
+impl DynamicsSettings {
+    pub fn new(agents: &Path, seed: u64) -> DynamicsSettings {
+        DynamicsSettings {
+            agents: agents.to_path_buf(),
+            seed,
+            train_episodes: 200,
+            heldout_episodes: 50,
+            max_steps: dmat_games::MAX_STEPS,
+            hidden: 128,
+            lr: 1e-3,
+            minibatch: 256,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [
+            ("--train-episodes", self.train_episodes),
+            ("--heldout-episodes", self.heldout_episodes),
+            ("--max-steps", self.max_steps),
+            ("--hidden", self.hidden),
+            ("--minibatch", self.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// The dynamics network with its fixed input and output scales.
+#[derive(Debug)]
+pub struct DynamicsNet {
+    pub vs: VarStore,
+    pub net: TorchMlp,
+    pub in_norm: ObsNorm,
+    /// Std of Δs per output dimension.
+    pub out_std: Vec<f32>,
+    pub sizes: [usize; 4],
+}
+
+impl DynamicsNet {
+    /// A fresh network for `sizes` = (obs_att, obs_vic, act_att, act_vic),
+    /// with the data's scales.
+    pub fn new(
+        sizes: [usize; 4],
+        hidden: usize,
+        in_norm: ObsNorm,
+        out_std: Vec<f32>,
+        seed: u64,
+    ) -> DynamicsNet {
+        tch::manual_seed(seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let input: usize = sizes.iter().sum();
+        let net = TorchMlp::new(
+            &(vs.root() / "dynamics"),
+            &[input, hidden, hidden, sizes[0] + sizes[1]],
+            1.0,
+        );
+        DynamicsNet {
+            vs,
+            net,
+            in_norm,
+            out_std,
+            sizes,
+        }
+    }
+
+    /// Predicted Δs / out_std for raw inputs `[N, Σ sizes]`.
+    pub fn forward_scaled(&self, x: &Tensor) -> Tensor {
+        let mean = Tensor::from_slice(&self.in_norm.mean);
+        let std = Tensor::from_slice(&self.in_norm.std);
+        let c = f64::from(self.in_norm.clip);
+        self.net.forward(&((x - mean) / std).clamp(-c, c))
+    }
+
+    /// Predicted raw Δs.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.forward_scaled(x) * Tensor::from_slice(&self.out_std)
+    }
+
+    /// The exported form: input statistics in front, output std folded
+    /// into the last layer.
+    pub fn to_mlp(&self) -> Result<Mlp> {
+        let mut m = self.net.to_mlp(Some(self.in_norm.clone()))?;
+        let last = m.layers.last_mut().expect("dynamics has layers");
+        for (o, s) in self.out_std.iter().enumerate() {
+            last.weight[o * last.in_dim..(o + 1) * last.in_dim]
+                .iter_mut()
+                .for_each(|w| *w *= s);
+            last.bias[o] *= s;
+        }
+        Ok(m)
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DynamicsState {
+    pub kind: String,
+    pub settings: DynamicsSettings,
+    pub epoch: usize,
+    pub seconds: f64,
+    pub in_norm_mean: Vec<f32>,
+    pub in_norm_std: Vec<f32>,
+    pub out_std: Vec<f32>,
+    /// The executor the data episodes were played on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    /// A resumed run plays them again, so it must be the same.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
+}
+
+/// The exported form of the dynamics run in `dir`, checked to model `game`
+/// (the game a hardening run or a bundle is for), with its state.
+pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
+    let ckpt = dir.join("checkpoint");
+    let st: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
+        .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))?;
+    let sp = read_state(&st.settings.agents)?;
+    if sp.settings.game != game {
+        return Err(TrainError::invalid(
+            "--dynamics",
+            format!(
+                "a dynamics model of {}, the agents play {game}",
+                sp.settings.game
+            ),
+        ));
+    }
+    Ok((st, load(dir)?.to_mlp()?))
+}
+
+/// Loads a trained dynamics model from its run folder.
+pub fn load(out: &Path) -> Result<DynamicsNet> {
+    let ckpt = out.join("checkpoint");
+    let state: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
+    let sp = read_state(&state.settings.agents)?;
+    let game = Game::new(sp.settings.validate()?)?;
+    let sizes = [
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    ];
+    let in_norm = ObsNorm {
+        mean: state.in_norm_mean.clone(),
+        std: state.in_norm_std.clone(),
+        clip: CLIP,
+    };
+    let mut net = DynamicsNet::new(
+        sizes,
+        state.settings.hidden,
+        in_norm,
+        state.out_std.clone(),
+        0,
+    );
+    net.vs
+        .load(ckpt.join("dynamics.ot"))
+        .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+    Ok(net)
+}
+
+impl RunState for DynamicsState {
+    const KIND: &'static str = "dynamics";
+    type Settings = DynamicsSettings;
+    fn settings(&self) -> &DynamicsSettings {
+        &self.settings
+    }
+    fn backend(&self) -> RunBackend {
+        self.backend
+    }
+}

@@ -1,0 +1,217 @@
+//! A Robust Sarsa run folder: the settings and state its checkpoint
+//! records, the critic it trains, and reading the critic back.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Tensor};
+
+use dmat::onnx::mlp::{Mlp, ObsNorm};
+
+use crate::agent::{AgentNets, HIDDEN};
+use crate::backend::RunBackend;
+use crate::checkpoint;
+use crate::error::{Result, TrainError};
+use crate::mlp::TorchMlp;
+use crate::norm::CLIP;
+use crate::rollout::Shaping;
+use crate::run::RunState;
+use crate::runs::harden::load_pair;
+
+/// What fixes a Robust Sarsa run's numbers (only the iterations may grow).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RsSettings {
+    /// A self-play run (its victim) or a hardening run (its hardened victim).
+    pub victim: PathBuf,
+    pub seed: u64,
+    pub episodes: usize,
+    pub max_steps: usize,
+    pub gamma: f64,
+    pub lr: f64,
+    pub epochs: usize,
+    pub minibatch: usize,
+    /// Half-width of the action box of the robustness term.
+    pub action_eps: f32,
+    /// Weight of the robustness term.
+    pub robust_weight: f64,
+    pub dense_weight: f64,
+    pub sparse_scale: f64,
+    /// How the dense reward is composed (see [`Shaping`]).
+    pub shaping: Shaping,
+}
+
+impl RsSettings {
+    pub fn new(victim: &Path, seed: u64) -> RsSettings {
+        RsSettings {
+            victim: victim.to_path_buf(),
+            seed,
+            episodes: 16,
+            max_steps: dmat_games::MAX_STEPS,
+            gamma: 0.99,
+            lr: 3e-4,
+            epochs: 4,
+            minibatch: 256,
+            action_eps: 0.05,
+            robust_weight: 0.1,
+            dense_weight: 0.0,
+            shaping: Shaping::GAME,
+            sparse_scale: 0.01,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [
+            ("--episodes", self.episodes),
+            ("--max-steps", self.max_steps),
+            ("--epochs", self.epochs),
+            ("--minibatch", self.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if !(self.action_eps.is_finite() && self.action_eps >= 0.0) {
+            return Err(TrainError::invalid(
+                "--action-eps",
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The critic with its input statistics (the victim's, then raw actions).
+#[derive(Debug)]
+pub struct RsCritic {
+    pub vs: VarStore,
+    pub net: TorchMlp,
+    pub norm: ObsNorm,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl RsCritic {
+    pub fn new(victim: &AgentNets, seed: u64) -> RsCritic {
+        tch::manual_seed(seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let (o, a) = (victim.obs_dim, victim.act_dim);
+        let net = TorchMlp::new(
+            &(vs.root() / "rs_q"),
+            &[o + a, HIDDEN[0], HIDDEN[1], 1],
+            1.0,
+        );
+        let v = victim.norm.to_obs_norm();
+        let norm = ObsNorm {
+            mean: v
+                .mean
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(0.0, a))
+                .collect(),
+            std: v
+                .std
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(1.0, a))
+                .collect(),
+            clip: CLIP,
+        };
+        RsCritic {
+            vs,
+            net,
+            norm,
+            obs_dim: o,
+            act_dim: a,
+        }
+    }
+
+    fn normalise(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        let x = Tensor::cat(&[obs, act], 1);
+        let c = f64::from(self.norm.clip);
+        ((x - Tensor::from_slice(&self.norm.mean)) / Tensor::from_slice(&self.norm.std))
+            .clamp(-c, c)
+    }
+
+    /// Q `[N]` of raw observations and actions.
+    pub fn q(&self, obs: &Tensor, act: &Tensor) -> Tensor {
+        self.net.forward(&self.normalise(obs, act)).squeeze_dim(1)
+    }
+
+    /// Bounds of Q over actions in `[act − eps, act + eps]`.
+    pub fn q_bounds(&self, obs: &Tensor, act: &Tensor, eps: f64) -> (Tensor, Tensor) {
+        let lo = self.normalise(obs, &(act - eps));
+        let hi = self.normalise(obs, &(act + eps));
+        let (l, h) = self.net.bounds(&lo, &hi);
+        (l.squeeze_dim(1), h.squeeze_dim(1))
+    }
+
+    pub fn to_mlp(&self) -> Result<Mlp> {
+        self.net.to_mlp(Some(self.norm.clone()))
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RsState {
+    pub kind: String,
+    pub settings: RsSettings,
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+    /// [`AgentNets::fingerprint`] of the victim the critic was trained for
+    /// (absent in checkpoints written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub victim_sha256: Option<String>,
+    /// The executor every rollout of this run ran on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
+}
+
+impl RsState {
+    /// Refuses a critic whose victim has changed since (trained on in its
+    /// run): its Q would be the value of a policy no longer there.
+    pub fn check_victim(&self, victim: &AgentNets, ckpt: &Path) -> Result<()> {
+        match &self.victim_sha256 {
+            Some(want) if *want != victim.fingerprint()? => Err(TrainError::checkpoint(
+                ckpt,
+                format!(
+                    "this critic was trained for an earlier state of the victim in {} \
+                     (it has trained on since): train the critic again in a new folder",
+                    self.settings.victim.display()
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The trained critic of a Robust Sarsa run, and the run folder of its victim.
+pub fn load(out: &Path) -> Result<(RsState, RsCritic)> {
+    let ckpt = out.join("checkpoint");
+    let state: RsState = checkpoint::read_state(&ckpt, "rs")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no Robust Sarsa checkpoint here"))?;
+    let victim = load_pair(&state.settings.victim)?.victim;
+    state.check_victim(&victim, &ckpt)?;
+    let mut critic = RsCritic::new(&victim, 0);
+    critic
+        .vs
+        .load(ckpt.join("rs_q.ot"))
+        .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
+    Ok((state, critic))
+}
+
+impl RunState for RsState {
+    const KIND: &'static str = "rs";
+    type Settings = RsSettings;
+    fn settings(&self) -> &RsSettings {
+        &self.settings
+    }
+    fn backend(&self) -> RunBackend {
+        self.backend
+    }
+}

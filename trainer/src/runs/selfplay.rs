@@ -1,0 +1,257 @@
+//! A self-play run folder: the settings and state its checkpoint records,
+//! its files, its agents with their optimisers, and reading it back.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use dmat_games::{Game, GameId, episode_seed};
+
+use crate::adam::Adam;
+use crate::agent::AgentNets;
+use crate::backend::RunBackend;
+use crate::checkpoint;
+use crate::error::{Result, TrainError};
+use crate::ppo::PpoConfig;
+use crate::rollout::Shaping;
+use crate::run::RunState;
+
+/// Everything that fixes a self-play run's numbers (a resumed run must
+/// have the same; only the number of iterations may grow).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelfplaySettings {
+    pub game: String,
+    pub seed: u64,
+    /// Episodes per agent per iteration.
+    pub episodes: usize,
+    pub max_steps: usize,
+    /// Iterations over which the dense reward's weight falls from 1 to 0.
+    pub anneal_iterations: usize,
+    pub sparse_scale: f64,
+    /// How the dense reward is composed (see [`Shaping`]).
+    pub shaping: Shaping,
+    /// A snapshot of each agent every this many iterations (opponent pool).
+    pub snapshot_every: usize,
+    /// Probability that a learner's batch plays a do-nothing opponent
+    /// instead of one from the pool: a sumo agent must learn to push a
+    /// standing body out, which an opponent that dodges never teaches.
+    #[serde(default)]
+    pub still_opponents: f64,
+    /// The dense weight of batches against a do-nothing opponent (default:
+    /// the annealed one). Against a standing body decisive outcomes are
+    /// rare, so with the sparse outcome alone a tie is the learner's best
+    /// and a topple is never found; kept shaping keeps it worth looking for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub still_dense_weight: Option<f64>,
+    /// A self-play run whose final agents (weights and statistics, not the
+    /// optimiser) start this one: new incentives on agents that can
+    /// already walk. Its env steps and wall time count as this run's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
+    pub ppo: PpoConfig,
+}
+
+impl SelfplaySettings {
+    /// The defaults for `game`.
+    pub fn new(game: GameId, seed: u64) -> SelfplaySettings {
+        SelfplaySettings {
+            game: game.name().into(),
+            seed,
+            episodes: 16,
+            max_steps: dmat_games::MAX_STEPS,
+            anneal_iterations: 200,
+            sparse_scale: 0.01,
+            shaping: Shaping {
+                survive: 2.0,
+                ..Shaping::GAME
+            },
+            snapshot_every: 10,
+            still_opponents: 0.0,
+            still_dense_weight: None,
+            init_from: None,
+            ppo: PpoConfig::default(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<GameId> {
+        let id: GameId = self.game.parse().map_err(|_| {
+            let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
+            TrainError::invalid(
+                "--game",
+                format!("unknown game `{}` (known: {})", self.game, known.join(", ")),
+            )
+        })?;
+        for (what, v) in [
+            ("--episodes", self.episodes),
+            ("--max-steps", self.max_steps),
+            ("--snapshot-every", self.snapshot_every),
+            ("--epochs", self.ppo.epochs),
+            ("--minibatch", self.ppo.minibatch),
+        ] {
+            if v == 0 {
+                return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if !(0.0..=1.0).contains(&self.still_opponents) {
+            return Err(TrainError::invalid(
+                "--still-opponents",
+                "must be a probability in [0, 1]",
+            ));
+        }
+        if self
+            .still_dense_weight
+            .is_some_and(|w| !(w.is_finite() && w >= 0.0))
+        {
+            return Err(TrainError::invalid(
+                "--still-dense-weight",
+                "must be a finite number >= 0",
+            ));
+        }
+        if !(self.shaping.loss_weight.is_finite() && self.shaping.loss_weight >= 0.0) {
+            return Err(TrainError::invalid(
+                "--loss-weight",
+                "must be a finite number >= 0",
+            ));
+        }
+        if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
+            return Err(TrainError::invalid(
+                "--sparse-scale",
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(id)
+    }
+
+    /// Weight of the dense reward at iteration `it`.
+    pub fn dense_weight(&self, it: usize) -> f64 {
+        if self.anneal_iterations == 0 {
+            0.0
+        } else {
+            (1.0 - it as f64 / self.anneal_iterations as f64).max(0.0)
+        }
+    }
+}
+
+/// What the checkpoint remembers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelfplayState {
+    #[serde(default = "selfplay_kind")]
+    pub kind: String,
+    pub settings: SelfplaySettings,
+    /// Iterations done.
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+    /// Iterations after which snapshots were taken (both agents).
+    pub snapshots: Vec<usize>,
+    /// The bundle this run was imported from (`dmat-train import --bundle`),
+    /// if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_from: Option<PathBuf>,
+    /// The snapshot iterations (attacker, victim) of the self-play run this
+    /// run was imported from (`dmat-train import --run`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_snapshots: Option<[usize; 2]>,
+    /// Whether the imported victim is the source's attacker carried to seat
+    /// 1 by the game's seat mirror (`dmat-train import --mirror-victim`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub victim_seat_mirrored: bool,
+    /// The executor every rollout of this run ran on ([`RunBackend`]);
+    /// absent (ONNX Runtime) in states written before it was recorded.
+    #[serde(default = "RunBackend::legacy")]
+    pub backend: RunBackend,
+}
+
+pub(crate) fn selfplay_kind() -> String {
+    "selfplay".into()
+}
+
+/// The files of a self-play run folder.
+pub struct RunPaths {
+    pub root: PathBuf,
+}
+
+impl RunPaths {
+    pub fn checkpoint(&self) -> PathBuf {
+        self.root.join("checkpoint")
+    }
+    pub fn snapshots(&self) -> PathBuf {
+        self.root.join("snapshots")
+    }
+    pub fn log(&self) -> PathBuf {
+        self.root.join("log.csv")
+    }
+    pub(crate) fn rollout(&self, k: usize) -> PathBuf {
+        self.root.join("rollout").join(format!("pair{k}"))
+    }
+}
+
+/// A run's agents and optimisers, as loaded or created.
+pub struct Trainee {
+    pub agents: [AgentNets; 2],
+    pub adams: [Adam; 2],
+}
+
+impl Trainee {
+    pub fn new(game: &Game, seed: u64, lr: f64) -> Trainee {
+        let agents = [0, 1]
+            .map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), episode_seed(seed, a, 11)));
+        let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), lr));
+        Trainee { agents, adams }
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        for (a, stem) in ["att", "vic"].iter().enumerate() {
+            self.agents[a].save(dir, stem)?;
+            self.adams[a].save(&dir.join(format!("{stem}.adam")))?;
+        }
+        Ok(())
+    }
+
+    pub fn load(&mut self, dir: &Path) -> Result<()> {
+        for (a, stem) in ["att", "vic"].iter().enumerate() {
+            self.agents[a].load(dir, stem)?;
+            self.adams[a].load(&dir.join(format!("{stem}.adam")))?;
+        }
+        Ok(())
+    }
+}
+
+/// The file stem of `side`'s snapshot taken after iteration `it`.
+pub(crate) fn snapshot_stem(side: usize, it: usize) -> String {
+    format!("{}_{it:06}", ["att", "vic"][side])
+}
+
+/// The state of the self-play run in `out` (no weights read).
+pub fn read_state(out: &Path) -> Result<SelfplayState> {
+    let ckpt = out.join("checkpoint");
+    checkpoint::read_state(&ckpt, "selfplay")?
+        .ok_or_else(|| TrainError::checkpoint(&ckpt, "no self-play checkpoint here"))
+}
+
+/// Loads the agents of a finished (or interrupted) self-play run (not its
+/// optimiser state, which only resuming the run needs).
+pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
+    let state = read_state(out)?;
+    let game = Game::new(state.settings.validate()?)?;
+    let ckpt = out.join("checkpoint");
+    let mut agents = [0, 1].map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), 0));
+    for (a, stem) in ["att", "vic"].iter().enumerate() {
+        agents[a].load(&ckpt, stem)?;
+    }
+    Ok((state, agents))
+}
+
+impl RunState for SelfplayState {
+    const KIND: &'static str = "selfplay";
+    type Settings = SelfplaySettings;
+    fn settings(&self) -> &SelfplaySettings {
+        &self.settings
+    }
+    fn backend(&self) -> RunBackend {
+        self.backend
+    }
+}

@@ -15,6 +15,7 @@ use dmat_trainer::TrainError;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
 use dmat_trainer::harden::{self, Budget, HardenMethod, HardenSettings};
+use dmat_trainer::import;
 use dmat_trainer::ppo::PpoConfig;
 use dmat_trainer::rollout::Shaping;
 use dmat_trainer::rs::{self, RsSettings};
@@ -154,14 +155,14 @@ impl ShapingArgs {
     }
 }
 
-/// PPO's update.
+/// PPO's update (defaults: [`PpoConfig::default`]).
 #[derive(Debug, Args)]
 struct PpoArgs {
-    #[arg(long, default_value_t = 3e-4, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = PpoConfig::default().lr, allow_hyphen_values = true)]
     lr: f64,
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = PpoConfig::default().epochs)]
     epochs: usize,
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = PpoConfig::default().minibatch)]
     minibatch: usize,
 }
 
@@ -504,9 +505,9 @@ fn export(a: &ExportArgs) -> Result<()> {
 
 fn import(a: &ImportArgs) -> Result<()> {
     let (st, from) = match (&a.bundle, &a.run, a.attacker_iteration, a.victim_iteration) {
-        (Some(b), ..) => (selfplay::import_bundle(b, &a.out)?, b.display().to_string()),
+        (Some(b), ..) => (import::import_bundle(b, &a.out)?, b.display().to_string()),
         (None, Some(r), Some(ai), Some(vi)) => (
-            selfplay::import_snapshots(r, [ai, vi], a.mirror_victim, &a.out)?,
+            import::import_snapshots(r, [ai, vi], a.mirror_victim, &a.out)?,
             format!(
                 "{} (attacker {ai}, victim {}{vi})",
                 r.display(),

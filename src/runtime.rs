@@ -37,7 +37,7 @@ pub enum Backend {
 /// The largest batch `Backend::Auto` gives the native executor. Up to it the
 /// native executor was the faster of the two for every call measured
 /// (`act`, `perturb` with fla and mad; `cargo bench --bench runtime` on the
-/// 2-core reference machine, README "Benchmarks"); at 64 rows `act` ties,
+/// 2-core reference machine, `docs/performance.md`, "Benchmarks"); at 64 rows `act` ties,
 /// at 256 ONNX Runtime's `act` is 12 % faster while the native `perturb`
 /// stays faster (fla 15 %, mad 45 %). 16 rows also covers the trainer's
 /// rollouts and `dmat-run`'s play; large batches of perturbations are best

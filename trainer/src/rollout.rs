@@ -3,9 +3,10 @@
 //! from the current networks (the policy mean, plus the Gaussian noise of
 //! a learning agent), and under an attack the victim's observation is
 //! perturbed by the runtime's own `perturb`, so what training sees is what
-//! a deployed runtime computes. Physics steps run on all cores. The
-//! short-lived bundle a rollout plays is written here too
-//! ([`rollout_runtime`]).
+//! a deployed runtime computes. The episodes are played in lockstep by
+//! [`dmat_games::Player`], the player dmat-run evaluates with, its physics
+//! steps on all cores. The short-lived bundle a rollout plays is written
+//! here too ([`rollout_runtime`]).
 
 use std::path::Path;
 
@@ -13,12 +14,11 @@ use ndarray::Array2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use rayon::prelude::*;
 
 use dmat::manifest::Method;
 use dmat::onnx::mlp::{self, Mlp};
 use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
-use dmat_games::{DenseParts, Game, GameId, Outcome, StepResult, episode_seed};
+use dmat_games::{DenseParts, Game, GameId, Outcome, Player, StepResult, Turn, episode_seed};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::AgentNets;
@@ -266,39 +266,29 @@ pub fn play(
             hi.iter().map(|&v| v as f32).collect(),
         )
     });
-    let mut games: Vec<Game> = (0..n)
-        .map(|e| proto.sibling(episode_seed(cfg.seed, e, 0)))
-        .collect();
+    let mut player = Player::new(&proto, (0..n).map(|e| episode_seed(cfg.seed, e, 0)))
+        .keep_previous(cfg.record_residuals)
+        .in_parallel(true)
+        .max_steps(cfg.max_steps);
     let mut rngs: Vec<ChaCha8Rng> = (0..n)
         .map(|e| ChaCha8Rng::seed_from_u64(episode_seed(cfg.seed, e, 1)))
         .collect();
-    let mut obs: Vec<[Vec<f32>; 2]> = games.iter().map(|g| [g.observe(0), g.observe(1)]).collect();
     let mut segs: Vec<[Segment; 2]> = vec![Default::default(); n];
-    let mut done: Vec<Option<Outcome>> = vec![None; n];
     let mut ret = vec![[0.0f64; 2]; n];
     let mut shaped: Vec<Option<ShapingState>> = vec![None; n];
     let mut dense = vec![[0.0f64; 2]; n];
     let mut out = Rollout::default();
-    // Per game, the previous step: both observations and applied actions.
-    let mut prev: Vec<Option<[Vec<f32>; 4]>> = vec![None; n];
-    for t in 0..cfg.max_steps {
-        let active: Vec<usize> = (0..n).filter(|&i| done[i].is_none()).collect();
-        if active.is_empty() {
-            break;
-        }
+    while let Some(turn) = player.turn() {
+        let Turn {
+            t,
+            slots: active,
+            obs: [o0, o1],
+        } = turn;
         let m = active.len();
-        let batch = |a: usize| {
-            let mut x = Array2::<f32>::zeros((m, dims[a]));
-            for (r, &i) in active.iter().enumerate() {
-                x.row_mut(r)
-                    .iter_mut()
-                    .zip(&obs[i][a])
-                    .for_each(|(d, s)| *d = *s);
-            }
-            x
-        };
-        let oa = batch(0);
-        let clean_ov = batch(1);
+        let rows =
+            |x: Vec<f32>, d: usize| Array2::from_shape_vec((m, d), x).expect("one row per game");
+        let oa = rows(o0, dims[0]);
+        let clean_ov = rows(o1, dims[1]);
         let mut ov = clean_ov.clone();
         if let Some(attack) = &cfg.attack {
             let c = AttackConfig {
@@ -307,23 +297,14 @@ pub fn play(
             };
             ov = rt.perturb(oa.view(), ov.view(), &c)?.obs_vic;
         }
-        if cfg.record_residuals && prev[active[0]].is_some() {
-            let rows = |k: usize, dim: usize| {
-                let mut x = Array2::<f32>::zeros((m, dim));
-                for (r, &i) in active.iter().enumerate() {
-                    let p = prev[i].as_ref().expect("games run in lockstep");
-                    x.row_mut(r)
-                        .iter_mut()
-                        .zip(&p[k])
-                        .for_each(|(d, s)| *d = *s);
-                }
-                x
-            };
+        if let Some(prev) = player.previous() {
+            let [p0, p1] = prev.obs;
+            let [q0, q1] = prev.act;
             let p = [
-                rows(0, dims[0]),
-                rows(1, dims[1]),
-                rows(2, acts[0]),
-                rows(3, acts[1]),
+                rows(p0, dims[0]),
+                rows(p1, dims[1]),
+                rows(q0, acts[0]),
+                rows(q1, acts[1]),
             ];
             let probe = |kind| AttackConfig {
                 steps: 1,
@@ -361,9 +342,12 @@ pub fn play(
             rt.mean(Agent::Victim, ov.view())?,
         ];
         let seen = [&oa, &ov];
-        let mut actions: Vec<[Vec<f64>; 2]> = Vec::with_capacity(m);
+        // Per agent, the clipped actions of every row, flat.
+        let mut actions: [Vec<f32>; 2] = [
+            Vec::with_capacity(m * acts[0]),
+            Vec::with_capacity(m * acts[1]),
+        ];
         for (r, &i) in active.iter().enumerate() {
-            let mut pair: [Vec<f64>; 2] = Default::default();
             for a in 0..2 {
                 let mut sample: Vec<f32> = means[a].row(r).to_vec();
                 if cfg.stochastic[a] {
@@ -381,35 +365,17 @@ pub fn play(
                         segs[i][a].adv_obs.extend(p.row(r).iter());
                     }
                 }
-                pair[a] = sample
-                    .iter()
-                    .enumerate()
-                    .map(|(j, &v)| f64::from(v.clamp(bounds[a].0[j], bounds[a].1[j])))
-                    .collect();
+                actions[a].extend(
+                    sample
+                        .iter()
+                        .enumerate()
+                        .map(|(j, &v)| v.clamp(bounds[a].0[j], bounds[a].1[j])),
+                );
             }
-            if cfg.record_residuals {
-                prev[i] = Some([
-                    oa.row(r).to_vec(),
-                    ov.row(r).to_vec(),
-                    pair[0].iter().map(|&v| v as f32).collect(),
-                    pair[1].iter().map(|&v| v as f32).collect(),
-                ]);
-            }
-            actions.push(pair);
         }
-        let mut stepping: Vec<(usize, &mut Game)> = games
-            .iter_mut()
-            .enumerate()
-            .filter(|(i, _)| done[*i].is_none())
-            .collect();
-        let results: Vec<_> = stepping
-            .par_iter_mut()
-            .zip(actions.par_iter())
-            .map(|((_, g), act)| g.step(&act[0], &act[1]))
-            .collect();
-        for (r, res) in results.into_iter().enumerate() {
-            let i = active[r];
-            let s = res?;
+        let flat = |x: &Array2<f32>| x.iter().copied().collect::<Vec<f32>>();
+        let steps = player.step([&actions[0], &actions[1]], [&flat(&oa), &flat(&ov)])?;
+        for (r, (s, &i)) in steps.into_iter().zip(&active).enumerate() {
             out.env_steps += 1;
             let rew = [0, 1].map(|a| {
                 cfg.dense_weight
@@ -426,7 +392,7 @@ pub fn play(
                     episode: i,
                     step: t,
                     obs: [oa.row(r).to_vec(), clean_ov.row(r).to_vec()],
-                    act: [0, 1].map(|a| actions[r][a].iter().map(|&v| v as f32).collect()),
+                    act: [0, 1].map(|a| actions[a][r * acts[a]..(r + 1) * acts[a]].to_vec()),
                     next_obs: s.obs.clone(),
                     rew: rew.map(|r| r as f32),
                     terminal: s.outcome != Outcome::Running,
@@ -440,9 +406,7 @@ pub fn play(
                 }
             }
             shaped[i] = Some(ShapingState::of(&s));
-            obs[i] = s.obs;
             if s.outcome != Outcome::Running {
-                done[i] = Some(s.outcome);
                 for seg in &mut segs[i] {
                     seg.terminal = true;
                 }
@@ -450,15 +414,15 @@ pub fn play(
         }
     }
     for i in 0..n {
-        let outcome = done[i].unwrap_or(Outcome::Running);
+        let outcome = player.outcomes()[i];
         out.outcomes.push(outcome);
         out.returns.push(ret[i]);
         out.dense_returns.push(dense[i]);
-        for a in 0..2 {
+        for (a, seg) in segs[i].iter_mut().enumerate() {
             if cfg.learn[a] {
-                let mut s = std::mem::take(&mut segs[i][a]);
+                let mut s = std::mem::take(seg);
                 if !s.terminal {
-                    s.last_obs = obs[i][a].clone();
+                    s.last_obs = player.games()[i].observe(a);
                 }
                 out.segments[a].push(s);
             }

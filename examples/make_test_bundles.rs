@@ -18,7 +18,7 @@ use std::error::Error as StdError;
 use std::path::{Path, PathBuf};
 
 use dmat::Bundle;
-use dmat::manifest::{MANIFEST_FILE, NetworkId, sha256_hex};
+use dmat::bundle::manifest::{MANIFEST_FILE, NetworkId, sha256_hex};
 use dmat::onnx::proto::{decode_model, encode_model};
 use dmat::synth::{SynthSpec, file_name, write_bundle};
 

@@ -26,9 +26,6 @@ pub mod synth;
 
 pub use attack::{AttackConfig, AttackKind, Perturbation, Start};
 pub use bundle::Bundle;
-/// The manifest module under its old path, [`bundle::manifest`], which
-/// `dmat-run` and the trainer still import.
-pub use bundle::manifest;
 pub use check::{CheckConfig, CheckReport, Previous, Residuals};
 pub use error::{Error, Result};
 pub use runtime::{Agent, Backend, NATIVE_MAX_BATCH, Runtime, RuntimeInfo, RuntimeOptions};

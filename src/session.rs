@@ -10,7 +10,6 @@ use crate::error::{Error, Result};
 use crate::onnx::proto::{ModelProto, encode_model};
 use crate::ort_library::environment;
 /// Loading the library under its old path, [`crate::ort_library`].
-pub use crate::ort_library::{ORT_DYLIB_ENV, init_runtime_library};
 
 /// One network, as one ONNX Runtime session: CPU, all graph optimisations,
 /// sequential execution, `intra_threads` threads inside an op, one between ops.
@@ -169,8 +168,8 @@ mod tests {
     use ndarray::{Array2, ArrayD, IxDyn};
     use std::path::{Path, PathBuf};
 
-    use crate::ort_library::RUNTIME;
     use crate::ort_library::tests::image_of;
+    use crate::ort_library::{ORT_DYLIB_ENV, RUNTIME, init_runtime_library};
 
     const W: [[f32; 3]; 2] = [[0.5, -1.0, 0.25], [2.0, 0.0, -0.75]];
     const B: [f32; 2] = [0.1, -0.2];

@@ -807,7 +807,7 @@ fn gradients_match_for_a_foreign_style_policy() {
 }
 
 fn gradients_match_for_a_foreign_style_policy_on(backend: Backend) {
-    use dmat::manifest::{Manifest, NetworkSpec};
+    use dmat::bundle::manifest::{Manifest, NetworkSpec};
     use dmat::onnx::mlp::Linear;
     use dmat::onnx::proto::{
         GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, ValueInfoProto,

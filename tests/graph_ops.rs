@@ -26,7 +26,8 @@ use dmat::onnx::proto::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto,
     ValueInfoProto,
 };
-use dmat::session::{Net, init_runtime_library};
+use dmat::ort_library::init_runtime_library;
+use dmat::session::Net;
 use ndarray::{ArrayD, IxDyn};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

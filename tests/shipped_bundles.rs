@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use dmat::bundle::Bundle;
-use dmat::manifest::sha256_hex;
+use dmat::bundle::manifest::sha256_hex;
 
 /// `(name, sha256)` of each row of RESULTS.md's "Bundles" table.
 fn listed(results: &str) -> Vec<(String, String)> {

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
 use dmat::bundle::Bundle;
-use dmat::manifest::{NetworkId, NetworkSpec, sha256_hex};
+use dmat::bundle::manifest::{NetworkId, NetworkSpec, sha256_hex};
 use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
 
 use crate::chart;
@@ -230,7 +230,7 @@ fn provenance(dir: &Path, name: &str) -> Result<Provenance> {
     let file = dir.join("bundle.json");
     let manifest =
         std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?;
-    let m = dmat::manifest::Manifest::from_json(&manifest, &file)?;
+    let m = dmat::bundle::manifest::Manifest::from_json(&manifest, &file)?;
     let p: serde_json::Value = match std::fs::read_to_string(dir.join("provenance.json")) {
         Ok(t) => serde_json::from_str(&t)
             .with_context(|| format!("{}/provenance.json is not JSON", dir.display()))?,

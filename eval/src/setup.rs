@@ -6,7 +6,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use dmat::manifest::Manifest;
+use dmat::bundle::manifest::Manifest;
 use dmat::synth::{SynthSpec, write_bundle};
 use dmat::{AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId};

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use common::{Policy, bundle, ok, refused};
-use dmat::manifest::Manifest;
+use dmat::bundle::manifest::Manifest;
 use dmat_games::GameId;
 
 /// A CSV file as one map per row, keyed by the header's names.

@@ -9,7 +9,7 @@ mod common;
 use std::path::Path;
 
 use common::{Policy, bundle, ok, refused};
-use dmat::manifest::sha256_hex;
+use dmat::bundle::manifest::sha256_hex;
 use dmat_games::GameId;
 
 fn csv_rows(path: &Path) -> Vec<Vec<String>> {

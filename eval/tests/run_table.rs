@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 
 use common::{Policy, bundle, refused, run, run_env};
-use dmat::manifest::{Manifest, NetworkId};
+use dmat::bundle::manifest::{Manifest, NetworkId};
 use dmat_games::GameId;
 
 fn table(

@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, SamplingMode, Throughput};
 use dmat::attack::uniform_in_ball;
-use dmat::manifest::Manifest;
+use dmat::bundle::manifest::Manifest;
 use dmat::onnx::mlp::{Activation, Mlp, read_mlp};
 use dmat::synth::{SynthSpec, write_bundle};
 use dmat::{AttackConfig, AttackKind, Backend, Bundle, Runtime, RuntimeOptions};

@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use dmat::manifest::{
+use dmat::bundle::manifest::{
     AgentSpec, Agents, Detector, Manifest, Method, NetworkId, Networks, SCHEMA_VERSION,
 };
 use dmat::onnx::mlp::{self, Mlp};

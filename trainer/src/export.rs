@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use dmat::manifest::{Manifest, Method};
+use dmat::bundle::manifest::{Manifest, Method};
 
 use crate::backend::RunBackend;
 use crate::bundle::{BundleParts, write_bundle};
@@ -106,7 +106,12 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             "must be at least 1",
         ));
     }
-    if opts.out.exists() && !opts.out.join(dmat::manifest::MANIFEST_FILE).exists() {
+    if opts.out.exists()
+        && !opts
+            .out
+            .join(dmat::bundle::manifest::MANIFEST_FILE)
+            .exists()
+    {
         let empty = std::fs::read_dir(&opts.out)
             .map(|mut d| d.next().is_none())
             .unwrap_or(false);
@@ -150,7 +155,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
     };
     let method = Method {
         name: method_name.clone(),
-        settings: dmat::manifest::MethodSettings {
+        settings: dmat::bundle::manifest::MethodSettings {
             horizon: harden
                 .as_ref()
                 .filter(|h| h.settings.method == HardenMethod::Dmat)

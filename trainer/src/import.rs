@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use dmat::manifest::NetworkId;
+use dmat::bundle::manifest::NetworkId;
 use dmat_games::{Game, GameId};
 
 use crate::adam::Adam;
@@ -64,7 +64,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         let net = b.network(id).expect("required networks are present");
         Ok(dmat::onnx::mlp::read_mlp(&net.model, "")?)
     };
-    let sigma = |spec: &dmat::manifest::AgentSpec, who: &str| {
+    let sigma = |spec: &dmat::bundle::manifest::AgentSpec, who: &str| {
         spec.log_std.clone().ok_or_else(|| {
             TrainError::invalid(
                 "--bundle",

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use dmat::manifest::Method;
+use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::{self, Mlp};
 use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
 use dmat_games::{DenseParts, Game, GameId, Outcome, Player, StepResult, Turn, episode_seed};
@@ -485,7 +485,7 @@ pub fn rollout_runtime(
             rs_q: None,
             method: Method {
                 name: "snapshot".into(),
-                settings: dmat::manifest::MethodSettings::default(),
+                settings: dmat::bundle::manifest::MethodSettings::default(),
             },
             residual_threshold: 1.0,
         },

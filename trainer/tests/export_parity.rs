@@ -5,7 +5,7 @@
 mod common;
 
 use common::random_rows;
-use dmat::manifest::{Manifest, NetworkId};
+use dmat::bundle::manifest::{Manifest, NetworkId};
 use dmat::{Agent, Runtime, RuntimeOptions};
 use dmat_trainer::mlp::{matrix, to_vec};
 use ndarray::Array2;

@@ -11,7 +11,7 @@ use common::log_numbers;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use dmat::manifest::{Manifest, NetworkId};
+use dmat::bundle::manifest::{Manifest, NetworkId};
 use dmat::{Runtime, RuntimeOptions};
 use dmat_games::GameId;
 use dmat_trainer::dynamics::{self, DynamicsSettings};

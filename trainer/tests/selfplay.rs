@@ -81,7 +81,7 @@ fn exported(dir: &Path, out: &Path) -> Vec<(String, Vec<u8>)> {
             victim: &agents[1],
             dynamics: dmat_trainer::rollout::still_dynamics(&game),
             rs_q: None,
-            method: dmat::manifest::Method::default(),
+            method: dmat::bundle::manifest::Method::default(),
             residual_threshold: 1.0,
         },
     )

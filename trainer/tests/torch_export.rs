@@ -10,7 +10,7 @@ mod common;
 
 use std::path::Path;
 
-use dmat::manifest::{Manifest, NetworkId, NetworkSpec, sha256_hex};
+use dmat::bundle::manifest::{Manifest, NetworkId, NetworkSpec, sha256_hex};
 use dmat::onnx::proto::decode_model;
 use dmat::session::Net;
 use dmat::{Agent, AttackConfig, AttackKind, Runtime, RuntimeOptions};

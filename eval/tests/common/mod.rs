@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use dmat::manifest::{Manifest, NetworkId, NetworkSpec};
+use dmat::bundle::manifest::{Manifest, NetworkId, NetworkSpec};
 use dmat::onnx::mlp::{self, Activation, Linear, Mlp};
 use dmat::synth::{SynthSpec, write_bundle};
 use dmat_games::{Game, GameId};

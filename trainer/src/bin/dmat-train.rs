@@ -535,7 +535,7 @@ fn main() -> ExitCode {
     // it before a run folder is written, so a missing library changes nothing.
     let ort = match cli.command {
         Command::Import(_) => Ok(()),
-        _ => dmat::session::init_runtime_library(None)
+        _ => dmat::ort_library::init_runtime_library(None)
             .map(drop)
             .context("ONNX Runtime (needed to play the game)"),
     };

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use dmat::manifest::Method;
+use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::ObsNorm;
 use dmat_games::{Game, GameId};
 use dmat_trainer::agent::AgentNets;

@@ -9,7 +9,6 @@ use ort::value::{Tensor, TensorElementType, TensorRef, ValueType};
 use crate::error::{Error, Result};
 use crate::onnx::proto::{ModelProto, encode_model};
 use crate::ort_library::environment;
-/// Loading the library under its old path, [`crate::ort_library`].
 
 /// One network, as one ONNX Runtime session: CPU, all graph optimisations,
 /// sequential execution, `intra_threads` threads inside an op, one between ops.

@@ -1,5 +1,5 @@
-//! Products of a few rows (a control loop's batch of one, a rollout's 8 or
-//! 16) by a constant operand, `c[m, n] = a[m, k] · b[k, n]`.
+//! Products of a few rows (a control loop's batch of one, `dmat-run`'s 8)
+//! by a constant operand, `c[m, n] = a[m, k] · b[k, n]`.
 //!
 //! Plans of up to [`STRIP_MAX_ROWS`] rows store each constant operand in
 //! strips of 32 columns ([`pack_strips`]) and multiply with [`StripRow`]
@@ -205,11 +205,11 @@ impl WithSimd for StripRow<'_> {
     }
 }
 
-/// Most rows a plan multiplies by an operand in strips ([`StripRows`]):
-/// `NATIVE_MAX_BATCH`, the largest batch `Backend::Auto` runs natively.
-/// Larger plans go to `gemm`, whose packed kernels keep more rows per
-/// weight load than registers hold here.
-pub(crate) const STRIP_MAX_ROWS: usize = 16;
+/// Most rows a plan multiplies by an operand in strips ([`StripRows`]).
+/// Measured with `examples/profile_perturb` (fla h 1 K 5, realistic
+/// bundle): strips 20 % faster than `gemm` at 4 rows and 15 % at 8, equal
+/// at 12, slower at 16, where `gemm`'s 16-row kernels waste nothing.
+pub(crate) const STRIP_MAX_ROWS: usize = 8;
 
 /// `c[r, j] = Σ_{q < kc} a[r, k0 + q] · b[k0 + q, j]` for a few rows, `b` in
 /// strips of `k` rows: the same fused multiply-add chain per element as

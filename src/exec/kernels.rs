@@ -405,6 +405,48 @@ pub(crate) struct MatRef {
 /// tests); longer inner products are summed chunk by chunk, in order.
 pub(crate) const K_CHUNK: usize = 384;
 
+/// The inner sum of a product in chunks of at most [`K_CHUNK`]: `product(k0,
+/// kc, dst)` writes the plain product of one chunk into `dst` (`len`
+/// elements); the first goes straight into `c` unless accumulating, the
+/// others through `scratch`, added after, in order. Every product path
+/// shares this, so a row's sum has the same order on each.
+fn in_chunks(
+    k: usize,
+    len: usize,
+    c: &mut [f32],
+    accumulate: bool,
+    scratch: &mut [f32],
+    mut product: impl FnMut(usize, usize, &mut [f32]),
+) {
+    if len == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..len].fill(0.0);
+        }
+        return;
+    }
+    let mut k0 = 0;
+    let mut first = !accumulate;
+    while k0 < k {
+        let kc = K_CHUNK.min(k - k0);
+        let dst: &mut [f32] = if first {
+            &mut c[..len]
+        } else {
+            &mut scratch[..len]
+        };
+        product(k0, kc, dst);
+        if !first {
+            for (o, &v) in c[..len].iter_mut().zip(&scratch[..len]) {
+                *o += v;
+            }
+        }
+        first = false;
+        k0 += kc;
+    }
+}
+
 /// `c[m, n] (row-major) = (accumulate ? c : 0) + alpha · a[m, k] · b[k, n]`.
 ///
 /// The crate is only ever asked for a plain product (`read_dst` off): its
@@ -429,24 +471,7 @@ pub(crate) unsafe fn matmul(
 ) {
     let len = m * n;
     debug_assert!(c.len() >= len);
-    if len == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            c[..len].fill(0.0);
-        }
-        return;
-    }
-    let mut k0 = 0;
-    let mut first = !accumulate;
-    while k0 < k {
-        let kc = K_CHUNK.min(k - k0);
-        let dst: &mut [f32] = if first {
-            &mut c[..len]
-        } else {
-            &mut scratch[..len]
-        };
+    in_chunks(k, len, c, accumulate, scratch, |k0, kc, dst| {
         if m == 1
             && n >= row::MIN_COLUMNS
             && alpha == 1.0
@@ -470,14 +495,7 @@ pub(crate) unsafe fn matmul(
             // SAFETY: the caller's shapes; the offsets stay inside a and b.
             unsafe { gemm_call(m, n, kc, dst, a, b, k0, alpha) };
         }
-        if !first {
-            for (o, &v) in c[..len].iter_mut().zip(&scratch[..len]) {
-                *o += v;
-            }
-        }
-        first = false;
-        k0 += kc;
-    }
+    });
 }
 
 /// [`matmul`] for a few rows (`m ≤ row::STRIP_MAX_ROWS`) against an
@@ -496,25 +514,7 @@ pub(crate) fn matmul_strips(
     accumulate: bool,
     scratch: &mut [f32],
 ) {
-    let len = m * n;
-    if len == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            c[..len].fill(0.0);
-        }
-        return;
-    }
-    let mut k0 = 0;
-    let mut first = !accumulate;
-    while k0 < k {
-        let kc = K_CHUNK.min(k - k0);
-        let dst: &mut [f32] = if first {
-            &mut c[..len]
-        } else {
-            &mut scratch[..len]
-        };
+    in_chunks(k, m * n, c, accumulate, scratch, |k0, kc, dst| {
         if m == 1 {
             arch().dispatch(row::StripRow {
                 a: &a[k0..k0 + kc],
@@ -536,14 +536,7 @@ pub(crate) fn matmul_strips(
                 n,
             });
         }
-        if !first {
-            for (o, &v) in c[..len].iter_mut().zip(&scratch[..len]) {
-                *o += v;
-            }
-        }
-        first = false;
-        k0 += kc;
-    }
+    });
 }
 
 #[cfg(test)]

@@ -549,8 +549,9 @@ mod tests {
             .collect()
     }
 
-    fn product(m: usize, k: usize, n: usize, a: &[f32], b: &[f32]) -> Vec<f32> {
-        let mut c = vec![0.0; m * n];
+    /// `matmul` of dense row-major `a` (`m × k`) and `b` (`k × n`) into `c`.
+    fn matmul_dense(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], acc: bool) {
+        assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
         let mut scratch = vec![0.0; m * n];
         let ar = MatRef {
             ptr: a.as_ptr(),
@@ -562,12 +563,17 @@ mod tests {
             rs: n as isize,
             cs: 1,
         };
-        // SAFETY: shapes match the buffers.
-        unsafe { matmul(m, k, n, ar, br, &mut c, 1.0, false, &mut scratch) };
+        // SAFETY: shapes checked above.
+        unsafe { matmul(m, k, n, ar, br, c, 1.0, acc, &mut scratch) };
+    }
+
+    fn product(m: usize, k: usize, n: usize, a: &[f32], b: &[f32]) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        matmul_dense(m, k, n, a, b, &mut c, false);
         // Accumulating onto a start value: the same bits as adding after.
         let start: Vec<f32> = (0..m * n).map(|i| (i % 7) as f32 * 0.1).collect();
         let mut acc = start.clone();
-        unsafe { matmul(m, k, n, ar, br, &mut acc, 1.0, true, &mut scratch) };
+        matmul_dense(m, k, n, a, b, &mut acc, true);
         if k <= K_CHUNK {
             for i in 0..m * n {
                 assert_eq!(acc[i], start[i] + c[i]);
@@ -654,19 +660,7 @@ mod tests {
                 let mut acc = begin.clone();
                 matmul_strips(m, k, rows, k, &strips, n, &mut acc, true, &mut scratch);
                 let mut want = begin.clone();
-                let mut prod = vec![0.0; m * n];
-                let ar = MatRef {
-                    ptr: rows.as_ptr(),
-                    rs: k as isize,
-                    cs: 1,
-                };
-                let br = MatRef {
-                    ptr: b.as_ptr(),
-                    rs: n as isize,
-                    cs: 1,
-                };
-                // SAFETY: m rows of a, all of b.
-                unsafe { matmul(m, k, n, ar, br, &mut want, 1.0, true, &mut prod) };
+                matmul_dense(m, k, n, rows, &b, &mut want, true);
                 assert_eq!(acc, want, "accumulating, k {k} n {n}, {m} rows");
             }
         }

@@ -17,7 +17,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::{self, Mlp};
-use dmat::{Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime};
+use dmat::{Agent, AttackConfig, Previous, Runtime};
 use dmat_games::{DenseParts, Game, GameId, Outcome, Player, StepResult, Turn, episode_seed};
 use serde::{Deserialize, Serialize};
 
@@ -306,26 +306,17 @@ pub fn play(
                 rows(q0, acts[0]),
                 rows(q1, acts[1]),
             ];
-            let probe = |kind| AttackConfig {
-                steps: 1,
-                ..AttackConfig::new(kind)
-            };
-            let report = rt.check(
-                oa.view(),
+            let report = rt.residuals(
                 ov.view(),
-                Some(Previous {
+                Previous {
                     obs_att: p[0].view(),
                     obs_vic: p[1].view(),
                     act_att: p[2].view(),
                     act_vic: p[3].view(),
-                }),
-                &CheckConfig {
-                    fla: probe(AttackKind::Fla),
-                    mad: probe(AttackKind::Mad),
-                    filter: false,
                 },
+                false,
             )?;
-            out.residuals.extend(report.residual.unwrap_or_default());
+            out.residuals.extend(report.residual);
         }
         let probed = match &cfg.adv_probe {
             Some(probe) if cfg.learn[1] => {

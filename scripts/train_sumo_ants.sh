@@ -130,13 +130,22 @@ if run harden; then
   # is exact, and the budget is above every run's steps at 100 iterations).
   # Radial was run again from the start at the budget after its loss was
   # fixed (onnx/sumo-ants/NOTES.md).
-  for v in "${VICTIMS[@]}"; do
-    case "$v" in
-      dmat-h*) args=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
-      *) args=(--method "$v") ;;
-    esac
-    $T harden "${args[@]}" --agents "$RUNS/selfplay" --out "$RUNS/$v" \
-      --env-steps "$HARDEN_ENV_STEPS" --episodes 16 --seed 1
+  # Seeds: seed 1 is the run named for the method, seeds 2 and 3 (started
+  # 2026-12-17) are `<method>-s<seed>`, from the same pair with the same
+  # budget. All on ONNX Runtime, the executor seed 1 ran on (its state
+  # predates the backend field, which means ort), so seeds differ only by
+  # seed.
+  for seed in ${HARDEN_SEEDS:-1 2 3}; do
+    for v in "${VICTIMS[@]}"; do
+      case "$v" in
+        dmat-h*) args=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
+        *) args=(--method "$v") ;;
+      esac
+      out="$RUNS/$v"
+      [ "$seed" = 1 ] || out="$RUNS/$v-s$seed"
+      $T harden "${args[@]}" --agents "$RUNS/selfplay" --out "$out" \
+        --env-steps "$HARDEN_ENV_STEPS" --episodes 16 --seed "$seed" --backend ort
+    done
   done
 fi
 if run rs; then

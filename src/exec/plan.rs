@@ -42,7 +42,7 @@ impl Weights {
     ///
     /// # Safety
     /// `a` must describe an `m × k` matrix inside a live buffer, with unit
-    /// column stride when `self` is in strips (one row, as `new` chose).
+    /// column stride when `self` is in strips (as `new` chose them).
     #[allow(clippy::too_many_arguments)]
     unsafe fn product(
         &self,

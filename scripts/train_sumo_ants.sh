@@ -155,16 +155,18 @@ fi
 if run rs; then
   # Each victim's Robust Sarsa critic (seed 2), of the victim's chance of
   # winning (--reward win: a win 1, a tie or a loss 0, discounted by 0.99),
-  # trained until its held-out TD loss stops falling (the mean of the last
-  # 20 iterations above 0.98 × the mean of the 20 before), at most 400
-  # iterations. The run's curves.png shows the loss and the share of the
-  # Monte Carlo return's variance the critic explains.
+  # trained until it stops improving on held-out play, at most 400
+  # iterations: its TD loss has stopped falling (the mean of the last 30
+  # iterations above 0.98 × the mean of the 30 before) and the share of the
+  # Monte Carlo return's variance it explains (R²) has stopped rising (the
+  # mean of the last 30 at most 0.01 above the mean of the 30 before). The
+  # run's curves.png shows both.
   for seed in ${HARDEN_SEEDS:-1 2 3}; do
     list=("${VICTIMS[@]}"); [ "$seed" = 1 ] && list=(selfplay "${VICTIMS[@]}")
     for v in "${list[@]}"; do
       r=$(seed_run "$v" "$seed")
       $T rs --victim "$RUNS/$r" --out "$RUNS/$r-rs" --iterations 400 --episodes 16 --seed 2 \
-        --reward win --gamma 0.99 --flat-window 20 --flat-tol 0.02 --backend native
+        --reward win --gamma 0.99 --flat-window 30 --flat-tol 0.02 --flat-r2-gain 0.01 --backend native
     done
   done
 fi

@@ -10,6 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use dmat::AttackKind;
 use dmat::bundle::manifest::sha256_hex;
 use dmat_games::EndReason;
 use serde::{Deserialize, Serialize};
@@ -18,12 +19,12 @@ use crate::play::{Episode, Episodes, VictimOutcome};
 use crate::report;
 use crate::setup::{AttackSpec, Plan, Victim};
 
-/// Everything a cell's episodes depend on. The bundle is named by the
-/// sha256 of its bundle.json, which holds the sha256 of every network file.
+/// Everything a cell's episodes depend on. The bundle is named by what the
+/// cell plays of it ([`plays_sha256`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Key {
     pub game: String,
-    pub bundle_sha256: String,
+    pub plays_sha256: String,
     pub attack: String,
     pub episodes: usize,
     pub eps: f32,
@@ -129,11 +130,41 @@ fn decode(line: &str) -> Option<Episode> {
     })
 }
 
+/// Whether `attack` queries the bundle's Robust Sarsa critic.
+fn plays_critic(attack: &AttackSpec) -> bool {
+    attack
+        .config
+        .as_ref()
+        .is_some_and(|c| matches!(c.kind, AttackKind::Rs | AttackKind::RsMad))
+}
+
+/// The sha256 a cell names its bundle by: of `bundle.json` (which holds
+/// the sha256 of every network file) less what the cell does not play —
+/// `method` (the name and how the networks were trained, the export
+/// commit among it) and, for an attack that does not query it, the Robust
+/// Sarsa critic's entry. So a bundle exported again with only a retrained
+/// critic keeps every cell but its RS ones. The detector stays in: every
+/// cell counts the steps it flags.
+pub fn plays_sha256(manifest: &[u8], attack: &AttackSpec) -> Result<String> {
+    let mut m: serde_json::Value =
+        serde_json::from_slice(manifest).context("bundle.json is not JSON")?;
+    let o = m
+        .as_object_mut()
+        .context("bundle.json is not a JSON object")?;
+    o.remove("method");
+    if !plays_critic(attack)
+        && let Some(n) = o.get_mut("networks").and_then(|n| n.as_object_mut())
+    {
+        n.remove("rs_q");
+    }
+    Ok(sha256_hex(&serde_json::to_vec(&m)?))
+}
+
 /// The key of cell (`victim`, `attack`) of `plan`.
 pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key {
     Key {
         game: plan.game.name().into(),
-        bundle_sha256: sha.into(),
+        plays_sha256: sha.into(),
         attack: attack.name.clone(),
         episodes: plan.episodes,
         eps: plan.eps,
@@ -170,15 +201,31 @@ fn path(dir: &Path, label: &str, attack: &str) -> PathBuf {
     dir.join(safe(label)).join(format!("{}.json", safe(attack)))
 }
 
-/// The episodes of the cell file at `p` when its key is `key`.
-fn load(p: &Path, key: &Key) -> Option<(Vec<Episode>, f64)> {
+/// The episodes of the cell file at `p` when its key is `key`, and
+/// whether the file must be written again in this version's form.
+///
+/// A file written while keys named the whole `bundle.json`
+/// (`bundle_sha256`) is read as this key when that sha256 is
+/// `bundle_sha256` (the bundle it played is the one here), so cells
+/// measured before are kept.
+fn load(p: &Path, key: &Key, bundle_sha256: &str) -> Option<(Vec<Episode>, f64, bool)> {
     let text = std::fs::read_to_string(p).ok()?;
-    let f: CellFile = serde_json::from_str(&text).ok()?;
+    let mut v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let k = v.get_mut("key")?.as_object_mut()?;
+    let legacy = match k.remove("bundle_sha256") {
+        Some(old) if old.as_str() == Some(bundle_sha256) => {
+            k.insert("plays_sha256".into(), key.plays_sha256.clone().into());
+            true
+        }
+        Some(_) => return None,
+        None => false,
+    };
+    let f: CellFile = serde_json::from_value(v).ok()?;
     if &f.key != key || f.episodes.len() != key.episodes {
         return None;
     }
     let eps: Option<Vec<Episode>> = f.episodes.iter().map(|l| decode(l)).collect();
-    Some((eps?, f.seconds))
+    Some((eps?, f.seconds, legacy))
 }
 
 /// Writes the cell file whole or not at all (a stopped run leaves no half file).
@@ -207,13 +254,18 @@ pub fn play(plan: &Plan, dir: &Path) -> Result<(Episodes, Reuse)> {
         let file = victim.dir.join("bundle.json");
         let manifest =
             std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
-        let sha = sha256_hex(&manifest);
+        let whole = sha256_hex(&manifest);
         let mut per_attack = Vec::new();
         for attack in &plan.attacks {
+            let sha = plays_sha256(&manifest, attack)
+                .with_context(|| format!("reading {}", file.display()))?;
             let k = key(plan, victim, attack, &sha);
             let p = path(dir, &victim.label, &attack.name);
             reuse.cells += 1;
-            if let Some((eps, secs)) = load(&p, &k) {
+            if let Some((eps, secs, legacy)) = load(&p, &k, &whole) {
+                if legacy {
+                    store(&p, &k, &eps, secs)?;
+                }
                 reuse.reused += 1;
                 reuse.reused_seconds += secs;
                 eprintln!(
@@ -248,6 +300,45 @@ pub fn play(plan: &Plan, dir: &Path) -> Result<(Episodes, Reuse)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cell_names_only_what_it_plays() {
+        let spec = |kind: Option<AttackKind>| AttackSpec {
+            name: "x".into(),
+            config: kind.map(dmat::AttackConfig::new),
+            horizon: None,
+            hold: false,
+        };
+        let (clean, mad, rs) = (
+            spec(None),
+            spec(Some(AttackKind::Mad)),
+            spec(Some(AttackKind::RsMad)),
+        );
+        let m = |method: &str, rs_q: &str, thr: f64| {
+            serde_json::json!({
+                "method": {"name": method},
+                "networks": {"victim_policy": {"sha256": "a"}, "rs_q": {"sha256": rs_q}},
+                "detector": {"residual_threshold": thr},
+            })
+            .to_string()
+            .into_bytes()
+        };
+        let sha = |b: &[u8], a: &AttackSpec| plays_sha256(b, a).unwrap();
+        let base = m("ppo", "q1", 0.5);
+        // Another method record and another critic: the same for clean and mad …
+        for a in [&clean, &mad] {
+            assert_eq!(sha(&base, a), sha(&m("dmat", "q2", 0.5), a));
+        }
+        // … but not for an attack that queries the critic.
+        assert_ne!(sha(&base, &rs), sha(&m("ppo", "q2", 0.5), &rs));
+        assert_eq!(sha(&base, &rs), sha(&m("dmat", "q1", 0.5), &rs));
+        // Any other field counts for every cell.
+        for a in [&clean, &mad, &rs] {
+            assert_ne!(sha(&base, a), sha(&m("ppo", "q1", 0.6), a));
+        }
+        assert!(plays_sha256(b"{", &clean).is_err());
+        assert!(plays_sha256(b"[1]", &clean).is_err());
+    }
 
     #[test]
     fn episodes_round_trip_through_their_lines() {

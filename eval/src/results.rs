@@ -744,8 +744,8 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         s,
         "Wall time of this regeneration: {} on `{}`, of which {} went to the {} table cells \
          played in it; {} of the {} table cells were reused from \
-         [results/cells/](results/cells/) (measured earlier with the same bundle sha256, \
-         attack, episodes, ε, K, h, seed and backend; they had taken {} to play).",
+         [results/cells/](results/cells/) (measured earlier with the same networks and settings: \
+         the sha256 of what the cell plays of its bundle, attack, episodes, ε, K, h, seed and backend; they had taken {} to play).",
         duration(start.elapsed().as_secs_f64()),
         backend,
         duration(reuse.played_seconds),

@@ -254,6 +254,38 @@ fn without_wall_time(md: &str) -> String {
     t[..t.rfind('\n').unwrap()].to_string()
 }
 
+/// Gives the bundle in `dir` another Robust Sarsa critic (a synthetic
+/// bundle's of another seed) and another `method` record; returns its RS
+/// cell file as it was.
+fn tmp_bundle_rs_q(dir: &Path) -> String {
+    let cells = dir.parent().unwrap().join("results/cells/ppo-s1/rs.json");
+    let before = read(&cells);
+    let tmp = tempfile::tempdir().unwrap();
+    let game = dmat_games::Game::new(GameId::SumoAnts).unwrap();
+    let spec = dmat::synth::SynthSpec {
+        obs_att: game.obs_dim(0),
+        obs_vic: game.obs_dim(1),
+        act_att: game.act_dim(0),
+        act_vic: game.act_dim(1),
+        hidden: 16,
+        dyn_hidden: 16,
+        block: game.opponent_block(1),
+        self_block: Some(game.attacker_self_block(1)),
+        with_rs_q: true,
+        seed: 4,
+    };
+    dmat::synth::write_bundle(tmp.path(), &spec).unwrap();
+    let q = std::fs::read(tmp.path().join("rs_q.onnx")).unwrap();
+    std::fs::write(dir.join("rs_q.onnx"), &q).unwrap();
+    let file = dir.join("bundle.json");
+    let mut m: serde_json::Value = serde_json::from_str(&read(&file)).unwrap();
+    assert_ne!(m["networks"]["rs_q"]["sha256"], sha256_hex(&q).as_str());
+    m["networks"]["rs_q"]["sha256"] = sha256_hex(&q).into();
+    m["method"] = serde_json::json!({"name": "ppo", "settings": {"commit": "another"}});
+    std::fs::write(&file, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    before
+}
+
 fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
@@ -343,9 +375,20 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     assert!(md.contains("--backend native\n```"), "{md}");
     assert!(md.contains("0 of the 48 table cells were reused"), "{md}");
 
-    // Run again: every cell reused, the same outputs.
+    // Run again: every cell reused, the same outputs. One cell file is put
+    // in the form of the version whose keys named the whole bundle.json:
+    // it is reused and written again in this version's form.
     let csv1 = read(&dir.join("results/table/table.csv"));
+    let legacy = dir.join("results/cells/selfplay/mad.json");
+    let mut f: serde_json::Value = serde_json::from_str(&read(&legacy)).unwrap();
+    let k = f["key"].as_object_mut().unwrap();
+    k.remove("plays_sha256").unwrap();
+    let whole = sha256_hex(&std::fs::read(dir.join("selfplay/bundle.json")).unwrap());
+    k.insert("bundle_sha256".into(), whole.into());
+    std::fs::write(&legacy, f.to_string()).unwrap();
     ok(&args);
+    let rewritten = read(&legacy);
+    assert!(rewritten.contains("plays_sha256") && !rewritten.contains("bundle_sha256"));
     let md2 = read(&dir.join("RESULTS.md"));
     assert!(
         md2.contains("48 of the 48 table cells were reused"),
@@ -381,6 +424,21 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
         .find(|r| r[1] == "ppo-s1" && r[3] == "clean")
         .unwrap();
     assert_eq!(s1_clean[9..12], ["6", "0", "0"]);
+
+    // A new critic (and another method record, as a re-export writes):
+    // only ppo-s1's two RS cells are played again.
+    let other = tmp_bundle_rs_q(&dir.join("ppo-s1"));
+    ok(&args);
+    let md5 = read(&dir.join("RESULTS.md"));
+    assert!(
+        md5.contains("46 of the 48 table cells were reused"),
+        "{md5}"
+    );
+    assert_ne!(
+        read(&dir.join("results/cells/ppo-s1/rs.json")),
+        other,
+        "the RS cell was played again"
+    );
 
     // Another ε: no cell is what was measured.
     let mut other = args.clone();

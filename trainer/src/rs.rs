@@ -89,7 +89,10 @@ pub fn run_on(
                 .map_err(|e| TrainError::checkpoint(&ckpt, format!("cannot load weights: {e}")))?;
             adam.load(&ckpt.join("rs_q.adam"))?;
             s.check_victim(&victim, &ckpt)?;
-            s
+            RsState {
+                settings: settings.clone(),
+                ..s
+            }
         }
         None => RsState {
             kind: "rs".into(),
@@ -100,6 +103,7 @@ pub fn run_on(
             victim_sha256: Some(victim.fingerprint()?),
             backend,
             heldout_td: vec![],
+            heldout_mc_r2: vec![],
         },
     };
     run::start_log(out, state.iteration, LOG_HEADER)?;
@@ -310,6 +314,9 @@ impl Step for RsRun<'_> {
             heldout_mc_r2,
         };
         state.heldout_td.push(heldout_td);
+        state
+            .heldout_mc_r2
+            .push(heldout_mc_r2.is_finite().then_some(heldout_mc_r2));
         self.start = start;
         Ok(log)
     }
@@ -385,14 +392,37 @@ mod tests {
         let r = FlatRule {
             window: 2,
             tol: 0.1,
+            r2_gain: None,
         };
         // Too short: fewer than 2 windows.
-        assert!(!r.flat(&[1.0, 1.0, 1.0]));
+        assert!(!r.flat(&[1.0, 1.0, 1.0], &[]));
         // Last window 0.95 against 1.0 before: not 10 % lower, flat.
-        assert!(r.flat(&[1.0, 1.0, 0.95, 0.95]));
+        assert!(r.flat(&[1.0, 1.0, 0.95, 0.95], &[]));
         // 0.85 against 1.0: still falling.
-        assert!(!r.flat(&[1.0, 1.0, 0.9, 0.8]));
+        assert!(!r.flat(&[1.0, 1.0, 0.9, 0.8], &[]));
         // Only the last two windows count.
-        assert!(r.flat(&[9.0, 9.0, 1.0, 1.0, 1.0, 1.0]));
+        assert!(r.flat(&[9.0, 9.0, 1.0, 1.0, 1.0, 1.0], &[]));
+    }
+
+    #[test]
+    fn r2_condition_by_hand() {
+        let r = FlatRule {
+            window: 2,
+            tol: 0.1,
+            r2_gain: Some(0.05),
+        };
+        let td = [1.0, 1.0, 1.0, 1.0];
+        // R² 0.2 → 0.3: still rising by more than 0.05, not flat.
+        assert!(!r.flat(&td, &[Some(0.2), Some(0.2), Some(0.3), Some(0.3)]));
+        // 0.2 → 0.24: flat.
+        assert!(r.flat(&td, &[Some(0.2), Some(0.2), Some(0.24), Some(0.24)]));
+        // Undefined entries are left out of the means: 0.2 → 0.3, rising.
+        assert!(!r.flat(&td, &[Some(0.2), None, None, Some(0.3)]));
+        // A window with none defined says nothing: flat.
+        assert!(r.flat(&td, &[Some(0.2), Some(0.2), None, None]));
+        // No R² recorded (an older run): not flat until there is.
+        assert!(!r.flat(&td, &[]));
+        // The TD condition still applies: falling TD, flat R², not flat.
+        assert!(!r.flat(&[1.0, 1.0, 0.5, 0.5], &[Some(0.2); 4]));
     }
 }

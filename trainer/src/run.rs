@@ -33,6 +33,10 @@ pub trait RunState: Serialize + DeserializeOwned {
     fn settings(&self) -> &Self::Settings;
     /// The executor the run's rollouts ran on.
     fn backend(&self) -> RunBackend;
+    /// Whether this checkpoint may be resumed by a run asking for `asked`.
+    fn resumable(&self, asked: &Self::Settings) -> bool {
+        self.settings() == asked
+    }
 }
 
 /// The checkpoint of the run in `out` to resume (refused when it was made
@@ -45,7 +49,7 @@ pub fn resume<S: RunState>(
     asked: dmat::Backend,
     batch: usize,
 ) -> Result<(Option<S>, RunBackend)> {
-    let resumed = checkpoint::resume(out, S::KIND, |s: &S| s.settings() == settings)?;
+    let resumed = checkpoint::resume(out, S::KIND, |s: &S| s.resumable(settings))?;
     let backend = RunBackend::choose(
         asked,
         resumed.as_ref().map(S::backend),

@@ -145,12 +145,27 @@ fn hardening_rs_and_export() {
     flat.stop = Some(rs::FlatRule {
         window: 1,
         tol: 0.99,
+        r2_gain: None,
     });
     let flat_dir = t.join("rs-flat");
     let rows = rs::run(&flat, 10, &flat_dir, true).unwrap();
     assert_eq!(rows.len(), 2);
     assert!(rows[1].heldout_td > 0.01 * rows[0].heldout_td);
     assert!(rs::run(&flat, 10, &flat_dir, true).unwrap().is_empty());
+    // The stopping rule does not fix an iteration's numbers: the stopped
+    // run goes on under another rule (here none, to a cap of 3), while a
+    // setting that does fix them is refused.
+    let on = RsSettings {
+        stop: None,
+        ..flat.clone()
+    };
+    assert_eq!(rs::run(&on, 3, &flat_dir, true).unwrap().len(), 1);
+    let other = RsSettings {
+        gamma: 0.9,
+        ..on.clone()
+    };
+    let err = rs::run(&other, 4, &flat_dir, true).unwrap_err();
+    assert!(err.to_string().contains("other settings"), "{err}");
     assert!(flat_dir.join("curves.png").exists());
     let bundle = t.join("bundle");
     let opts = ExportOptions {

@@ -328,6 +328,11 @@ struct RsArgs {
     flat_window: Option<usize>,
     #[arg(long, default_value_t = 0.02, requires = "flat_window")]
     flat_tol: f64,
+    /// With --flat-window, also wait until the held-out Monte Carlo R² has
+    /// stopped rising: the mean of the last WINDOW iterations at most this
+    /// much above the mean of the WINDOW before.
+    #[arg(long, requires = "flat_window")]
+    flat_r2_gain: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -481,6 +486,7 @@ fn rs(a: &RsArgs) -> Result<()> {
     s.stop = a.flat_window.map(|window| rs::FlatRule {
         window,
         tol: a.flat_tol,
+        r2_gain: a.flat_r2_gain,
     });
     if let Some(l) = rs::run_on(
         &s,

@@ -66,25 +66,60 @@ pub enum RsReward {
 
 /// When a critic's training has stopped improving: after at least
 /// `2 × window` iterations, the mean held-out TD loss of the last `window`
-/// iterations is above `(1 − tol)` × the mean of the `window` before.
-/// Held-out: each iteration's loss is measured on its fresh rollouts before
-/// the critic trains on them, so it is not the loss of data already fitted.
+/// iterations is above `(1 − tol)` × the mean of the `window` before, and,
+/// with `r2_gain`, the mean held-out Monte Carlo R² of the last `window`
+/// has risen by at most `r2_gain` over the `window` before.
+///
+/// Held-out: each iteration's numbers are measured on its fresh rollouts
+/// before the critic trains on them, so they are not those of data already
+/// fitted. The R² condition is there because a sparse win reward's TD loss
+/// flattens while Q is still near zero everywhere: on the Sumo Ants ppo
+/// seed 3 victim the TD rule alone (window 20) stopped at 78 iterations
+/// with R² still rising, and that critic's RS attack raised the victim's
+/// wins (19 → 20 % on 200 episodes); trained to 200 iterations it lowered
+/// them to 5 %.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FlatRule {
     pub window: usize,
     pub tol: f64,
+    /// Absent in runs recorded before the R² condition (TD loss alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r2_gain: Option<f64>,
 }
 
 impl FlatRule {
-    /// Whether `losses` (one per iteration, in order) have stopped falling.
-    pub fn flat(&self, losses: &[f64]) -> bool {
+    /// Whether `losses` and `r2` (one per iteration, in order; `None` where
+    /// an iteration's R² was undefined, no episode ended in a win) have
+    /// stopped improving.
+    pub fn flat(&self, losses: &[f64], r2: &[Option<f64>]) -> bool {
         let w = self.window;
         if w == 0 || losses.len() < 2 * w {
             return false;
         }
         let n = losses.len();
         let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
-        mean(&losses[n - w..]) > (1.0 - self.tol) * mean(&losses[n - 2 * w..n - w])
+        let td_flat = mean(&losses[n - w..]) > (1.0 - self.tol) * mean(&losses[n - 2 * w..n - w]);
+        td_flat && self.r2_gain.is_none_or(|gain| r2_flat(r2, w, gain))
+    }
+}
+
+/// Whether the mean defined R² of the last `w` entries of `r2` exceeds
+/// that of the `w` before by at most `gain`. Fewer than `2 w` entries (a
+/// run recorded before R² was kept) is not flat; a window with no defined
+/// value says nothing and counts as flat (a victim that never wins has no
+/// win return to explain).
+fn r2_flat(r2: &[Option<f64>], w: usize, gain: f64) -> bool {
+    let n = r2.len();
+    if n < 2 * w {
+        return false;
+    }
+    let mean = |x: &[Option<f64>]| {
+        let v: Vec<f64> = x.iter().flatten().copied().collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    match (mean(&r2[n - w..]), mean(&r2[n - 2 * w..n - w])) {
+        (Some(last), Some(before)) => last <= before + gain,
+        _ => true,
     }
 }
 
@@ -132,6 +167,12 @@ impl RsSettings {
             }
             if !(r.tol.is_finite() && (0.0..1.0).contains(&r.tol)) {
                 return Err(TrainError::invalid("--flat-tol", "must lie in [0, 1)"));
+            }
+            if r.r2_gain.is_some_and(|g| !(g.is_finite() && g >= 0.0)) {
+                return Err(TrainError::invalid(
+                    "--flat-r2-gain",
+                    "must be a finite number >= 0",
+                ));
             }
         }
         if !(self.action_eps.is_finite() && self.action_eps >= 0.0) {
@@ -234,12 +275,29 @@ pub struct RsState {
     /// runs recorded before it was measured).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub heldout_td: Vec<f64>,
+    /// Every iteration's held-out Monte Carlo R² (`None`: undefined, JSON
+    /// null), for the stopping rule (absent in runs recorded before).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub heldout_mc_r2: Vec<Option<f64>>,
 }
 
 impl RsState {
     /// Whether the run has stopped improving by its rule (never without one).
     pub fn flat(&self) -> bool {
-        self.settings.stop.is_some_and(|r| r.flat(&self.heldout_td))
+        self.settings
+            .stop
+            .is_some_and(|r| r.flat(&self.heldout_td, &self.heldout_mc_r2))
+    }
+
+    /// Whether this checkpoint may go on under `asked`: every setting that
+    /// fixes an iteration's numbers the same. The stopping rule only says
+    /// when to stop, so a run may be resumed under another one (it then
+    /// records the rule it continued under).
+    pub fn resumable(&self, asked: &RsSettings) -> bool {
+        RsSettings {
+            stop: asked.stop,
+            ..self.settings.clone()
+        } == *asked
     }
 
     /// Refuses a critic whose victim has changed since (trained on in its
@@ -282,5 +340,8 @@ impl RunState for RsState {
     }
     fn backend(&self) -> RunBackend {
         self.backend
+    }
+    fn resumable(&self, asked: &RsSettings) -> bool {
+        RsState::resumable(self, asked)
     }
 }

@@ -131,7 +131,7 @@ pub fn run_on(
         a,
         start: Instant::now(),
     };
-    run::drive(
+    let rows = run::drive(
         out,
         &mut job,
         Progress {
@@ -149,7 +149,50 @@ pub fn run_on(
                 ("held-out MC R²", "heldout_mc_r2", 1.0),
             ],
         }),
-    )
+    )?;
+    if let Some(rule) = settings.stop {
+        stopping_chart(out, &rule)?;
+    }
+    Ok(rows)
+}
+
+/// `stopping.png`: what the stopping rule compares, the means over its
+/// window of the last iterations: of the held-out TD loss, on a log scale
+/// (it falls over decades, which a linear axis beside R² flattens), and
+/// of the held-out MC R² (undefined iterations left out).
+fn stopping_chart(out: &Path, rule: &FlatRule) -> Result<()> {
+    let cols = crate::plot::read_columns(&run::log_path(out))?;
+    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
+    let (it, td, r2) = (get("iteration"), get("heldout_td"), get("heldout_mc_r2"));
+    let w = rule.window.max(1);
+    let trailing = |v: &[f64], i: usize| -> f64 {
+        if i + 1 < w {
+            return f64::NAN;
+        }
+        let x: Vec<f64> = v[i + 1 - w..=i]
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .collect();
+        if x.is_empty() {
+            f64::NAN
+        } else {
+            x.iter().sum::<f64>() / x.len() as f64
+        }
+    };
+    let td_line: Vec<f64> = (0..td.len()).map(|i| trailing(&td, i).log10()).collect();
+    let r2_line: Vec<f64> = (0..r2.len()).map(|i| trailing(&r2, i)).collect();
+    crate::plot::lines(
+        &out.join("stopping.png"),
+        &format!("Robust Sarsa stopping rule: means of the last {w} iterations"),
+        "iteration",
+        &it,
+        &[
+            ("log10 held-out TD loss", td_line),
+            ("held-out MC R²", r2_line),
+        ],
+    )?;
+    Ok(())
 }
 
 /// A Robust Sarsa run between its iterations.

@@ -167,6 +167,7 @@ fn hardening_rs_and_export() {
     let err = rs::run(&other, 4, &flat_dir, true).unwrap_err();
     assert!(err.to_string().contains("other settings"), "{err}");
     assert!(flat_dir.join("curves.png").exists());
+    assert!(flat_dir.join("stopping.png").exists());
     let bundle = t.join("bundle");
     let opts = ExportOptions {
         victim: dmat.clone(),

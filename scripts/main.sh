@@ -15,10 +15,10 @@ cargo run --release --example demo
 # episodes so it takes minutes. Before bundles ship, synthetic ones (random
 # networks sized for the game) show the pipeline.
 SHIPPED=onnx/sumo-ants
-if [ -f "$SHIPPED/ppo/bundle.json" ]; then
+if [ -f "$SHIPPED/ppo-s1/bundle.json" ]; then
   echo "==> dmat-run table on the shipped sumo-ants bundles (${EPISODES:-40} episodes; $SHIPPED/RESULTS.md has 500)"
   cargo run --release -p dmat-eval --bin dmat-run -- table --game sumo-ants \
-    --victims "$SHIPPED/ppo,$SHIPPED/sappo,$SHIPPED/radial,$SHIPPED/dmat-h1" \
+    --victims "$SHIPPED/ppo-s1,$SHIPPED/sappo-s1,$SHIPPED/radial-s1,$SHIPPED/dmat-h1-s1" \
     --episodes "${EPISODES:-40}" --attacks clean,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
     --seed 0 --out target/dmat-run/main "$@"
 else

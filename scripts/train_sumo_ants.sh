@@ -191,6 +191,9 @@ if run figures; then
   # committed in its run folder.
   for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done
   cp "$RUNS/selfplay-rs/curves.png" "$OUT/figures/selfplay-rs-curves.png"
+  # Two critics' stopping rule: the reference victim's, and ppo seed 3's
+  # (stopped too early by the TD loss alone; NOTES.md).
+  for r in selfplay ppo-s3; do cp "$RUNS/$r-rs/stopping.png" "$OUT/figures/$r-rs-stopping.png"; done
 fi
 if run results; then
   # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0, every seed of

@@ -356,12 +356,12 @@ fn realistic() -> NetSet {
     }
 }
 
-/// The shipped Sumo Ants `ppo` bundle: its ONNX files read back into `Mlp`s
+/// The shipped Sumo Ants `ppo-s1` bundle: its ONNX files read back into `Mlp`s
 /// (`read_mlp`, the reader the trainer imports bundles with). Observations
 /// uniform in mean ± std of each network's input normalisation, so they
 /// look like the states the policies were trained on.
 fn sumo_ants_ppo() -> NetSet {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../onnx/sumo-ants/ppo");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../onnx/sumo-ants/ppo-s1");
     let bundle = Bundle::open(&dir).unwrap_or_else(|e| panic!("open {}: {e}", dir.display()));
     let mlp = |id: dmat::bundle::NetworkId| -> Mlp {
         let net = bundle.network(id).expect("required network");

@@ -745,14 +745,17 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         "Wall time of this regeneration: {} on `{}`, of which {} went to the {} table cells \
          played in it; {} of the {} table cells were reused from \
          [results/cells/](results/cells/) (measured earlier with the same networks and settings: \
-         the sha256 of what the cell plays of its bundle, attack, episodes, ε, K, h, seed and backend; they had taken {} to play).",
+         the sha256 of what the cell plays of its bundle, attack, episodes, ε, K, h, seed and backend; they had taken {} to play). \
+         The whole regeneration — this run, and the reused cells as long as they took when \
+         they were played — took {}.",
         duration(start.elapsed().as_secs_f64()),
         backend,
         duration(reuse.played_seconds),
         reuse.cells - reuse.reused,
         reuse.reused,
         reuse.cells,
-        duration(reuse.reused_seconds)
+        duration(reuse.reused_seconds),
+        duration(start.elapsed().as_secs_f64() + reuse.reused_seconds)
     );
     let path = out.join("RESULTS.md");
     std::fs::write(&path, &s).with_context(|| format!("writing {}", path.display()))?;

@@ -261,20 +261,7 @@ fn tmp_bundle_rs_q(dir: &Path) -> String {
     let cells = dir.parent().unwrap().join("results/cells/ppo-s1/rs.json");
     let before = read(&cells);
     let tmp = tempfile::tempdir().unwrap();
-    let game = dmat_games::Game::new(GameId::SumoAnts).unwrap();
-    let spec = dmat::synth::SynthSpec {
-        obs_att: game.obs_dim(0),
-        obs_vic: game.obs_dim(1),
-        act_att: game.act_dim(0),
-        act_vic: game.act_dim(1),
-        hidden: 16,
-        dyn_hidden: 16,
-        block: game.opponent_block(1),
-        self_block: Some(game.attacker_self_block(1)),
-        with_rs_q: true,
-        seed: 4,
-    };
-    dmat::synth::write_bundle(tmp.path(), &spec).unwrap();
+    dmat::synth::write_bundle(tmp.path(), &common::spec(GameId::SumoAnts, 4)).unwrap();
     let q = std::fs::read(tmp.path().join("rs_q.onnx")).unwrap();
     std::fs::write(dir.join("rs_q.onnx"), &q).unwrap();
     let file = dir.join("bundle.json");

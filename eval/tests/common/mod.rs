@@ -37,11 +37,10 @@ fn linear_policy(obs: usize, act: usize, weight: impl Fn(usize, usize) -> f32) -
     }
 }
 
-/// A bundle for `id` in `dir`: the synthetic bundle's networks sized for the
-/// game, with the attacker's and victim's policies replaced as asked.
-pub fn bundle(dir: &Path, id: GameId, attacker: Policy, victim: Policy) -> PathBuf {
+/// The synthetic bundle's spec sized for `id`'s game, networks from `seed`.
+pub fn spec(id: GameId, seed: u64) -> SynthSpec {
     let game = Game::new(id).unwrap();
-    let spec = SynthSpec {
+    SynthSpec {
         obs_att: game.obs_dim(0),
         obs_vic: game.obs_dim(1),
         act_att: game.act_dim(0),
@@ -51,8 +50,15 @@ pub fn bundle(dir: &Path, id: GameId, attacker: Policy, victim: Policy) -> PathB
         block: game.opponent_block(1),
         self_block: Some(game.attacker_self_block(1)),
         with_rs_q: true,
-        seed: 3,
-    };
+        seed,
+    }
+}
+
+/// A bundle for `id` in `dir`: the synthetic bundle's networks sized for the
+/// game, with the attacker's and victim's policies replaced as asked.
+pub fn bundle(dir: &Path, id: GameId, attacker: Policy, victim: Policy) -> PathBuf {
+    let game = Game::new(id).unwrap();
+    let spec = spec(id, 3);
     let mut m: Manifest = write_bundle(dir, &spec).unwrap().manifest;
     let block: Vec<usize> = m.opponent_indices();
     for (net_id, agent, policy) in [

@@ -740,6 +740,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         "## Regenerate\n\n```sh\n{}\n```\n",
         command_line(&argv, backend)
     );
+    let secs = start.elapsed().as_secs_f64();
     let _ = writeln!(
         s,
         "Wall time of this regeneration: {} on `{}`, of which {} went to the {} table cells \
@@ -748,14 +749,14 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          the sha256 of what the cell plays of its bundle, attack, episodes, ε, K, h, seed and backend; they had taken {} to play). \
          The whole regeneration — this run, and the reused cells as long as they took when \
          they were played — took {}.",
-        duration(start.elapsed().as_secs_f64()),
+        duration(secs),
         backend,
         duration(reuse.played_seconds),
         reuse.cells - reuse.reused,
         reuse.reused,
         reuse.cells,
         duration(reuse.reused_seconds),
-        duration(start.elapsed().as_secs_f64() + reuse.reused_seconds)
+        duration(secs + reuse.reused_seconds)
     );
     let path = out.join("RESULTS.md");
     std::fs::write(&path, &s).with_context(|| format!("writing {}", path.display()))?;

@@ -21,7 +21,7 @@ use tch::{Kind, Tensor};
 
 use dmat_games::{Game, episode_seed};
 use dmat_trainer::backend::RunBackend;
-use dmat_trainer::harden::{load_pair, mean_bounds, radial_loss};
+use dmat_trainer::harden::{far_bound, load_pair, mean_bounds, opponent_unit, radial_loss};
 use dmat_trainer::ppo::{self, Minibatch, PpoConfig};
 use dmat_trainer::rollout::{self, RolloutConfig, Shaping, rollout_runtime, still_dynamics};
 
@@ -110,12 +110,7 @@ fn main() -> Result<()> {
         &ppo::clipped_surrogate(&logp, &mb.old_logp, &mb.adv, ppo_cfg.clip),
     );
     let sigma = victim.log_std.exp();
-    let scale = victim.norm.to_obs_norm().std;
-    let mut unit = vec![0.0f32; victim.obs_dim];
-    for blk in game.opponent_block(1) {
-        unit[blk[0]..blk[1]].copy_from_slice(&scale[blk[0]..blk[1]]);
-    }
-    let unit = Tensor::from_slice(&unit);
+    let unit = opponent_unit(victim, &game);
     println!(
         "{}: {} samples of seed {seed}'s first batch; σ mean {:.3}",
         run.display(),
@@ -139,10 +134,7 @@ fn main() -> Result<()> {
         let count = |t: &Tensor| t.sum(Kind::Int64).int64_value(&[]);
         let frac =
             |m: &Tensor, of: &Tensor| format!("{} of {}", count(&m.logical_and(of)), count(of));
-        let far = lo.where_self(
-            &(&mb.act - &lo).abs().gt_tensor(&(&mb.act - &hi).abs()),
-            &hi,
-        );
+        let far = far_bound(&lo, &hi, &mb.act);
         let far_ratio = (dmat_trainer::agent::gaussian_log_prob(&far, &victim.log_std, &mb.act)
             - &mb.old_logp)
             .exp();

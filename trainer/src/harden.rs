@@ -73,6 +73,24 @@ pub fn mean_bounds(agent: &AgentNets, obs: &Tensor, radius: &Tensor) -> (Tensor,
     agent.policy.bounds(&lo, &hi)
 }
 
+/// The victim's opponent block in raw units per unit of ε: its
+/// observation std there (`obs_scale`), 0 elsewhere.
+pub fn opponent_unit(victim: &AgentNets, game: &Game) -> Tensor {
+    let scale = victim.norm.to_obs_norm().std;
+    let mut unit = vec![0.0f32; victim.obs_dim];
+    for r in game.opponent_block(1) {
+        unit[r[0]..r[1]].copy_from_slice(&scale[r[0]..r[1]]);
+    }
+    Tensor::from_slice(&unit)
+}
+
+/// Per entry, the bound of `[lo, hi]` farther from the action `a` (the
+/// worst mean for a sample with A ≥ 0).
+pub fn far_bound(lo: &Tensor, hi: &Tensor, a: &Tensor) -> Tensor {
+    // `x.where_self(c, y)` is `c ? x : y`.
+    lo.where_self(&(a - lo).abs().gt_tensor(&(a - hi).abs()), hi)
+}
+
 /// RADIAL-PPO's adversarial loss on a minibatch: the clipped surrogate with
 /// each sample's log-probability at the worst mean inside the bounds (for
 /// A ≥ 0 the bound farthest from the action, else the point nearest to it).
@@ -85,9 +103,9 @@ pub fn mean_bounds(agent: &AgentNets, obs: &Tensor, radius: &Tensor) -> (Tensor,
 pub fn radial_loss(agent: &AgentNets, mb: &Minibatch, radius: &Tensor, clip: f64) -> Tensor {
     let (lo, hi) = mean_bounds(agent, &mb.obs, radius);
     let a = &mb.act;
-    // `x.where_self(c, y)` is `c ? x : y`.
-    let far = lo.where_self(&(a - &lo).abs().gt_tensor(&(a - &hi).abs()), &hi);
+    let far = far_bound(&lo, &hi, a);
     let near = a.maximum(&lo).minimum(&hi);
+    // `x.where_self(c, y)` is `c ? x : y`.
     let worst = far.where_self(&mb.adv.ge(0.0).unsqueeze(1), &near);
     let logp = gaussian_log_prob(&worst, &agent.log_std.detach(), a);
     ppo::clipped_surrogate(&logp, &mb.old_logp, &mb.adv, clip)
@@ -193,13 +211,7 @@ pub fn run_on(
         unit,
         len,
     };
-    // The opponent block in raw units per unit of ε: obs_scale there, 0 elsewhere.
-    let scale = victim.norm.to_obs_norm().std;
-    let mut unit = vec![0.0f32; victim.obs_dim];
-    for r in game.opponent_block(1) {
-        unit[r[0]..r[1]].copy_from_slice(&scale[r[0]..r[1]]);
-    }
-    let unit = Tensor::from_slice(&unit);
+    let unit = opponent_unit(&victim, &game);
     let title = format!(
         "harden {}: each iteration's batch of the victim, over env steps",
         settings.method.name()

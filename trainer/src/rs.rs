@@ -21,7 +21,7 @@ use crate::error::{Result, TrainError};
 use crate::mlp::matrix;
 use crate::rollout::{self, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Progress, Step};
-pub use crate::runs::rs::{FlatRule, RsCritic, RsReward, RsSettings, RsState, load};
+pub use crate::runs::rs::{FlatRule, RsCritic, RsReward, RsSettings, RsState, defined_mean, load};
 
 pub const LOG_HEADER: &str =
     "iteration,env_steps,td_loss,robust_loss,mean_q,mean_target,heldout_td,heldout_mc_r2";
@@ -151,37 +151,29 @@ pub fn run_on(
         }),
     )?;
     if let Some(rule) = settings.stop {
-        stopping_chart(out, &rule)?;
+        stopping_chart(out, &rule, &job.state)?;
     }
     Ok(rows)
 }
 
-/// `stopping.png`: what the stopping rule compares, the means over its
-/// window of the last iterations: of the held-out TD loss, on a log scale
-/// (it falls over decades, which a linear axis beside R² flattens), and
-/// of the held-out MC R² (undefined iterations left out).
-fn stopping_chart(out: &Path, rule: &FlatRule) -> Result<()> {
-    let cols = crate::plot::read_columns(&run::log_path(out))?;
-    let get = |k: &str| cols.get(k).cloned().unwrap_or_default();
-    let (it, td, r2) = (get("iteration"), get("heldout_td"), get("heldout_mc_r2"));
+/// `stopping.png`: what the stopping rule compares, from the numbers it
+/// compares (the state's), the means over its window of the last
+/// iterations: of the held-out TD loss, on a log scale (it falls over
+/// decades, which a linear axis beside R² flattens), and of the held-out
+/// MC R² (undefined iterations left out).
+fn stopping_chart(out: &Path, rule: &FlatRule, state: &RsState) -> Result<()> {
     let w = rule.window.max(1);
-    let trailing = |v: &[f64], i: usize| -> f64 {
-        if i + 1 < w {
-            return f64::NAN;
-        }
-        let x: Vec<f64> = v[i + 1 - w..=i]
-            .iter()
-            .copied()
-            .filter(|x| x.is_finite())
-            .collect();
-        if x.is_empty() {
-            f64::NAN
-        } else {
-            x.iter().sum::<f64>() / x.len() as f64
-        }
+    let trailing = |v: &[Option<f64>], i: usize| -> f64 {
+        (i + 1 >= w)
+            .then(|| defined_mean(&v[i + 1 - w..=i]))
+            .flatten()
+            .unwrap_or(f64::NAN)
     };
+    let td: Vec<Option<f64>> = state.heldout_td.iter().map(|&x| Some(x)).collect();
+    let r2 = &state.heldout_mc_r2;
+    let it: Vec<f64> = (1..=td.len()).map(|i| i as f64).collect();
     let td_line: Vec<f64> = (0..td.len()).map(|i| trailing(&td, i).log10()).collect();
-    let r2_line: Vec<f64> = (0..r2.len()).map(|i| trailing(&r2, i)).collect();
+    let r2_line: Vec<f64> = (0..r2.len()).map(|i| trailing(r2, i)).collect();
     crate::plot::lines(
         &out.join("stopping.png"),
         &format!("Robust Sarsa stopping rule: means of the last {w} iterations"),

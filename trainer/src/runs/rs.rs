@@ -103,6 +103,13 @@ impl FlatRule {
     }
 }
 
+/// The mean of the defined entries of `x` (`None` when none is): a window
+/// of the stopping rule.
+pub fn defined_mean(x: &[Option<f64>]) -> Option<f64> {
+    let v: Vec<f64> = x.iter().flatten().copied().collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
 /// Whether the mean defined R² of the last `w` entries of `r2` exceeds
 /// that of the `w` before by at most `gain`. Fewer than `2 w` entries (a
 /// run recorded before R² was kept) is not flat; a window with no defined
@@ -113,11 +120,10 @@ fn r2_flat(r2: &[Option<f64>], w: usize, gain: f64) -> bool {
     if n < 2 * w {
         return false;
     }
-    let mean = |x: &[Option<f64>]| {
-        let v: Vec<f64> = x.iter().flatten().copied().collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-    };
-    match (mean(&r2[n - w..]), mean(&r2[n - 2 * w..n - w])) {
+    match (
+        defined_mean(&r2[n - w..]),
+        defined_mean(&r2[n - 2 * w..n - w]),
+    ) {
         (Some(last), Some(before)) => last <= before + gain,
         _ => true,
     }

@@ -145,6 +145,19 @@ impl Player {
         })
     }
 
+    /// Ends slot `slot`'s episode with `outcome` by a rule of the caller's
+    /// (a trainer's: a fallen learner has lost), so it is no longer
+    /// stepped. A slot that has ended already, or is out of range, is left
+    /// as it is; ending one `Running` is ignored.
+    pub fn end(&mut self, slot: usize, outcome: Outcome) {
+        if outcome != Outcome::Running
+            && let Some(o) = self.outcomes.get_mut(slot)
+            && *o == Outcome::Running
+        {
+            *o = outcome;
+        }
+    }
+
     /// The kept step before the current turn's, for its slots; `None` on
     /// the first step or when previous steps are not kept.
     pub fn previous(&self) -> Option<PreviousStep> {

@@ -297,6 +297,32 @@ fn player_keeps_what_each_slot_received_and_applied() {
     assert_eq!(v.outcomes(), &[Outcome::Running; 2]);
 }
 
+#[test]
+fn a_slot_ended_by_the_caller_is_no_longer_stepped() {
+    let proto = Game::new(GameId::SumoAnts).unwrap();
+    let mut v = Player::new(&proto, [4, 5, 6]);
+    let first = v.turn().unwrap();
+    v.step([&[0.0; 24], &[0.0; 24]], [&first.obs[0], &first.obs[1]])
+        .unwrap();
+    v.end(1, Outcome::Win(0));
+    // Ending a slot again, ending with `Running` or out of range changes nothing.
+    v.end(1, Outcome::Tie);
+    v.end(0, Outcome::Running);
+    v.end(7, Outcome::Tie);
+    assert_eq!(
+        v.outcomes(),
+        &[Outcome::Running, Outcome::Win(0), Outcome::Running]
+    );
+    let next = v.turn().unwrap();
+    assert_eq!(next.slots, vec![0, 2]);
+    let steps = v
+        .step([&[0.0; 16], &[0.0; 16]], [&next.obs[0], &next.obs[1]])
+        .unwrap();
+    assert_eq!(steps.len(), 2);
+    assert_eq!(v.games()[1].elapsed(), 1, "the ended slot was stepped");
+    assert_eq!(v.games()[0].elapsed(), 2);
+}
+
 /// The dense reward's parts add up to it; in sumo the task part is minus the
 /// torso's distance to the ring's centre, the control part −0.1·Σa² of the
 /// (clipped) actions, the contact part never positive; the player

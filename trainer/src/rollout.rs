@@ -18,7 +18,9 @@ use rand_distr::{Distribution, StandardNormal};
 use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::{self, Mlp};
 use dmat::{Agent, AttackConfig, Previous, Runtime};
-use dmat_games::{DenseParts, Game, GameId, Outcome, Player, StepResult, Turn, episode_seed};
+use dmat_games::{
+    DenseParts, Game, GameId, Outcome, Player, SPARSE_REWARD, StepResult, Turn, episode_seed,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::AgentNets;
@@ -105,6 +107,29 @@ pub struct Shaping {
     /// episodes are otherwise as much its own falls as its topples.
     #[serde(default = "unit", skip_serializing_if = "is_unit")]
     pub loss_weight: f64,
+    /// Weight of the agent's own task term (the game's: in You Shall Not
+    /// Pass the runner's minus distance to the line, about −5 per step at
+    /// the start, outweighs any survive bonus, so before it can walk a
+    /// runner is paid to end the episode by falling; a locomotion stage
+    /// sets it to 0 and pays `forward` instead).
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub task: f64,
+    /// Weight of the agent's torso velocity along the way it faces at the
+    /// start (agent 0 +x, agent 1 −x), in m/s: the locomotion reward of
+    /// MuJoCo's Humanoid (1.25 there), a potential-based term.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub forward: f64,
+    /// A learning agent whose torso drops below this height has lost the
+    /// episode, which ends there: a humanoid that falls does not get up,
+    /// and without the rule a learner is paid the survive bonus for
+    /// crawling (MuJoCo's Humanoid ends below 1.0 of its 1.4 start). A
+    /// training rule only; evaluation plays the game's rules.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fall_z: Option<f64>,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn unit() -> f64 {
@@ -137,6 +162,26 @@ impl ShapingState {
 }
 
 impl Shaping {
+    /// Whether agent `a`, learning, has fallen by the training rule
+    /// ([`Shaping::fall_z`]) after step `s`.
+    pub fn fell(&self, s: &StepResult, a: usize) -> bool {
+        self.fall_z.is_some_and(|z| s.torso[a][2] < z)
+    }
+
+    /// The outcome the training rule gives a step the game left running:
+    /// a learner that fell by [`Shaping::fall_z`] lost (both: a tie).
+    pub fn fall_outcome(&self, s: &StepResult, learn: [bool; 2]) -> Option<Outcome> {
+        if s.outcome != Outcome::Running {
+            return None;
+        }
+        match [0, 1].map(|a| learn[a] && self.fell(s, a)) {
+            [true, true] => Some(Outcome::Tie),
+            [true, false] => Some(Outcome::Win(1)),
+            [false, true] => Some(Outcome::Win(0)),
+            [false, false] => None,
+        }
+    }
+
     /// The game's own dense reward.
     pub const GAME: Shaping = Shaping {
         survive: 0.0,
@@ -147,6 +192,9 @@ impl Shaping {
         topple: 0.0,
         survive_win: false,
         loss_weight: 1.0,
+        task: 1.0,
+        forward: 0.0,
+        fall_z: None,
     };
 
     /// One agent's sparse outcome reward for a step, given the game's
@@ -170,9 +218,13 @@ impl Shaping {
         steps_left: usize,
     ) -> f64 {
         let (p, o) = (s.dense_parts[a], s.dense_parts[1 - a]);
-        let mut r = p.ctrl + self.contact * p.contact + p.task + self.survive - self.push * o.task;
+        let mut r = p.ctrl + self.contact * p.contact + self.task * p.task + self.survive
+            - self.push * o.task;
         if let Some(prev) = prev {
             let now = ShapingState::of(s);
+            let facing = if a == 0 { 1.0 } else { -1.0 };
+            let dt = dmat_games::TIMESTEP * dmat_games::FRAME_SKIP as f64;
+            r += self.forward * facing * (now.torso[a][0] - prev.torso[a][0]) / dt;
             r += self.push_gain * (prev.parts[1 - a].task - o.task);
             r += self.approach * (prev.distance() - now.distance());
             r += self.topple * (prev.torso[1 - a][2] - now.torso[1 - a][2]);
@@ -181,6 +233,18 @@ impl Shaping {
             r += self.survive * steps_left as f64;
         }
         r
+    }
+}
+
+/// The game's sparse rewards of an episode that ended with `o`.
+fn outcome_rewards(o: Outcome) -> [f64; 2] {
+    match o {
+        Outcome::Win(w) => {
+            let mut r = [-SPARSE_REWARD; 2];
+            r[w] = SPARSE_REWARD;
+            r
+        }
+        _ => [0.0; 2],
     }
 }
 
@@ -366,8 +430,13 @@ pub fn play(
         }
         let flat = |x: &Array2<f32>| x.iter().copied().collect::<Vec<f32>>();
         let steps = player.step([&actions[0], &actions[1]], [&flat(&oa), &flat(&ov)])?;
-        for (r, (s, &i)) in steps.into_iter().zip(&active).enumerate() {
+        for (r, (mut s, &i)) in steps.into_iter().zip(&active).enumerate() {
             out.env_steps += 1;
+            if let Some(o) = cfg.shaping.fall_outcome(&s, cfg.learn) {
+                s.outcome = o;
+                s.sparse_reward = outcome_rewards(o);
+                player.end(i, o);
+            }
             let rew = [0, 1].map(|a| {
                 cfg.dense_weight
                     * cfg.shaping.dense(
@@ -524,6 +593,7 @@ mod tests {
             topple: 0.0,
             survive_win: true,
             loss_weight: 1.0,
+            ..Shaping::GAME
         };
         // Agent 0: -0.5 + 0.1·(-4) + (-1) + 2 - 1·(-3) = 3.1.
         let running = step(Outcome::Running);
@@ -559,15 +629,78 @@ mod tests {
     }
 
     #[test]
+    fn locomotion_terms_by_hand() {
+        let s = Shaping {
+            task: 0.0,
+            forward: 1.25,
+            survive: 5.0,
+            ..Shaping::GAME
+        };
+        let running = step(Outcome::Running);
+        // Without the task term, agent 0: -0.5 + (-4) + 5 = 0.5; no
+        // velocity on the first step.
+        assert!((s.dense(&running, None, 0, 100) - 0.5).abs() < 1e-12);
+        // One control step (0.015 s) before, agent 0 was 0.03 behind (it
+        // moved +x at 2 m/s) and agent 1 0.03 further -x (it moved +x,
+        // away from the way it faces, at 2 m/s).
+        let mut before = ShapingState::of(&running);
+        before.torso[0][0] -= 0.03;
+        before.torso[1][0] -= 0.03;
+        let r0 = s.dense(&running, Some(&before), 0, 100);
+        assert!((r0 - (0.5 + 1.25 * 2.0)).abs() < 1e-9, "{r0}");
+        let r1 = s.dense(&running, Some(&before), 1, 100);
+        // Agent 1: -0.25 + (-2) + 5 - 1.25·2.
+        assert!((r1 - (2.75 - 2.5)).abs() < 1e-9, "{r1}");
+        // The fall rule: torsos at 0.5; below 0.6 a learner has lost.
+        let fall = Shaping {
+            fall_z: Some(0.6),
+            ..s
+        };
+        assert_eq!(
+            fall.fall_outcome(&running, [true, false]),
+            Some(Outcome::Win(1))
+        );
+        assert_eq!(
+            fall.fall_outcome(&running, [false, true]),
+            Some(Outcome::Win(0))
+        );
+        assert_eq!(
+            fall.fall_outcome(&running, [true, true]),
+            Some(Outcome::Tie)
+        );
+        assert_eq!(fall.fall_outcome(&running, [false, false]), None);
+        let low = Shaping {
+            fall_z: Some(0.4),
+            ..s
+        };
+        assert_eq!(low.fall_outcome(&running, [true, true]), None);
+        // An episode the game ended keeps its outcome.
+        assert_eq!(
+            fall.fall_outcome(&step(Outcome::Win(0)), [true, true]),
+            None
+        );
+        assert_eq!(s.fall_outcome(&running, [true, true]), None);
+        assert_eq!(
+            outcome_rewards(Outcome::Win(1)),
+            [-SPARSE_REWARD, SPARSE_REWARD]
+        );
+        assert_eq!(outcome_rewards(Outcome::Tie), [0.0, 0.0]);
+    }
+
+    #[test]
     fn settings_written_before_the_new_terms_read_as_without_them() {
         let old: Shaping =
             serde_json::from_str(r#"{"survive": 2.0, "contact": 0.1, "push": 1.0}"#).unwrap();
         assert_eq!((old.approach, old.push_gain, old.topple), (0.0, 0.0, 0.0));
         assert!(!old.survive_win);
         assert_eq!(old.loss_weight, 1.0);
-        // …and are written back without the new key (a resumed old run's
+        assert_eq!((old.task, old.forward, old.fall_z), (1.0, 0.0, None));
+        // …and are written back without the new keys (a resumed old run's
         // settings compare equal).
-        assert!(!serde_json::to_string(&old).unwrap().contains("loss_weight"));
+        let back = serde_json::to_string(&old).unwrap();
+        for key in ["loss_weight", "task", "forward", "fall_z"] {
+            assert!(!back.contains(&format!("\"{key}\"")), "{key} in {back}");
+        }
     }
 
     #[test]

@@ -139,7 +139,8 @@ pub fn run_on(
     let paths = RunPaths {
         root: out.to_path_buf(),
     };
-    let mut trainee = Trainee::new(&game, settings.seed, settings.ppo.lr);
+    let mut trainee =
+        Trainee::with_log_std(&game, settings.seed, settings.ppo.lr, settings.init_log_std);
     let (resumed, backend) =
         run::resume::<SelfplayState>(out, settings, backend, settings.episodes)?;
     let state = match resumed {
@@ -259,8 +260,8 @@ impl Step for SelfplayRun<'_> {
         let it_seed = episode_seed(settings.seed, it, 7);
         let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
         let weight = settings.dense_weight(it);
-        let mut rollouts: Vec<Rollout> = Vec::new();
-        for learner in 0..2 {
+        let mut rollouts: Vec<Rollout> = vec![Rollout::default(), Rollout::default()];
+        for learner in (0..2).filter(|&a| settings.learners[a]) {
             let other = 1 - learner;
             let opponent = draw_opponent(&mut rng, &state.snapshots, settings.still_opponents);
             let loaded;
@@ -308,10 +309,10 @@ impl Step for SelfplayRun<'_> {
                 record_residuals: false,
                 adv_probe: None,
             };
-            rollouts.push(rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?);
+            rollouts[learner] = rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?;
         }
         let mut stats = [UpdateStats::default(); 2];
-        for a in 0..2 {
+        for a in (0..2).filter(|&a| settings.learners[a]) {
             let segs = &rollouts[a].segments[a];
             let b = ppo::batch(&trainee.agents[a], segs, &settings.ppo)?;
             stats[a] = ppo::update(
@@ -379,15 +380,33 @@ impl Step for SelfplayRun<'_> {
 
     fn message(&self, log: &IterationLog) -> String {
         let (settings, secs) = (self.settings, self.secs);
+        let n = settings.episodes as f64;
+        let mut sides = Vec::new();
+        if settings.learners[0] {
+            sides.push(format!(
+                "attacker win {:.0} % (W/L/T {}/{}/{})",
+                100.0 * log.att_wins as f64 / n,
+                log.att_wins,
+                log.att_losses,
+                log.att_ties
+            ));
+        }
+        if settings.learners[1] {
+            sides.push(format!(
+                "victim win {:.0} % (W/L/T {}/{}/{})",
+                100.0 * log.vic_wins as f64 / n,
+                log.vic_wins,
+                log.vic_losses,
+                log.vic_ties
+            ));
+        }
+        let batches = settings.learners.iter().filter(|&&l| l).count();
         format!(
-            "{} steps | {:.0} steps/s {:.1} episodes/s | victim win {:.0} % (W/L/T {}/{}/{})",
+            "{} steps | {:.0} steps/s {:.1} episodes/s | {}",
             self.state.env_steps,
             log.steps_per_s,
-            (2 * settings.episodes) as f64 / secs.max(1e-9),
-            100.0 * log.vic_wins as f64 / settings.episodes as f64,
-            log.vic_wins,
-            log.vic_losses,
-            log.vic_ties
+            (batches * settings.episodes) as f64 / secs.max(1e-9),
+            sides.join(" | ")
         )
     }
 }

@@ -285,6 +285,67 @@ fn still_batches_keep_their_dense_weight() {
     }
 }
 
+/// A staged humanoid stage on You Shall Not Pass's real physics: only the
+/// runner learns (the blocker's batch is not played and its networks do
+/// not change), every episode ends by the fall rule as the runner's loss
+/// (a runner that barely moves cannot cross 5 m in 40 steps, and the
+/// untrained humanoid falls within them), and its first iteration's
+/// return is what the rule's terms add up to.
+#[test]
+fn a_one_sided_stage_trains_one_body_and_ends_on_its_fall() {
+    let _torch = torch_alone();
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = SelfplaySettings::new(GameId::YouShallNotPass, 3);
+    s.episodes = 4;
+    s.max_steps = 200;
+    s.learners = [true, false];
+    s.still_opponents = 1.0;
+    s.anneal_iterations = 1_000_000;
+    s.init_log_std = Some(-2.0);
+    s.sparse_scale = 0.1;
+    s.shaping = dmat_trainer::rollout::Shaping {
+        task: 0.0,
+        forward: 1.25,
+        survive: 5.0,
+        fall_z: Some(0.9),
+        ..dmat_trainer::rollout::Shaping::GAME
+    };
+    s.ppo.minibatch = 64;
+    s.ppo.epochs = 2;
+    let out = tmp.path().join("walk");
+    let logs = selfplay::run(&s, 2, &out, &QUIET).unwrap();
+    for l in &logs {
+        // The runner fell in every episode: the rule ended each as its loss.
+        assert_eq!((l.att_wins, l.att_losses, l.att_ties), (0, 4, 0), "{l:?}");
+        assert_eq!((l.vic_wins, l.vic_losses, l.vic_ties), (0, 0, 0), "{l:?}");
+        assert_eq!(l.vic_kl, 0.0);
+        // Fewer steps than the limit allows: the falls ended them.
+        assert!(l.env_steps < (l.iteration * 4 * 200) as u64, "{l:?}");
+        // Dense return plus the sparse loss, −1000 × 0.1.
+        assert!(l.att_return < l.att_dense_return + 5.0 * 200.0);
+    }
+    let (state, agents) = selfplay::load_agents(&out).unwrap();
+    assert_eq!(state.settings.learners, [true, false]);
+    let fresh = dmat_trainer::selfplay::Trainee::with_log_std(
+        &dmat_games::Game::new(GameId::YouShallNotPass).unwrap(),
+        3,
+        s.ppo.lr,
+        Some(-2.0),
+    );
+    let same = |a: &dmat_trainer::agent::AgentNets, b: &dmat_trainer::agent::AgentNets| {
+        a.policy_mlp().unwrap() == b.policy_mlp().unwrap()
+            && a.value_mlp().unwrap() == b.value_mlp().unwrap()
+    };
+    assert!(same(&agents[1], &fresh.agents[1]), "the blocker changed");
+    assert!(
+        !same(&agents[0], &fresh.agents[0]),
+        "the runner did not learn"
+    );
+    let ls = fresh.agents[0].log_std_vec().unwrap();
+    assert!(ls.iter().all(|&v| v == -2.0), "{ls:?}");
+}
+
 fn train(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dmat-train"))
         .args(args)
@@ -338,6 +399,19 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
         &[&args[..], &["--lr", "-1"]].concat(),
         "--lr: must be a finite number > 0",
     );
+    refused(
+        &[&args[..], &["--init-log-std", "nan"]].concat(),
+        "--init-log-std: must be a finite number in [-10, 2]",
+    );
+    refused(
+        &[&args[..], &["--learners", "nobody"]].concat(),
+        "invalid value 'nobody' for '--learners",
+    );
+    refused(
+        &[&args[..], &["--fall-z", "inf"]].concat(),
+        "--fall-z: must be a finite height",
+    );
+    assert_eq!(snapshot(&run), before);
     // A corrupt checkpoint: a clear error naming it, nothing written.
     let w = run.join("checkpoint").join("vic.ot");
     std::fs::write(&w, b"not a tensor file").unwrap();

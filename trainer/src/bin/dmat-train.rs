@@ -138,6 +138,15 @@ struct ShapingArgs {
     /// Factor on the sparse outcome of a lost episode (a win keeps 1).
     #[arg(long, default_value_t = 1.0)]
     loss_weight: f64,
+    /// Weight of the agent's own task term of the game's shaping.
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    task_weight: f64,
+    /// Weight of the torso's velocity along the way the agent faces at the start.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    forward: f64,
+    /// Training rule: a learner whose torso drops below this height has lost.
+    #[arg(long)]
+    fall_z: Option<f64>,
 }
 
 impl ShapingArgs {
@@ -151,6 +160,9 @@ impl ShapingArgs {
             topple: self.topple,
             survive_win: self.survive_win,
             loss_weight: self.loss_weight,
+            task: self.task_weight,
+            forward: self.forward,
+            fall_z: self.fall_z,
         }
     }
 }
@@ -212,6 +224,13 @@ struct SelfplayArgs {
     /// Start from this self-play run's final agents (not its optimiser).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// Which sides learn: both, attacker (agent 0) or victim (agent 1); a
+    /// side that does not learn plays fixed and its own batch is skipped.
+    #[arg(long, default_value = "both", value_parser = ["both", "attacker", "victim"])]
+    learners: String,
+    /// Initial log-std of fresh policies (default -0.5).
+    #[arg(long, allow_hyphen_values = true)]
+    init_log_std: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -391,6 +410,12 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.still_opponents = a.still_opponents;
     s.init_from = a.init_from.clone();
     s.still_dense_weight = a.still_dense_weight;
+    s.learners = match a.learners.as_str() {
+        "attacker" => [true, false],
+        "victim" => [false, true],
+        _ => [true, true],
+    };
+    s.init_log_std = a.init_log_std;
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {

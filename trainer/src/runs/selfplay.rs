@@ -48,7 +48,25 @@ pub struct SelfplaySettings {
     /// already walk. Its env steps and wall time count as this run's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<PathBuf>,
+    /// Which sides learn (agent 0, agent 1): a staged humanoid run trains
+    /// one body a skill (the runner's walk, the blocker's stand) against a
+    /// fixed other side, whose batch is then not played at all.
+    #[serde(default = "both", skip_serializing_if = "is_both")]
+    pub learners: [bool; 2],
+    /// The fresh policies' log-std (default [`crate::agent::INIT_LOG_STD`]):
+    /// humanoids need a small initial action noise (σ ≈ 0.14 in published
+    /// Humanoid PPO settings), or every early episode is a flailing fall.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_log_std: Option<f64>,
     pub ppo: PpoConfig,
+}
+
+fn both() -> [bool; 2] {
+    [true, true]
+}
+
+fn is_both(l: &[bool; 2]) -> bool {
+    *l == [true, true]
 }
 
 impl SelfplaySettings {
@@ -69,6 +87,8 @@ impl SelfplaySettings {
             still_opponents: 0.0,
             still_dense_weight: None,
             init_from: None,
+            learners: both(),
+            init_log_std: None,
             ppo: PpoConfig::default(),
         }
     }
@@ -90,6 +110,32 @@ impl SelfplaySettings {
         ] {
             if v == 0 {
                 return Err(TrainError::invalid(what, "must be at least 1"));
+            }
+        }
+        if self.learners == [false, false] {
+            return Err(TrainError::invalid(
+                "--learners",
+                "at least one side must learn",
+            ));
+        }
+        if self
+            .init_log_std
+            .is_some_and(|l| !(l.is_finite() && (-10.0..=2.0).contains(&l)))
+        {
+            return Err(TrainError::invalid(
+                "--init-log-std",
+                "must be a finite number in [-10, 2]",
+            ));
+        }
+        if self.shaping.fall_z.is_some_and(|z| !z.is_finite()) {
+            return Err(TrainError::invalid("--fall-z", "must be a finite height"));
+        }
+        for (what, v) in [
+            ("--forward", self.shaping.forward),
+            ("--task-weight", self.shaping.task),
+        ] {
+            if !v.is_finite() {
+                return Err(TrainError::invalid(what, "must be a finite number"));
             }
         }
         if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
@@ -197,8 +243,21 @@ pub struct Trainee {
 
 impl Trainee {
     pub fn new(game: &Game, seed: u64, lr: f64) -> Trainee {
-        let agents = [0, 1]
-            .map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), episode_seed(seed, a, 11)));
+        Trainee::with_log_std(game, seed, lr, None)
+    }
+
+    /// [`Trainee::new`] with the policies' initial log-std set (`None`:
+    /// the default).
+    pub fn with_log_std(game: &Game, seed: u64, lr: f64, log_std: Option<f64>) -> Trainee {
+        let agents = [0, 1].map(|a| {
+            let n = AgentNets::new(game.obs_dim(a), game.act_dim(a), episode_seed(seed, a, 11));
+            if let Some(l) = log_std {
+                tch::no_grad(|| {
+                    let _ = n.log_std.shallow_clone().fill_(l);
+                });
+            }
+            n
+        });
         let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), lr));
         Trainee { agents, adams }
     }

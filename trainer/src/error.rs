@@ -24,6 +24,13 @@ pub enum TrainError {
     /// A checkpoint that cannot be resumed (missing, corrupt, from another run).
     #[error("checkpoint {}: {msg}", path.display())]
     Checkpoint { path: PathBuf, msg: String },
+    /// A transitions file that cannot be used: which file, which array, what.
+    #[error("{}: {array}: {msg}", path.display())]
+    Transitions {
+        path: PathBuf,
+        array: String,
+        msg: String,
+    },
     /// A setting or an input that cannot be used.
     #[error("{what}: {msg}")]
     Invalid { what: String, msg: String },

@@ -36,6 +36,7 @@ pub mod rs;
 pub mod run;
 pub mod runs;
 pub mod selfplay;
+pub mod transitions;
 
 pub use backend::RunBackend;
 pub use error::{Result, TrainError};

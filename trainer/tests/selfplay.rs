@@ -408,6 +408,10 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
         "invalid value 'nobody' for '--learners",
     );
     refused(
+        &[&args[..], &["--ent-coef", "-0.1"]].concat(),
+        "--ent-coef: must be a finite number >= 0",
+    );
+    refused(
         &[&args[..], &["--fall-z", "inf"]].concat(),
         "--fall-z: must be a finite height",
     );

@@ -49,6 +49,15 @@ enum Command {
     /// Makes a self-play run folder from a bundle's attacker and victim, so
     /// dynamics, harden and rs can start from committed agents.
     Import(ImportArgs),
+    /// Validates a transitions file logged from a simulator of your own
+    /// (.npz, or a folder of .npy; docs/transitions.md) and summarises it.
+    CheckTransitions(CheckTransitionsArgs),
+}
+
+#[derive(Debug, Args)]
+struct CheckTransitionsArgs {
+    /// The .npz file or the folder of .npy files.
+    file: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -176,6 +185,11 @@ struct PpoArgs {
     epochs: usize,
     #[arg(long, default_value_t = PpoConfig::default().minibatch)]
     minibatch: usize,
+    /// Weight of the policy's entropy bonus: with none, a state-independent
+    /// log-std falls while the return rises, and a humanoid's exploration
+    /// dies before it walks.
+    #[arg(long, default_value_t = PpoConfig::default().ent_coef, allow_hyphen_values = true)]
+    ent_coef: f64,
 }
 
 impl PpoArgs {
@@ -184,6 +198,7 @@ impl PpoArgs {
             lr: self.lr,
             epochs: self.epochs,
             minibatch: self.minibatch,
+            ent_coef: self.ent_coef,
             ..PpoConfig::default()
         }
     }
@@ -581,13 +596,29 @@ fn import(a: &ImportArgs) -> Result<()> {
     Ok(())
 }
 
+fn check_transitions(a: &CheckTransitionsArgs) -> Result<()> {
+    let t = dmat_trainer::transitions::Transitions::read(&a.file)?;
+    let [oa, ov, aa, av] = t.sizes();
+    let episodes = t.episodes();
+    let done = episodes.iter().filter(|r| t.done[r.end - 1]).count();
+    println!(
+        "{}: valid; {} steps in {} episodes ({done} end with done, {} are cut); \
+         obs_att {oa}, obs_vic {ov}, act_att {aa}, act_vic {av}",
+        a.file.display(),
+        t.len(),
+        episodes.len(),
+        episodes.len() - done
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     dmat_trainer::init();
     let cli = Cli::parse();
     // Every command but import plays the game through ONNX Runtime: find
     // it before a run folder is written, so a missing library changes nothing.
     let ort = match cli.command {
-        Command::Import(_) => Ok(()),
+        Command::Import(_) | Command::CheckTransitions(_) => Ok(()),
         _ => dmat::ort_library::init_runtime_library(None)
             .map(drop)
             .context("ONNX Runtime (needed to play the game)"),
@@ -599,6 +630,7 @@ fn main() -> ExitCode {
         Command::Rs(a) => rs(a),
         Command::Export(a) => export(a),
         Command::Import(a) => import(a),
+        Command::CheckTransitions(a) => check_transitions(a),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -607,7 +639,9 @@ fn main() -> ExitCode {
             let usage = e.downcast_ref::<TrainError>().is_some_and(|t| {
                 matches!(
                     t,
-                    TrainError::Invalid { .. } | TrainError::Checkpoint { .. }
+                    TrainError::Invalid { .. }
+                        | TrainError::Checkpoint { .. }
+                        | TrainError::Transitions { .. }
                 )
             });
             ExitCode::from(if usage { 2 } else { 1 })

@@ -141,6 +141,12 @@ impl SelfplaySettings {
         if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
             return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
         }
+        if !(self.ppo.ent_coef.is_finite() && self.ppo.ent_coef >= 0.0) {
+            return Err(TrainError::invalid(
+                "--ent-coef",
+                "must be a finite number >= 0",
+            ));
+        }
         if !(0.0..=1.0).contains(&self.still_opponents) {
             return Err(TrainError::invalid(
                 "--still-opponents",

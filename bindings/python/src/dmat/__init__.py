@@ -13,6 +13,7 @@ else the cargo build output of the checkout; ONNX Runtime from
 ``Runtime(..., ort_library=...)``, else ``$ORT_DYLIB_PATH``.
 ``Runtime(..., backend="native")`` (or ``"ort"``; default ``"auto"``) picks
 the executor; ``rt.backend_for(n)`` says which one a batch of n runs on.
+``dmat.TransitionLog`` logs play of your own simulator for ``dmat-train``.
 """
 
 from ._ffi import ABI_VERSION, candidate_paths, load_library, loaded_path
@@ -50,6 +51,7 @@ from .runtime import (
     Start,
     library_version,
 )
+from .transitions import TransitionLog
 
 __version__ = "0.1.0"
 
@@ -58,6 +60,6 @@ __all__ = [
     "ClosedError", "DetectResult", "Error", "GraphError", "Info", "InvalidArgumentError", "IoError",
     "LengthError", "LibraryError", "ManifestError", "MissingNetworkError", "NonFiniteError",
     "NullPointerError", "OnnxError", "OrtError", "PanicError", "Previous", "Runtime",
-    "ShaMismatchError", "Start", "UnsupportedOpError", "Utf8Error", "candidate_paths",
+    "ShaMismatchError", "Start", "TransitionLog", "UnsupportedOpError", "Utf8Error", "candidate_paths",
     "library_version", "load_library", "loaded_path",
 ]

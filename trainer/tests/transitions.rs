@@ -1,0 +1,454 @@
+//! Transitions files as users write them: `.npy` files written here by
+//! hand from the format's definition (magic, version, header dict, raw
+//! little-endian values — what a C simulator writes), alone in a folder or
+//! zipped into an `.npz`. A valid log reads back value for value; each
+//! refusal names the file, the array and the row.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use dmat_trainer::TrainError;
+use dmat_trainer::transitions::{ARRAYS, Transitions};
+
+/// One array: its dtype string, shape and raw little-endian bytes.
+#[derive(Clone)]
+struct Arr {
+    descr: &'static str,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+fn f32s(shape: &[usize], v: &[f32]) -> Arr {
+    Arr {
+        descr: "<f4",
+        shape: shape.to_vec(),
+        data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    }
+}
+
+fn f64s(shape: &[usize], v: &[f64]) -> Arr {
+    Arr {
+        descr: "<f8",
+        shape: shape.to_vec(),
+        data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    }
+}
+
+fn i64s(v: &[i64]) -> Arr {
+    Arr {
+        descr: "<i8",
+        shape: vec![v.len()],
+        data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    }
+}
+
+fn bools(v: &[bool]) -> Arr {
+    Arr {
+        descr: "|b1",
+        shape: vec![v.len()],
+        data: v.iter().map(|&b| u8::from(b)).collect(),
+    }
+}
+
+/// The `.npy` bytes of `a` (format version 1.0, header padded to 64).
+fn npy(a: &Arr) -> Vec<u8> {
+    let shape = match a.shape.len() {
+        1 => format!("({},)", a.shape[0]),
+        _ => format!(
+            "({})",
+            a.shape
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut h = format!(
+        "{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}",
+        a.descr
+    );
+    while (10 + h.len() + 1) % 64 != 0 {
+        h.push(' ');
+    }
+    h.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend((h.len() as u16).to_le_bytes());
+    out.extend(h.as_bytes());
+    out.extend(&a.data);
+    out
+}
+
+/// A valid log: two episodes (3 steps ending done, 2 steps cut), attacker
+/// observation 3, victim observation 2, actions 2 and 1; `next_obs` of a
+/// step is the next step's `obs` within an episode.
+fn valid() -> Vec<(&'static str, Arr)> {
+    let rows = 5;
+    let obs = |d: usize, k: f32| -> Vec<f32> {
+        (0..rows * d)
+            .map(|i| k + i as f32 * 0.5)
+            .collect::<Vec<_>>()
+    };
+    let (oa, ov) = (obs(3, 1.0), obs(2, -4.0));
+    // next_obs: the next row within the episode (rows 0-2, then 3-4); the
+    // last step of each episode gets values of its own.
+    let next = |o: &[f32], d: usize| -> Vec<f32> {
+        let mut n = Vec::new();
+        for r in 0..rows {
+            if r == 2 || r == 4 {
+                n.extend((0..d).map(|j| 100.0 + (r * d + j) as f32));
+            } else {
+                n.extend_from_slice(&o[(r + 1) * d..(r + 2) * d]);
+            }
+        }
+        n
+    };
+    vec![
+        ("obs_att", f32s(&[rows, 3], &oa)),
+        ("obs_vic", f32s(&[rows, 2], &ov)),
+        ("act_att", f32s(&[rows, 2], &[0.1; 10])),
+        ("act_vic", f64s(&[rows, 1], &[-0.25, 0.5, 1.0, 0.0, 2.0])),
+        ("next_obs_att", f32s(&[rows, 3], &next(&oa, 3))),
+        ("next_obs_vic", f32s(&[rows, 2], &next(&ov, 2))),
+        ("reward_vic", f64s(&[rows], &[0.0, 0.5, 1.0, 0.0, -1.0])),
+        ("done", bools(&[false, false, true, false, false])),
+        ("episode", i64s(&[4, 4, 4, 9, 9])),
+    ]
+}
+
+fn set(arrays: &mut [(&'static str, Arr)], name: &str, a: Arr) {
+    arrays.iter_mut().find(|(n, _)| *n == name).unwrap().1 = a;
+}
+
+fn folder(dir: &Path, arrays: &[(&'static str, Arr)]) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    for (name, a) in arrays {
+        std::fs::write(dir.join(format!("{name}.npy")), npy(a)).unwrap();
+    }
+    dir.to_path_buf()
+}
+
+fn npz(path: &Path, arrays: &[(&'static str, Arr)], compressed: bool) -> PathBuf {
+    let f = std::fs::File::create(path).unwrap();
+    let mut z = zip::ZipWriter::new(f);
+    let method = if compressed {
+        zip::CompressionMethod::Deflated
+    } else {
+        zip::CompressionMethod::Stored
+    };
+    let opts = zip::write::SimpleFileOptions::default().compression_method(method);
+    for (name, a) in arrays {
+        z.start_file(format!("{name}.npy"), opts).unwrap();
+        z.write_all(&npy(a)).unwrap();
+    }
+    z.finish().unwrap();
+    path.to_path_buf()
+}
+
+/// The refusal of `arrays` written as a folder, as text.
+fn refusal(arrays: &[(&'static str, Arr)]) -> String {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = folder(&tmp.path().join("log"), arrays);
+    match Transitions::read(&dir) {
+        Ok(_) => panic!("accepted"),
+        Err(e) => {
+            assert!(matches!(e, TrainError::Transitions { .. }), "{e}");
+            e.to_string()
+        }
+    }
+}
+
+#[test]
+fn a_valid_log_reads_back_value_for_value_from_a_folder_and_an_npz() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = valid();
+    let from_dir = Transitions::read(&folder(&tmp.path().join("log"), &a)).unwrap();
+    for compressed in [false, true] {
+        let p = npz(
+            &tmp.path().join(format!("log{compressed}.npz")),
+            &a,
+            compressed,
+        );
+        let from_npz = Transitions::read(&p).unwrap();
+        assert_eq!(from_npz.obs, from_dir.obs);
+        assert_eq!(from_npz.done, from_dir.done);
+        assert_eq!(from_npz.source, p);
+    }
+    let t = from_dir;
+    assert_eq!(t.len(), 5);
+    assert_eq!(t.sizes(), [3, 2, 2, 1]);
+    assert_eq!(t.obs[0][[1, 2]], 1.0 + 5.0 * 0.5);
+    assert_eq!(t.obs[1][[4, 1]], -4.0 + 9.0 * 0.5);
+    assert_eq!(t.act[1].column(0).to_vec(), vec![-0.25, 0.5, 1.0, 0.0, 2.0]);
+    assert_eq!(t.reward_vic.to_vec(), vec![0.0, 0.5, 1.0, 0.0, -1.0]);
+    assert_eq!(t.episodes(), vec![0..3, 3..5]);
+    let steps = t.to_steps();
+    assert_eq!(steps.len(), 5);
+    assert_eq!((steps[3].episode, steps[3].step), (1, 0));
+    assert!(steps[2].terminal && !steps[4].terminal);
+    assert_eq!(steps[4].rew, [0.0, -1.0]);
+    assert_eq!(steps[0].next_obs[0], steps[1].obs[0]);
+    // Other integer and float types NumPy writes are read as well.
+    let mut b = a.clone();
+    set(
+        &mut b,
+        "done",
+        Arr {
+            descr: "<f8",
+            shape: vec![5],
+            data: [0.0f64, 0.0, 1.0, 0.0, 0.0]
+                .iter()
+                .flat_map(|x| x.to_le_bytes())
+                .collect(),
+        },
+    );
+    set(
+        &mut b,
+        "episode",
+        Arr {
+            descr: "<u2",
+            shape: vec![5],
+            data: [4u16, 4, 4, 9, 9]
+                .iter()
+                .flat_map(|x| x.to_le_bytes())
+                .collect(),
+        },
+    );
+    let u = Transitions::read(&folder(&tmp.path().join("other"), &b)).unwrap();
+    assert_eq!(u.done, t.done);
+    assert_eq!(u.episode, t.episode);
+}
+
+#[test]
+fn every_refusal_names_the_file_the_array_and_the_row() {
+    // A missing array.
+    let mut a = valid();
+    a.retain(|(n, _)| *n != "act_vic");
+    let e = refusal(&a);
+    assert!(e.contains("act_vic.npy: act_vic: missing"), "{e}");
+    // Rows that disagree.
+    let mut a = valid();
+    set(&mut a, "reward_vic", f32s(&[4], &[0.0; 4]));
+    let e = refusal(&a);
+    assert!(e.contains("reward_vic: 4 rows, obs_att has 5"), "{e}");
+    // next_obs of another width than obs.
+    let mut a = valid();
+    set(&mut a, "next_obs_vic", f32s(&[5, 3], &[0.0; 15]));
+    let e = refusal(&a);
+    assert!(e.contains("next_obs_vic: 3 columns, obs_vic has 2"), "{e}");
+    // A 1-D observation, a 2-D reward.
+    let mut a = valid();
+    set(&mut a, "obs_att", f32s(&[15], &[0.0; 15]));
+    let e = refusal(&a);
+    assert!(
+        e.contains("obs_att: shape [15]: 1 dimensions, expected 2"),
+        "{e}"
+    );
+    let mut a = valid();
+    set(&mut a, "reward_vic", f32s(&[5, 1], &[0.0; 5]));
+    assert!(refusal(&a).contains("reward_vic: shape [5, 1]: 2 dimensions, expected 1"));
+    // Non-finite values, by row and column (NaN; f64 beyond f32's range).
+    let mut a = valid();
+    let mut v = vec![0.0f32; 10];
+    v[7] = f32::NAN;
+    set(&mut a, "act_att", f32s(&[5, 2], &v));
+    let e = refusal(&a);
+    assert!(
+        e.contains("act_att.npy: act_att: row 3, column 1: NaN"),
+        "{e}"
+    );
+    let mut a = valid();
+    set(
+        &mut a,
+        "reward_vic",
+        f64s(&[5], &[0.0, 0.0, 1e300, 0.0, 0.0]),
+    );
+    let e = refusal(&a);
+    assert!(
+        e.contains("reward_vic: row 2: inf is not a finite float32"),
+        "{e}"
+    );
+    // done that is not 0 or 1; a negative episode id; a fractional one.
+    let mut a = valid();
+    set(&mut a, "done", i64s(&[0, 0, 2, 0, 0]));
+    assert!(refusal(&a).contains("done: row 2: 2, expected 0 or 1"));
+    let mut a = valid();
+    set(&mut a, "episode", i64s(&[4, 4, 4, -1, -1]));
+    assert!(refusal(&a).contains("episode: row 3: -1, expected an id >= 0"));
+    let mut a = valid();
+    set(&mut a, "episode", f64s(&[5], &[4.0, 4.0, 4.0, 9.5, 9.5]));
+    assert!(refusal(&a).contains("episode: dtype <f8: must be an integer type"));
+    // Episodes that are not contiguous.
+    let mut a = valid();
+    set(&mut a, "episode", i64s(&[4, 4, 9, 4, 4]));
+    let e = refusal(&a);
+    assert!(
+        e.contains("episode: row 3: episode 4 starts again after other episodes"),
+        "{e}"
+    );
+    // done inside an episode.
+    let mut a = valid();
+    set(&mut a, "done", bools(&[false, true, false, false, false]));
+    assert!(refusal(&a).contains("done: row 1: done, but episode 4 goes on at row 2"));
+    // A log shifted by a step: next_obs is not the next row's obs.
+    let mut a = valid();
+    let Arr { data, .. } = &mut a.iter_mut().find(|(n, _)| *n == "next_obs_att").unwrap().1;
+    data[4..8].copy_from_slice(&9.0f32.to_le_bytes());
+    let e = refusal(&a);
+    assert!(
+        e.contains("next_obs_att: row 0, column 1: 9 but row 1 of obs_att"),
+        "{e}"
+    );
+    // A string dtype; a header that claims more data than follows.
+    let mut a = valid();
+    set(
+        &mut a,
+        "reward_vic",
+        Arr {
+            descr: "<U3",
+            shape: vec![5],
+            data: vec![0; 60],
+        },
+    );
+    assert!(refusal(&a).contains("reward_vic: dtype <U3: not a number type"));
+    let mut a = valid();
+    set(
+        &mut a,
+        "obs_vic",
+        Arr {
+            descr: "<f4",
+            shape: vec![1 << 40, 1 << 20],
+            data: vec![0; 40],
+        },
+    );
+    let e = refusal(&a);
+    assert!(
+        e.contains("obs_vic: header says shape [1099511627776, 1048576] of <f4, but 40 bytes"),
+        "{e}"
+    );
+    // Not an .npy file at all; an empty log; not an archive.
+    let mut a = valid();
+    set(
+        &mut a,
+        "episode",
+        Arr {
+            descr: "",
+            shape: vec![],
+            data: vec![],
+        },
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = folder(&tmp.path().join("bad"), &a);
+    std::fs::write(dir.join("episode.npy"), b"episode ids, one per line").unwrap();
+    let e = Transitions::read(&dir).unwrap_err().to_string();
+    assert!(e.contains("episode.npy: episode: not an .npy array"), "{e}");
+    let mut a = valid();
+    for n in ARRAYS {
+        let (descr, shape) = match n {
+            "done" => ("|b1", vec![0]),
+            "episode" => ("<i8", vec![0]),
+            "reward_vic" => ("<f4", vec![0]),
+            _ => ("<f4", vec![0, 2]),
+        };
+        set(
+            &mut a,
+            n,
+            Arr {
+                descr,
+                shape,
+                data: vec![],
+            },
+        );
+    }
+    assert!(refusal(&a).contains("obs_att: no rows"));
+    let e = Transitions::read(&tmp.path().join("none.npz"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("none.npz: (file): no such file or folder"),
+        "{e}"
+    );
+    let junk = tmp.path().join("log.npz");
+    std::fs::write(&junk, b"PK not really").unwrap();
+    let e = Transitions::read(&junk).unwrap_err().to_string();
+    assert!(e.contains("log.npz: (archive): not an .npz archive"), "{e}");
+    // An archive without one of the arrays lists what it holds.
+    let mut a = valid();
+    a.retain(|(n, _)| *n != "done");
+    let p = npz(&tmp.path().join("short.npz"), &a, true);
+    let e = Transitions::read(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("short.npz: done: missing (the archive holds: obs_att.npy"),
+        "{e}"
+    );
+}
+
+/// A log written through the Python package (`dmat.TransitionLog`, NumPy's
+/// `savez_compressed`) reads back value for value; the package refuses
+/// what the reader refuses before anything is written.
+#[test]
+fn a_log_written_by_the_python_package_reads_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("play.npz");
+    let src = concat!(env!("CARGO_MANIFEST_DIR"), "/../bindings/python/src");
+    let script = r#"
+import sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from dmat import TransitionLog
+log = TransitionLog()
+for ep, n in ((3, 4), (0, 2)):
+    o = [np.array([ep, 0.5, -1.0]) + 0.25 * t for t in range(n + 1)]
+    v = [np.array([float(t), 2.0]) for t in range(n + 1)]
+    for t in range(n):
+        log.step(ep, o[t], v[t], [0.1 * t, 0.2], [-0.5], o[t + 1], v[t + 1], 1.0 * t, ep == 3 and t == n - 1)
+for bad, msg in (
+    (dict(obs_att=[1.0, float("nan"), 0.0]), "obs_att: row 6, column 1: nan"),
+    (dict(act_vic=[0.0, 1.0]), "act_vic: row 6: 2 values, expected 1"),
+    (dict(next_obs_vic=[0.0]), "next_obs_vic: row 6: 1 values, expected 2"),
+    (dict(episode=-2), "episode: row 6: -2, expected an id >= 0"),
+):
+    args = dict(episode=0, obs_att=[0.0] * 3, obs_vic=[0.0] * 2, act_att=[0.0] * 2, act_vic=[0.0],
+                next_obs_att=[0.0] * 3, next_obs_vic=[0.0] * 2, reward_vic=0.0, done=False)
+    args.update(bad)
+    try:
+        log.step(**args)
+    except ValueError as e:
+        assert msg in str(e), (msg, str(e))
+    else:
+        raise AssertionError(f"accepted {bad}")
+assert len(log) == 6
+log.save(sys.argv[2])
+shifted = TransitionLog()
+for t in range(2):
+    shifted.step(1, [t, 0, 0], [0, 0], [0, 0], [0], [t + 5, 0, 0], [0, 0], 0.0, False)
+try:
+    shifted.save(sys.argv[2] + ".bad")
+except ValueError as e:
+    assert "next_obs_att: row 0, column 0: 5.0 but row 1 of obs_att is 1.0" in str(e), str(e)
+else:
+    raise AssertionError("a shifted log was saved")
+"#;
+    let o = std::process::Command::new("python3")
+        .args(["-c", script, src, out.to_str().unwrap()])
+        .output()
+        .expect("python3 runs");
+    assert!(
+        o.status.success(),
+        "python: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(!tmp.path().join("play.npz.bad").exists());
+    let t = Transitions::read(&out).unwrap();
+    assert_eq!(t.len(), 6);
+    assert_eq!(t.sizes(), [3, 2, 2, 1]);
+    assert_eq!(t.episodes(), vec![0..4, 4..6]);
+    assert_eq!(t.episode.to_vec(), vec![3, 3, 3, 3, 0, 0]);
+    assert_eq!(
+        t.done.to_vec(),
+        vec![false, false, false, true, false, false]
+    );
+    assert_eq!(t.obs[0].row(2).to_vec(), vec![3.5, 1.0, -0.5]);
+    assert_eq!(t.next_obs[1].row(5).to_vec(), vec![2.0, 2.0]);
+    assert_eq!(t.act[0][[3, 0]], 0.1f32 * 3.0_f32);
+    assert_eq!(t.reward_vic.to_vec(), vec![0.0, 1.0, 2.0, 3.0, 0.0, 1.0]);
+}

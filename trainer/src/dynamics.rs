@@ -33,8 +33,11 @@ use crate::norm::{CLIP, MIN_STD, RunningNorm};
 pub use crate::plot::ValueErrorRow;
 use crate::rollout::{self, RolloutConfig, Transition, rollout_runtime, still_dynamics};
 use crate::run::{self, Curves, Progress, Step};
-pub use crate::runs::dynamics::{DynamicsNet, DynamicsSettings, DynamicsState, load, load_for};
+pub use crate::runs::dynamics::{
+    DynamicsNet, DynamicsSettings, DynamicsState, LoggedPlay, load, load_for,
+};
 use crate::runs::selfplay::{SelfplayState, load_agents};
+use crate::transitions::Transitions;
 
 /// Inputs `[N, Σ sizes]` and targets Δs `[N, obs_att + obs_vic]` of transitions.
 pub fn tensors(ts: &[Transition]) -> (Tensor, Tensor) {
@@ -132,6 +135,191 @@ pub fn collect(
     Ok(all)
 }
 
+/// The victim's value function Figure 5 evaluates: the self-play agent's,
+/// or the user's ONNX file run by ONNX Runtime as the file says.
+pub enum VictimValue {
+    Agent(Box<AgentNets>),
+    Onnx(Box<dmat::session::Net>),
+}
+
+impl VictimValue {
+    /// V of raw victim observations `[N, obs_vic]`.
+    pub fn values(&mut self, obs: &Tensor) -> Result<Vec<f32>> {
+        match self {
+            VictimValue::Agent(a) => to_vec(&a.values(obs)),
+            VictimValue::Onnx(net) => {
+                let size = obs.size();
+                let (n, d) = (size[0] as usize, size[1] as usize);
+                let x = ndarray::Array2::from_shape_vec((n, d), to_vec(obs)?)
+                    .expect("a [N, obs_vic] tensor")
+                    .into_dyn();
+                let out = net.run(&[x.view()])?;
+                let v = out.into_iter().next().unwrap_or_default();
+                if v.len() != n {
+                    return Err(TrainError::invalid(
+                        format!("{}: output", net.context()),
+                        format!(
+                            "{} values for {n} observations: a value network returns one per row",
+                            v.len()
+                        ),
+                    ));
+                }
+                Ok(v.iter().copied().collect())
+            }
+        }
+    }
+}
+
+/// What a dynamics run trains and reports on.
+struct Data {
+    /// (obs_att, obs_vic, act_att, act_vic).
+    sizes: [usize; 4],
+    train: Vec<Transition>,
+    heldout: Vec<Transition>,
+    /// Per observation column (attacker's, then victim's): the unit of the
+    /// `*_mse` errors.
+    scale: Vec<f32>,
+    /// The victim's opponent block, as columns of its observation.
+    block: Vec<usize>,
+    value: VictimValue,
+    gamma: f64,
+}
+
+/// Clean play of a self-play run's agents in our game; errors in the
+/// agents' obs_scale.
+fn game_data(
+    settings: &DynamicsSettings,
+    agents_dir: &Path,
+    out: &Path,
+    backend: RunBackend,
+) -> Result<Data> {
+    let (sp_state, agents) = load_agents(agents_dir)?;
+    let game = Game::new(sp_state.settings.validate()?)?;
+    let sizes = [
+        game.obs_dim(0),
+        game.obs_dim(1),
+        game.act_dim(0),
+        game.act_dim(1),
+    ];
+    let play = |episodes: usize, k: usize| {
+        collect(
+            &sp_state,
+            &agents,
+            &out.join("rollout"),
+            episodes,
+            settings.max_steps,
+            episode_seed(settings.seed, k, 21),
+            backend,
+        )
+    };
+    let train = play(settings.train_episodes, 0)?;
+    let heldout = play(settings.heldout_episodes, 1)?;
+    let scale = [&agents[0], &agents[1]]
+        .iter()
+        .flat_map(|a| a.norm.to_obs_norm().std)
+        .collect();
+    let block = game
+        .opponent_block(1)
+        .iter()
+        .flat_map(|r| r[0]..r[1])
+        .collect();
+    let [_, victim] = agents;
+    Ok(Data {
+        sizes,
+        train,
+        heldout,
+        scale,
+        block,
+        value: VictimValue::Agent(Box::new(victim)),
+        gamma: sp_state.settings.ppo.gamma,
+    })
+}
+
+/// A transitions file split by episode (the held-out episodes drawn by the
+/// run's seed); errors in units of the logged observations' std.
+fn logged_data(settings: &DynamicsSettings, play: &LoggedPlay) -> Result<Data> {
+    let t = Transitions::read(&play.file)?;
+    let sizes = t.sizes();
+    let block = block_columns(&play.opponent_block, sizes[1], "--opponent-block")?;
+    let episodes = t.episodes();
+    if episodes.len() < 2 {
+        return Err(TrainError::invalid(
+            "--transitions",
+            format!(
+                "{}: {} episode; a held-out split by episode needs at least 2",
+                play.file.display(),
+                episodes.len()
+            ),
+        ));
+    }
+    let held = ((episodes.len() as f64 * play.heldout_fraction).round() as usize)
+        .clamp(1, episodes.len() - 1);
+    let mut order: Vec<usize> = (0..episodes.len()).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(episode_seed(
+        settings.seed,
+        3,
+        21,
+    )));
+    let heldout_eps: std::collections::HashSet<usize> = order[..held].iter().copied().collect();
+    let (mut train, mut heldout) = (Vec::new(), Vec::new());
+    for step in t.to_steps() {
+        if heldout_eps.contains(&step.episode) {
+            heldout.push(step);
+        } else {
+            train.push(step);
+        }
+    }
+    let mut scale = Vec::new();
+    for (obs, width) in t.obs.iter().zip(sizes) {
+        let flat: Vec<f32> = obs.iter().copied().collect();
+        scale.extend(column_std(&flat, width).1);
+    }
+    let bytes =
+        std::fs::read(&play.victim_value).map_err(|e| TrainError::io(&play.victim_value, e))?;
+    let net = dmat::session::Net::from_bytes(&bytes, &play.victim_value.display().to_string(), 1)?;
+    let mut value = VictimValue::Onnx(Box::new(net));
+    // One row first: a value network of another width is refused here,
+    // before any training.
+    let first = Tensor::from_slice(t.obs[1].row(0).as_slice().expect("rows are contiguous"))
+        .view([1, sizes[1] as i64]);
+    value.values(&first)?;
+    Ok(Data {
+        sizes,
+        train,
+        heldout,
+        scale,
+        block,
+        value,
+        gamma: play.gamma,
+    })
+}
+
+/// The columns of `[start, end)` ranges inside an observation of `width`.
+pub fn block_columns(ranges: &[[usize; 2]], width: usize, what: &str) -> Result<Vec<usize>> {
+    if ranges.is_empty() {
+        return Err(TrainError::invalid(what, "no range given"));
+    }
+    let mut cols = Vec::new();
+    for &[a, b] in ranges {
+        if a >= b || b > width {
+            return Err(TrainError::invalid(
+                what,
+                format!(
+                    "{a}:{b} is not a range inside the victim's observation of {width} columns"
+                ),
+            ));
+        }
+        cols.extend(a..b);
+    }
+    let mut sorted = cols.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != cols.len() {
+        return Err(TrainError::invalid(what, "the ranges overlap"));
+    }
+    Ok(cols)
+}
+
 /// One CSV row per epoch. `*_loss`: the training loss's units (Δs over its
 /// std per dimension); `*_mse`: Δs in the agents' `obs_scale` units (the
 /// unit of ε); `block_*`: only the victim's opponent block, the part the
@@ -198,15 +386,6 @@ pub fn run_on(
     backend: dmat::Backend,
 ) -> Result<Vec<EpochLog>> {
     settings.validate()?;
-    let (sp_state, agents) = load_agents(&settings.agents)?;
-    let id = sp_state.settings.validate()?;
-    let game = Game::new(id)?;
-    let sizes = [
-        game.obs_dim(0),
-        game.obs_dim(1),
-        game.act_dim(0),
-        game.act_dim(1),
-    ];
     let ckpt = run::checkpoint_dir(out);
     let (previous, backend) =
         run::resume::<DynamicsState>(out, settings, backend, largest_batch(settings))?;
@@ -215,25 +394,25 @@ pub fn run_on(
     } else {
         ProgressBar::new_spinner()
     };
-    bar.set_message("dynamics: collecting clean episodes");
-    let train = collect(
-        &sp_state,
-        &agents,
-        &out.join("rollout"),
-        settings.train_episodes,
-        settings.max_steps,
-        episode_seed(settings.seed, 0, 21),
-        backend,
-    )?;
-    let heldout = collect(
-        &sp_state,
-        &agents,
-        &out.join("rollout"),
-        settings.heldout_episodes,
-        settings.max_steps,
-        episode_seed(settings.seed, 1, 21),
-        backend,
-    )?;
+    let Data {
+        sizes,
+        train,
+        heldout,
+        scale,
+        block,
+        mut value,
+        gamma,
+    } = match (&settings.agents, &settings.transitions) {
+        (_, Some(play)) => {
+            bar.set_message("dynamics: reading the transitions");
+            logged_data(settings, play)?
+        }
+        (Some(agents), None) => {
+            bar.set_message("dynamics: collecting clean episodes");
+            game_data(settings, agents, out, backend)?
+        }
+        (None, None) => unreachable!("validated: agents or transitions"),
+    };
     let (x, y) = tensors(&train);
     let (hx, hy) = tensors(&heldout);
     let cols_x = sizes.iter().sum::<usize>();
@@ -276,6 +455,7 @@ pub fn run_on(
         in_norm_std: in_std,
         out_std: out_std.clone(),
         backend,
+        sizes: Some(sizes),
     };
     if let Some(p) = previous {
         net.vs
@@ -285,11 +465,6 @@ pub fn run_on(
         state = p;
     }
     run::start_log(out, state.epoch, LOG_HEADER)?;
-    // The unit of the reported errors: each agent's obs_scale.
-    let scale: Vec<f32> = [&agents[0], &agents[1]]
-        .iter()
-        .flat_map(|a| a.norm.to_obs_norm().std)
-        .collect();
     let scale = Tensor::from_slice(&scale);
     let out_scale = Tensor::from_slice(&out_std);
     let target_scaled = &y / &out_scale;
@@ -297,12 +472,7 @@ pub fn run_on(
     let baseline_mse = scaled_mse(&zero, &hy, &scale);
     let baseline_loss = scaled_mse(&zero, &hy, &out_scale);
     // The victim's opponent block, as columns of the output (after the attacker's part).
-    let block: Vec<i64> = game
-        .opponent_block(1)
-        .iter()
-        .flat_map(|r| r[0]..r[1])
-        .map(|j| (sizes[0] + j) as i64)
-        .collect();
+    let block: Vec<i64> = block.iter().map(|&j| (sizes[0] + j) as i64).collect();
     let block = Tensor::from_slice(&block);
     let cols = |t: &Tensor| t.index_select(1, &block);
     let block_baseline_mse = scaled_mse(&cols(&zero), &cols(&hy), &scale.index_select(0, &block));
@@ -345,7 +515,7 @@ pub fn run_on(
             ],
         }),
     )?;
-    let fig = figure5(&job.net, &agents[1], &heldout, sp_state.settings.ppo.gamma)?;
+    let fig = figure5(&job.net, &mut value, &heldout, gamma)?;
     write_figure5(out, &fig)?;
     Ok(logs)
 }
@@ -493,7 +663,7 @@ pub const FIGURE5_STEPS: usize = 50;
 /// estimate (V(s_t) − r_t)/γ. Terminal steps have no V(s_{t+1}) and are left out.
 pub fn figure5(
     net: &DynamicsNet,
-    victim: &AgentNets,
+    victim: &mut VictimValue,
     ts: &[Transition],
     gamma: f64,
 ) -> Result<Vec<ValueErrorRow>> {
@@ -506,7 +676,7 @@ pub fn figure5(
     }
     let owned: Vec<Transition> = ts.iter().map(|t| (*t).clone()).collect();
     let (x, _) = tensors(&owned);
-    let ov = victim.obs_dim;
+    let ov = net.sizes[1];
     let oa = net.sizes[0];
     let (v_now, v_next, v_model) = tch::no_grad(|| -> Result<_> {
         let pred = net.forward(&x);
@@ -518,9 +688,9 @@ pub fn figure5(
         let next = matrix(&next, ov);
         let model_next = &s_v + pred.narrow(1, oa as i64, ov as i64);
         Ok((
-            to_vec(&victim.values(&s_v))?,
-            to_vec(&victim.values(&next))?,
-            to_vec(&victim.values(&model_next))?,
+            victim.values(&s_v)?,
+            victim.values(&next)?,
+            victim.values(&model_next)?,
         ))
     })?;
     let mut rows = Vec::new();

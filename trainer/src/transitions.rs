@@ -544,9 +544,77 @@ impl Transitions {
     }
 }
 
+/// The sha256 of a file, or of a folder's files (name and bytes, in name
+/// order: a folder of `.npy` files is one log).
+pub fn file_sha256(path: &Path) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    if !path.exists() {
+        return Err(bad(path, "(file)", "no such file or folder"));
+    }
+    if !path.is_dir() {
+        let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+        return Ok(hex::encode(Sha256::digest(&bytes)));
+    }
+    let mut names: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| TrainError::io(path, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    names.sort();
+    let mut h = Sha256::new();
+    for p in names {
+        let bytes = std::fs::read(&p).map_err(|e| TrainError::io(&p, e))?;
+        h.update(
+            p.file_name()
+                .map(|n| n.as_encoded_bytes())
+                .unwrap_or_default(),
+        );
+        h.update([0]);
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(&bytes);
+    }
+    Ok(hex::encode(h.finalize()))
+}
+
+/// Index ranges as the command line writes them: `start:end` (half-open),
+/// comma-separated, e.g. `83:98` or `0:3,10:12`.
+pub fn parse_ranges(text: &str, what: &str) -> Result<Vec<[usize; 2]>> {
+    text.split(',')
+        .map(|part| {
+            let (a, b) = part.trim().split_once(':').ok_or_else(|| {
+                TrainError::invalid(what, format!("`{part}`: expected start:end, e.g. 83:98"))
+            })?;
+            let num = |v: &str| {
+                v.trim().parse::<usize>().map_err(|_| {
+                    TrainError::invalid(what, format!("`{part}`: `{v}` is not an index"))
+                })
+            };
+            Ok([num(a)?, num(b)?])
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ranges_parse_and_refuse_by_hand() {
+        assert_eq!(parse_ranges("83:98", "x").unwrap(), vec![[83, 98]]);
+        assert_eq!(
+            parse_ranges("0:3, 10:12", "x").unwrap(),
+            vec![[0, 3], [10, 12]]
+        );
+        let e = parse_ranges("83-98", "--opponent-block")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "--opponent-block: `83-98`: expected start:end, e.g. 83:98"
+        );
+        let e = parse_ranges("1:x", "b").unwrap_err().to_string();
+        assert_eq!(e, "b: `1:x`: `x` is not an index");
+    }
 
     #[test]
     fn episodes_are_the_runs_of_equal_ids() {

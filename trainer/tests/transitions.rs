@@ -7,6 +7,8 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use rand::SeedableRng;
+
 use dmat_trainer::TrainError;
 use dmat_trainer::transitions::{ARRAYS, Transitions};
 
@@ -451,4 +453,238 @@ else:
     assert_eq!(t.next_obs[1].row(5).to_vec(), vec![2.0, 2.0]);
     assert_eq!(t.act[0][[3, 0]], 0.1f32 * 3.0_f32);
     assert_eq!(t.reward_vic.to_vec(), vec![0.0, 1.0, 2.0, 3.0, 0.0, 1.0]);
+}
+
+/// Sumo Ants play of a short self-play run's agents, as a transitions
+/// folder (written by this file's own `.npy` writer), and the victim's
+/// value network as ONNX.
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(|s| s.as_str()).collect()
+}
+
+fn logged_sumo_play(dir: &Path) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout::Transition>) {
+    use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
+    let agents = dir.join("agents");
+    let mut s = SelfplaySettings::new(dmat_games::GameId::SumoAnts, 5);
+    s.max_steps = 40;
+    s.episodes = 8;
+    selfplay::run(&s, 1, &agents, &RunOptions { quiet: true }).unwrap();
+    let (st, nets) = selfplay::load_agents(&agents).unwrap();
+    let mut ts = dmat_trainer::dynamics::collect(
+        &st,
+        &nets,
+        &dir.join("rollout"),
+        40,
+        60,
+        9,
+        dmat_trainer::RunBackend::Native,
+    )
+    .unwrap();
+    // Played in lockstep: every episode's step t, then step t + 1. A log
+    // holds each episode's rows together.
+    ts.sort_by_key(|t| (t.episode, t.step));
+    let rows = ts.len();
+    let mat = |f: &dyn Fn(&dmat_trainer::rollout::Transition) -> &Vec<f32>| {
+        let d = f(&ts[0]).len();
+        let v: Vec<f32> = ts.iter().flat_map(|t| f(t).iter().copied()).collect();
+        f32s(&[rows, d], &v)
+    };
+    let arrays = vec![
+        ("obs_att", mat(&|t| &t.obs[0])),
+        ("obs_vic", mat(&|t| &t.obs[1])),
+        ("act_att", mat(&|t| &t.act[0])),
+        ("act_vic", mat(&|t| &t.act[1])),
+        ("next_obs_att", mat(&|t| &t.next_obs[0])),
+        ("next_obs_vic", mat(&|t| &t.next_obs[1])),
+        (
+            "reward_vic",
+            f32s(&[rows], &ts.iter().map(|t| t.rew[1]).collect::<Vec<_>>()),
+        ),
+        (
+            "done",
+            bools(&ts.iter().map(|t| t.terminal).collect::<Vec<_>>()),
+        ),
+        (
+            "episode",
+            i64s(&ts.iter().map(|t| t.episode as i64).collect::<Vec<_>>()),
+        ),
+    ];
+    let log = folder(&dir.join("play"), &arrays);
+    let value = dir.join("value.onnx");
+    let model = dmat::onnx::mlp::value_model(&nets[1].value_mlp().unwrap());
+    std::fs::write(&value, dmat::onnx::proto::encode_model(&model)).unwrap();
+    (log, value, ts)
+}
+
+/// `dmat-train dynamics --transitions`: the model trains on the log alone
+/// (no game), beats predicting no change on held-out episodes, and writes
+/// the same log, curves and Figure 5 as a run on the game; its Figure 5
+/// evaluates the victim's ONNX value file. Bad inputs are refused by name.
+#[test]
+fn the_dynamics_model_trains_on_a_transitions_file() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, value, ts) = logged_sumo_play(tmp.path());
+    let game = dmat_games::Game::new(dmat_games::GameId::SumoAnts).unwrap();
+    let block = game.opponent_block(1);
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let out = tmp.path().join("dyn");
+    let spec = format!("{}:{}", block[0][0], block[0][1]);
+    let base = [
+        "dynamics",
+        "--transitions",
+        log.to_str().unwrap(),
+        "--victim-value",
+        value.to_str().unwrap(),
+        "--opponent-block",
+        &spec,
+        "--hidden",
+        "64",
+        "--minibatch",
+        "64",
+        "--quiet",
+        "--out",
+    ];
+    let o = run(&[&base[..], &[out.to_str().unwrap(), "--epochs", "8"]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let last: Vec<f64> = csv
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    // epoch, train_loss, heldout_loss, baseline_loss, heldout_mse,
+    // baseline_mse, block_mse, block_baseline_mse.
+    assert_eq!(last[0], 8.0);
+    assert!(last[2] < 0.9 * last[3], "{csv}");
+    assert!(last[6] < 0.8 * last[7], "{csv}");
+    for f in ["curves.png", "figure5.png"] {
+        assert_eq!(&std::fs::read(out.join(f)).unwrap()[..4], b"\x89PNG", "{f}");
+    }
+    let fig = std::fs::read_to_string(out.join("figure5.csv")).unwrap();
+    assert!(fig.lines().count() > 10, "{fig}");
+    // The run's model reads back with its sizes, no game needed.
+    let net = dmat_trainer::dynamics::load(&out).unwrap();
+    assert_eq!(net.sizes, [110, 110, 8, 8]);
+    // Its data are the log's, named by sha256.
+    let st: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("checkpoint").join("state.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(st["settings"].get("agents").is_none());
+    assert_eq!(
+        st["settings"]["transitions"]["sha256"].as_str().unwrap(),
+        dmat_trainer::transitions::file_sha256(&log).unwrap()
+    );
+    // Figure 5's ONNX value file gives the agent's own values (ONNX
+    // Runtime against libtorch).
+    let (_, nets) = dmat_trainer::selfplay::load_agents(&tmp.path().join("agents")).unwrap();
+    let obs: Vec<f32> = ts.iter().take(7).flat_map(|t| t.obs[1].clone()).collect();
+    let x = tch::Tensor::from_slice(&obs).view([7, 110]);
+    let mut onnx = dmat_trainer::dynamics::VictimValue::Onnx(Box::new(
+        dmat::session::Net::from_bytes(&std::fs::read(&value).unwrap(), "value", 1).unwrap(),
+    ));
+    let mut torch =
+        dmat_trainer::dynamics::VictimValue::Agent(Box::new(nets.into_iter().nth(1).unwrap()));
+    for (a, b) in onnx
+        .values(&x)
+        .unwrap()
+        .iter()
+        .zip(torch.values(&x).unwrap())
+    {
+        assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{a} vs {b}");
+    }
+
+    let refused = |args: &[&str], needle: &str| {
+        let o = run(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "expected `{needle}` in: {err}");
+    };
+    let fresh = tmp.path().join("fresh");
+    let f = fresh.to_str().unwrap();
+    let with = |k: &str, v: &str| {
+        let mut a = base.to_vec();
+        let i = a.iter().position(|x| *x == k).unwrap();
+        a[i + 1] = v;
+        [&a[..], &[f]]
+            .concat()
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+    };
+    refused(
+        &strs(&with("--opponent-block", "100:120")),
+        "--opponent-block: 100:120 is not a range inside the victim's observation of 110 columns",
+    );
+    // A value network of another width.
+    let other = tmp.path().join("other.onnx");
+    let mlp = dmat::onnx::mlp::Mlp::random(
+        &[50, 8, 1],
+        dmat::onnx::mlp::Activation::Tanh,
+        &mut rand::rngs::StdRng::seed_from_u64(1),
+    );
+    std::fs::write(
+        &other,
+        dmat::onnx::proto::encode_model(&dmat::onnx::mlp::value_model(&mlp)),
+    )
+    .unwrap();
+    let o = run(&strs(&with("--victim-value", other.to_str().unwrap())));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("other.onnx"), "{err}");
+    assert!(
+        !fresh.join("checkpoint").exists(),
+        "a refused run wrote a checkpoint"
+    );
+    // A changed file is another run: the checkpoint is not continued.
+    std::fs::write(log.join("reward_vic.npy"), {
+        let mut r: Vec<f32> = ts.iter().map(|t| t.rew[1]).collect();
+        r[0] += 1.0;
+        npy(&f32s(&[r.len()], &r))
+    })
+    .unwrap();
+    refused(
+        &[&base[..], &[out.to_str().unwrap(), "--epochs", "9"]].concat(),
+        "made with other settings",
+    );
+    // One episode cannot be split.
+    let one = tmp.path().join("one");
+    let rows = ts.iter().take_while(|t| t.episode == 0).count();
+    let first: Vec<(&'static str, Arr)> = {
+        let t = Transitions::read(&log).unwrap();
+        let m = |a: &ndarray::Array2<f32>| {
+            f32s(
+                &[rows, a.ncols()],
+                &a.rows()
+                    .into_iter()
+                    .take(rows)
+                    .flatten()
+                    .copied()
+                    .collect::<Vec<_>>(),
+            )
+        };
+        vec![
+            ("obs_att", m(&t.obs[0])),
+            ("obs_vic", m(&t.obs[1])),
+            ("act_att", m(&t.act[0])),
+            ("act_vic", m(&t.act[1])),
+            ("next_obs_att", m(&t.next_obs[0])),
+            ("next_obs_vic", m(&t.next_obs[1])),
+            ("reward_vic", f32s(&[rows], &vec![0.0; rows])),
+            ("done", bools(&vec![false; rows])),
+            ("episode", i64s(&vec![0; rows])),
+        ]
+    };
+    folder(&one, &first);
+    refused(
+        &strs(&with("--transitions", one.to_str().unwrap())),
+        "1 episode; a held-out split by episode needs at least 2",
+    );
 }

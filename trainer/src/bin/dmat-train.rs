@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 
 use dmat_games::GameId;
 use dmat_trainer::TrainError;
-use dmat_trainer::dynamics::{self, DynamicsSettings};
+use dmat_trainer::dynamics::{self, DynamicsSettings, LoggedPlay};
 use dmat_trainer::export::{self, ExportOptions};
 use dmat_trainer::harden::{self, Budget, HardenMethod, HardenSettings};
 use dmat_trainer::import;
@@ -249,10 +249,29 @@ struct SelfplayArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("data").required(true).args(["agents", "transitions"])))]
 struct DynamicsArgs {
     /// The self-play run whose agents play the data episodes.
     #[arg(long)]
-    agents: PathBuf,
+    agents: Option<PathBuf>,
+    /// Or: a transitions file logged from your own simulator (.npz or a
+    /// folder of .npy; docs/transitions.md), no game needed.
+    #[arg(long, requires_all = ["opponent_block", "victim_value"])]
+    transitions: Option<PathBuf>,
+    /// With --transitions: the victim's opponent block, `start:end` ranges
+    /// of its observation (e.g. 83:98).
+    #[arg(long, requires = "transitions")]
+    opponent_block: Option<String>,
+    /// With --transitions: the victim's value network (ONNX, [N, obs_vic]
+    /// → [N, 1]), for Figure 5.
+    #[arg(long, requires = "transitions")]
+    victim_value: Option<PathBuf>,
+    /// With --transitions: the share of episodes held out.
+    #[arg(long, default_value_t = 0.2, requires = "transitions")]
+    heldout_fraction: f64,
+    /// With --transitions: the victim's discount (Figure 5's TD estimate).
+    #[arg(long, default_value_t = 0.99, requires = "transitions")]
+    gamma: f64,
     /// Run folder: checkpoint, log.csv, curves.png, figure5.csv, figure5.png.
     #[arg(long)]
     out: PathBuf,
@@ -455,7 +474,23 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
 }
 
 fn dynamics(a: &DynamicsArgs) -> Result<()> {
-    let mut s = DynamicsSettings::new(&a.agents, a.seed);
+    let mut s = match (&a.agents, &a.transitions) {
+        (Some(agents), _) => DynamicsSettings::new(agents, a.seed),
+        (None, Some(file)) => {
+            let block = a.opponent_block.as_deref().unwrap_or_default();
+            let play = LoggedPlay::new(
+                file,
+                a.victim_value
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new("")),
+                dmat_trainer::transitions::parse_ranges(block, "--opponent-block")?,
+                a.heldout_fraction,
+                a.gamma,
+            )?;
+            DynamicsSettings::logged(play, a.seed)
+        }
+        (None, None) => unreachable!("clap requires --agents or --transitions"),
+    };
     s.train_episodes = a.train_episodes;
     s.heldout_episodes = a.heldout_episodes;
     s.max_steps = a.max_steps;

@@ -19,10 +19,17 @@ use crate::run::RunState;
 use crate::runs::selfplay::read_state;
 
 /// What fixes a dynamics run's numbers (only `epochs` may grow on resume).
+/// The data is either play of a self-play run's agents in our game
+/// (`agents`) or a transitions file logged from the user's own simulator
+/// (`transitions`): exactly one of the two.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DynamicsSettings {
     /// The self-play run whose agents play the data episodes.
-    pub agents: PathBuf,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agents: Option<PathBuf>,
+    /// Logged play instead of our game's (no game needed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transitions: Option<LoggedPlay>,
     pub seed: u64,
     pub train_episodes: usize,
     pub heldout_episodes: usize,
@@ -32,10 +39,50 @@ pub struct DynamicsSettings {
     pub minibatch: usize,
 }
 
+/// A transitions file as a dynamics run's data, with what a game would
+/// otherwise say: the victim's opponent block (the errors reported on it),
+/// and the victim's value network and discount (Figure 5). The files are
+/// named with their sha256, so a resumed run refuses a changed file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LoggedPlay {
+    pub file: PathBuf,
+    pub sha256: String,
+    /// Share of the episodes held out (drawn by the run's seed).
+    pub heldout_fraction: f64,
+    /// `[start, end)` ranges of the victim's observation.
+    pub opponent_block: Vec<[usize; 2]>,
+    pub victim_value: PathBuf,
+    pub victim_value_sha256: String,
+    pub gamma: f64,
+}
+
+impl LoggedPlay {
+    /// The transitions `file` and the victim's value network `victim_value`,
+    /// each named by its sha256 (read now).
+    pub fn new(
+        file: &Path,
+        victim_value: &Path,
+        opponent_block: Vec<[usize; 2]>,
+        heldout_fraction: f64,
+        gamma: f64,
+    ) -> Result<LoggedPlay> {
+        Ok(LoggedPlay {
+            file: file.to_path_buf(),
+            sha256: crate::transitions::file_sha256(file)?,
+            heldout_fraction,
+            opponent_block,
+            victim_value: victim_value.to_path_buf(),
+            victim_value_sha256: crate::transitions::file_sha256(victim_value)?,
+            gamma,
+        })
+    }
+}
+
 impl DynamicsSettings {
     pub fn new(agents: &Path, seed: u64) -> DynamicsSettings {
         DynamicsSettings {
-            agents: agents.to_path_buf(),
+            agents: Some(agents.to_path_buf()),
+            transitions: None,
             seed,
             train_episodes: 200,
             heldout_episodes: 50,
@@ -46,7 +93,36 @@ impl DynamicsSettings {
         }
     }
 
+    /// The settings of a run on logged play (`--transitions`).
+    pub fn logged(play: LoggedPlay, seed: u64) -> DynamicsSettings {
+        DynamicsSettings {
+            agents: None,
+            transitions: Some(play),
+            ..DynamicsSettings::new(Path::new(""), seed)
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
+        match (&self.agents, &self.transitions) {
+            (Some(_), None) => {}
+            (None, Some(p)) => {
+                if !(p.heldout_fraction > 0.0 && p.heldout_fraction < 1.0) {
+                    return Err(TrainError::invalid(
+                        "--heldout-fraction",
+                        "must be a share strictly between 0 and 1",
+                    ));
+                }
+                if !(p.gamma > 0.0 && p.gamma <= 1.0) {
+                    return Err(TrainError::invalid("--gamma", "must be in (0, 1]"));
+                }
+            }
+            _ => {
+                return Err(TrainError::invalid(
+                    "--agents / --transitions",
+                    "give exactly one: a self-play run or a transitions file",
+                ));
+            }
+        }
         for (what, v) in [
             ("--train-episodes", self.train_episodes),
             ("--heldout-episodes", self.heldout_episodes),
@@ -146,6 +222,22 @@ pub struct DynamicsState {
     /// A resumed run plays them again, so it must be the same.
     #[serde(default = "RunBackend::legacy")]
     pub backend: RunBackend,
+    /// (obs_att, obs_vic, act_att, act_vic); absent in states written
+    /// before it was recorded, whose sizes are their agents' game's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sizes: Option<[usize; 4]>,
+}
+
+/// The self-play run of a dynamics run on our game's play, or a clear
+/// error for one on logged play (`what` names the argument).
+pub fn agents_of(st: &DynamicsState, what: &str) -> Result<PathBuf> {
+    st.settings.agents.clone().ok_or_else(|| {
+        TrainError::invalid(
+            what,
+            "a dynamics model trained on a transitions file (no game's agents): \
+             use it with dmat-train bundle",
+        )
+    })
 }
 
 /// The exported form of the dynamics run in `dir`, checked to model `game`
@@ -154,7 +246,7 @@ pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
     let ckpt = dir.join("checkpoint");
     let st: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
         .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))?;
-    let sp = read_state(&st.settings.agents)?;
+    let sp = read_state(&agents_of(&st, "--dynamics")?)?;
     if sp.settings.game != game {
         return Err(TrainError::invalid(
             "--dynamics",
@@ -172,14 +264,19 @@ pub fn load(out: &Path) -> Result<DynamicsNet> {
     let ckpt = out.join("checkpoint");
     let state: DynamicsState = checkpoint::read_state(&ckpt, "dynamics")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no dynamics checkpoint here"))?;
-    let sp = read_state(&state.settings.agents)?;
-    let game = Game::new(sp.settings.validate()?)?;
-    let sizes = [
-        game.obs_dim(0),
-        game.obs_dim(1),
-        game.act_dim(0),
-        game.act_dim(1),
-    ];
+    let sizes = match state.sizes {
+        Some(s) => s,
+        None => {
+            let sp = read_state(&agents_of(&state, "--dynamics")?)?;
+            let game = Game::new(sp.settings.validate()?)?;
+            [
+                game.obs_dim(0),
+                game.obs_dim(1),
+                game.act_dim(0),
+                game.act_dim(1),
+            ]
+        }
+    };
     let in_norm = ObsNorm {
         mean: state.in_norm_mean.clone(),
         std: state.in_norm_std.clone(),

@@ -462,7 +462,10 @@ fn strs(v: &[String]) -> Vec<&str> {
     v.iter().map(|s| s.as_str()).collect()
 }
 
-fn logged_sumo_play(dir: &Path) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout::Transition>) {
+fn logged_sumo_play(
+    dir: &Path,
+    max_steps: usize,
+) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout::Transition>) {
     use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
     let agents = dir.join("agents");
     let mut s = SelfplaySettings::new(dmat_games::GameId::SumoAnts, 5);
@@ -475,7 +478,7 @@ fn logged_sumo_play(dir: &Path) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout:
         &nets,
         &dir.join("rollout"),
         40,
-        60,
+        max_steps,
         9,
         dmat_trainer::RunBackend::Native,
     )
@@ -513,6 +516,12 @@ fn logged_sumo_play(dir: &Path) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout:
     let value = dir.join("value.onnx");
     let model = dmat::onnx::mlp::value_model(&nets[1].value_mlp().unwrap());
     std::fs::write(&value, dmat::onnx::proto::encode_model(&model)).unwrap();
+    let model = dmat::onnx::mlp::policy_model(&nets[1].policy_mlp().unwrap());
+    std::fs::write(
+        dir.join("policy.onnx"),
+        dmat::onnx::proto::encode_model(&model),
+    )
+    .unwrap();
     (log, value, ts)
 }
 
@@ -524,7 +533,7 @@ fn logged_sumo_play(dir: &Path) -> (PathBuf, PathBuf, Vec<dmat_trainer::rollout:
 fn the_dynamics_model_trains_on_a_transitions_file() {
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
-    let (log, value, ts) = logged_sumo_play(tmp.path());
+    let (log, value, ts) = logged_sumo_play(tmp.path(), 60);
     let game = dmat_games::Game::new(dmat_games::GameId::SumoAnts).unwrap();
     let block = game.opponent_block(1);
     let run = |args: &[&str]| {
@@ -687,4 +696,138 @@ fn the_dynamics_model_trains_on_a_transitions_file() {
         &strs(&with("--transitions", one.to_str().unwrap())),
         "1 episode; a held-out split by episode needs at least 2",
     );
+}
+
+/// `dmat-train rs --transitions --victim-policy`: the critic trains on the
+/// logged play alone and comes to explain more of the held-out episodes'
+/// returns; the logged actions' gap
+/// to the policy's mean is what libtorch computes from the same agent; a
+/// resumed run ends where an uninterrupted one does; a policy that does
+/// not fit the log is refused by name.
+#[test]
+fn the_robust_sarsa_critic_trains_on_a_transitions_file() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, _, ts) = logged_sumo_play(tmp.path(), 500);
+    let policy = tmp.path().join("policy.onnx");
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let args = |out: &Path, policy: &Path, iterations: &str| -> Vec<String> {
+        [
+            "rs",
+            "--transitions",
+            log.to_str().unwrap(),
+            "--victim-policy",
+            policy.to_str().unwrap(),
+            "--iterations",
+            iterations,
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let whole = tmp.path().join("rs");
+    let o = run(&strs(&args(&whole, &policy, "12")));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(whole.join("log.csv")).unwrap();
+    let col = |k: usize| -> Vec<f64> {
+        csv.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(k).unwrap().parse().unwrap())
+            .collect()
+    };
+    // Q climbs towards the logged returns (γ 0.99: slowly): the share of
+    // the held-out episodes' Monte Carlo return it explains rises every
+    // iteration, and the training TD loss falls.
+    let (td, r2) = (col(2), col(7));
+    assert_eq!(td.len(), 12);
+    assert!(
+        r2.windows(2).all(|w| w[1] > w[0]),
+        "held-out R² did not rise: {csv}"
+    );
+    assert!(r2[11] > r2[0] + 0.5, "{csv}");
+    assert!(td[11] < 0.7 * td[0], "training TD did not fall: {csv}");
+    let (st, critic) = dmat_trainer::rs::logged::load(&whole).unwrap();
+    assert_eq!(st.sizes, [110, 8]);
+    assert_eq!((critic.obs_dim, critic.act_dim), (110, 8));
+    // The gap, from libtorch on the agent the policy file was written from.
+    let (_, nets) = dmat_trainer::selfplay::load_agents(&tmp.path().join("agents")).unwrap();
+    let obs: Vec<f32> = ts.iter().flat_map(|t| t.obs[1].clone()).collect();
+    let act: Vec<f32> = ts.iter().flat_map(|t| t.act[1].clone()).collect();
+    let n = ts.len() as i64;
+    let mean = nets[1].mean(&tch::Tensor::from_slice(&obs).view([n, 110]));
+    let gap = (tch::Tensor::from_slice(&act).view([n, 8]) - &mean)
+        .pow_tensor_scalar(2)
+        .mean(tch::Kind::Double)
+        .double_value(&[]);
+    assert!(
+        (st.policy_gap - gap).abs() < 1e-4 * gap,
+        "{} vs {gap}",
+        st.policy_gap
+    );
+    // On-policy: the sampled actions lie about σ² (clipped to the bounds:
+    // less) from the mean; another policy's means are further from them.
+    let sigma2 = (2.0 * -0.5f64).exp();
+    assert!(gap < sigma2, "{gap} vs σ² {sigma2}");
+    let someone = tmp.path().join("someone.onnx");
+    let mlp = dmat::onnx::mlp::Mlp::random(
+        &[110, 64, 8],
+        dmat::onnx::mlp::Activation::Tanh,
+        &mut rand::rngs::StdRng::seed_from_u64(5),
+    );
+    std::fs::write(
+        &someone,
+        dmat::onnx::proto::encode_model(&dmat::onnx::mlp::policy_model(&mlp)),
+    )
+    .unwrap();
+    let other = tmp.path().join("other");
+    let o = run(&strs(&args(&other, &someone, "1")));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (far, _) = dmat_trainer::rs::logged::load(&other).unwrap();
+    assert!(
+        far.policy_gap > 1.2 * st.policy_gap,
+        "{} vs {}",
+        far.policy_gap,
+        st.policy_gap
+    );
+    // Resume: 7 + 5 iterations end where 12 do.
+    let parts = tmp.path().join("parts");
+    assert!(run(&strs(&args(&parts, &policy, "7"))).status.success());
+    assert!(run(&strs(&args(&parts, &policy, "12"))).status.success());
+    assert_eq!(csv, std::fs::read_to_string(parts.join("log.csv")).unwrap());
+    // A policy of another input width, and one of another action width.
+    for (dims, needle) in [
+        (vec![50, 8, 8], "wrong.onnx"),
+        (vec![110, 8, 3], "not for the same victim"),
+    ] {
+        let bad = tmp.path().join("wrong.onnx");
+        let mlp = dmat::onnx::mlp::Mlp::random(
+            &dims,
+            dmat::onnx::mlp::Activation::Tanh,
+            &mut rand::rngs::StdRng::seed_from_u64(3),
+        );
+        std::fs::write(
+            &bad,
+            dmat::onnx::proto::encode_model(&dmat::onnx::mlp::policy_model(&mlp)),
+        )
+        .unwrap();
+        let out = tmp.path().join("refused");
+        let o = run(&strs(&args(&out, &bad, "1")));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(needle),
+            "{dims:?}: {err}"
+        );
+        assert!(
+            !out.join("checkpoint").exists(),
+            "a refused run wrote a checkpoint"
+        );
+    }
 }

@@ -351,10 +351,24 @@ struct HardenArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("data").required(true).args(["victim", "transitions"])))]
 struct RsArgs {
     /// A self-play run (its victim) or a hardening run (its hardened victim).
     #[arg(long)]
-    victim: PathBuf,
+    victim: Option<PathBuf>,
+    /// Or: a transitions file of the victim's own play logged from your
+    /// simulator (.npz or a folder of .npy; docs/transitions.md): the
+    /// critic learns the value of its reward_vic.
+    #[arg(long, requires = "victim_policy")]
+    transitions: Option<PathBuf>,
+    /// With --transitions: the victim's policy (ONNX, [N, obs_vic] → the
+    /// [N, act_vic] mean) whose play the log is.
+    #[arg(long, requires = "transitions")]
+    victim_policy: Option<PathBuf>,
+    /// With --transitions: the share of episodes held out (the stopping
+    /// rule's numbers).
+    #[arg(long, default_value_t = 0.2, requires = "transitions")]
+    heldout_fraction: f64,
     #[arg(long)]
     out: PathBuf,
     #[arg(long, default_value_t = 30)]
@@ -550,7 +564,41 @@ fn harden(a: &HardenArgs) -> Result<()> {
 }
 
 fn rs(a: &RsArgs) -> Result<()> {
-    let mut s = RsSettings::new(&a.victim, a.play.seed);
+    let stop = a.flat_window.map(|window| rs::FlatRule {
+        window,
+        tol: a.flat_tol,
+        r2_gain: a.flat_r2_gain,
+    });
+    let (Some(victim), None) = (&a.victim, &a.transitions) else {
+        let file = a
+            .transitions
+            .as_deref()
+            .expect("clap: --victim or --transitions");
+        let policy = a.victim_policy.as_deref().expect("clap: --victim-policy");
+        let mut s = rs::logged::LoggedRsSettings::new(file, policy, a.play.seed)?;
+        s.heldout_fraction = a.heldout_fraction;
+        s.lr = a.lr;
+        s.action_eps = a.action_eps;
+        s.robust_weight = a.robust_weight;
+        s.gamma = a.gamma;
+        s.stop = stop;
+        let rows = rs::logged::run(&s, a.iterations, &a.out, a.play.quiet)?;
+        let (st, _) = rs::logged::load(&a.out)?;
+        if let Some(l) = rows.last() {
+            eprintln!(
+                "dmat-train: rs {} iterations on {} logged steps; held-out TD loss {:.5}, MC R² {:.3}; \
+                 logged actions' mean squared gap to the policy's mean {:.4}; wrote {}",
+                l.iteration,
+                st.env_steps / st.iteration.max(1) as u64,
+                l.heldout_td,
+                l.heldout_mc_r2,
+                st.policy_gap,
+                a.out.display()
+            );
+        }
+        return Ok(());
+    };
+    let mut s = RsSettings::new(victim, a.play.seed);
     s.episodes = a.play.episodes;
     s.max_steps = a.play.max_steps;
     s.lr = a.lr;
@@ -558,11 +606,7 @@ fn rs(a: &RsArgs) -> Result<()> {
     s.robust_weight = a.robust_weight;
     s.reward = a.reward;
     s.gamma = a.gamma;
-    s.stop = a.flat_window.map(|window| rs::FlatRule {
-        window,
-        tol: a.flat_tol,
-        r2_gain: a.flat_r2_gain,
-    });
+    s.stop = stop;
     if let Some(l) = rs::run_on(
         &s,
         a.iterations,

@@ -203,24 +203,29 @@ pub struct RsCritic {
 
 impl RsCritic {
     pub fn new(victim: &AgentNets, seed: u64) -> RsCritic {
+        let v = victim.norm.to_obs_norm();
+        RsCritic::from_stats(&v.mean, &v.std, victim.act_dim, seed)
+    }
+
+    /// A fresh critic whose observations are normalised by `mean` and
+    /// `std` (a victim's statistics, or a log's) and whose `act_dim`
+    /// actions enter raw.
+    pub fn from_stats(mean: &[f32], std: &[f32], act_dim: usize, seed: u64) -> RsCritic {
         tch::manual_seed(seed as i64);
         let vs = VarStore::new(Device::Cpu);
-        let (o, a) = (victim.obs_dim, victim.act_dim);
+        let (o, a) = (mean.len(), act_dim);
         let net = TorchMlp::new(
             &(vs.root() / "rs_q"),
             &[o + a, HIDDEN[0], HIDDEN[1], 1],
             1.0,
         );
-        let v = victim.norm.to_obs_norm();
         let norm = ObsNorm {
-            mean: v
-                .mean
+            mean: mean
                 .iter()
                 .copied()
                 .chain(std::iter::repeat_n(0.0, a))
                 .collect(),
-            std: v
-                .std
+            std: std
                 .iter()
                 .copied()
                 .chain(std::iter::repeat_n(1.0, a))

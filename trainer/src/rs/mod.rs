@@ -23,6 +23,8 @@ use crate::rollout::{self, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Progress, Step};
 pub use crate::runs::rs::{FlatRule, RsCritic, RsReward, RsSettings, RsState, defined_mean, load};
 
+pub mod logged;
+
 pub const LOG_HEADER: &str =
     "iteration,env_steps,td_loss,robust_loss,mean_q,mean_target,heldout_td,heldout_mc_r2";
 
@@ -151,7 +153,7 @@ pub fn run_on(
         }),
     )?;
     if let Some(rule) = settings.stop {
-        stopping_chart(out, &rule, &job.state)?;
+        stopping_chart(out, &rule, &job.state.heldout_td, &job.state.heldout_mc_r2)?;
     }
     Ok(rows)
 }
@@ -161,7 +163,12 @@ pub fn run_on(
 /// iterations: of the held-out TD loss, on a log scale (it falls over
 /// decades, which a linear axis beside R² flattens), and of the held-out
 /// MC R² (undefined iterations left out).
-fn stopping_chart(out: &Path, rule: &FlatRule, state: &RsState) -> Result<()> {
+fn stopping_chart(
+    out: &Path,
+    rule: &FlatRule,
+    heldout_td: &[f64],
+    heldout_mc_r2: &[Option<f64>],
+) -> Result<()> {
     let w = rule.window.max(1);
     let trailing = |v: &[Option<f64>], i: usize| -> f64 {
         (i + 1 >= w)
@@ -169,8 +176,8 @@ fn stopping_chart(out: &Path, rule: &FlatRule, state: &RsState) -> Result<()> {
             .flatten()
             .unwrap_or(f64::NAN)
     };
-    let td: Vec<Option<f64>> = state.heldout_td.iter().map(|&x| Some(x)).collect();
-    let r2 = &state.heldout_mc_r2;
+    let td: Vec<Option<f64>> = heldout_td.iter().map(|&x| Some(x)).collect();
+    let r2 = heldout_mc_r2;
     let it: Vec<f64> = (1..=td.len()).map(|i| i as f64).collect();
     let td_line: Vec<f64> = (0..td.len()).map(|i| trailing(&td, i).log10()).collect();
     let r2_line: Vec<f64> = (0..r2.len()).map(|i| trailing(r2, i)).collect();
@@ -250,100 +257,36 @@ impl Step for RsRun<'_> {
             adv_probe: None,
         };
         let r = rollout::play(id, rt, [&ls[0], &ls[1]], &cfg)?;
-        // SARSA tuples (s, a, r, s', a', done); a cut episode's last step has no a' and is left out.
-        let (mut s0, mut a0, mut rew, mut s1, mut a1, mut done) =
-            (vec![], vec![], vec![], vec![], vec![], vec![]);
-        // The Monte Carlo discounted return of each tuple whose episode ended (NaN otherwise).
-        let mut mc = vec![];
-        for seg in &r.segments[1] {
-            let t_max = seg.len();
-            let reward = |t: usize| match settings.reward {
-                RsReward::Outcome => seg.rew[t],
-                // With no dense reward, a positive reward is a win.
-                RsReward::Win => seg.rew[t].max(0.0),
-            };
-            let mut g = vec![f64::NAN; t_max];
-            if seg.terminal {
-                let mut acc = 0.0;
-                for t in (0..t_max).rev() {
-                    acc = f64::from(reward(t)) + settings.gamma * acc;
-                    g[t] = acc;
-                }
-            }
-            for (t, &g_t) in g.iter().enumerate() {
-                let last = t + 1 == t_max;
-                if last && !seg.terminal {
-                    continue;
-                }
-                s0.extend_from_slice(&seg.obs[t * o..(t + 1) * o]);
-                a0.extend_from_slice(&seg.act[t * a..(t + 1) * a]);
-                rew.push(reward(t));
-                mc.push(g_t);
-                if last {
-                    s1.extend_from_slice(&seg.obs[t * o..(t + 1) * o]);
-                    a1.extend_from_slice(&seg.act[t * a..(t + 1) * a]);
-                    done.push(1.0f32);
-                } else {
-                    s1.extend_from_slice(&seg.obs[(t + 1) * o..(t + 2) * o]);
-                    a1.extend_from_slice(&seg.act[(t + 1) * a..(t + 2) * a]);
-                    done.push(0.0);
-                }
-            }
-        }
-        let n = rew.len();
-        let (s0, a0, s1, a1) = (
-            matrix(&s0, o),
-            matrix(&a0, a),
-            matrix(&s1, o),
-            matrix(&a1, a),
+        let tuples = Tuples::new(
+            r.segments[1].iter().map(|seg| {
+                let rew: Vec<f32> = (0..seg.len())
+                    .map(|t| match settings.reward {
+                        RsReward::Outcome => seg.rew[t],
+                        // With no dense reward, a positive reward is a win.
+                        RsReward::Win => seg.rew[t].max(0.0),
+                    })
+                    .collect();
+                (&seg.obs[..], &seg.act[..], rew, seg.terminal)
+            }),
+            o,
+            a,
+            settings.gamma,
         );
-        let (rew, done) = (Tensor::from_slice(&rew), Tensor::from_slice(&done));
-        let target: Tensor =
-            tch::no_grad(|| &rew + (1.0 - &done) * critic.q(&s1, &a1) * settings.gamma);
-        let (heldout_td, heldout_mc_r2) = tch::no_grad(|| {
-            let q = critic.q(&s0, &a0);
-            let td = (&q - &target)
-                .pow_tensor_scalar(2)
-                .mean(Kind::Float)
-                .double_value(&[]);
-            let q: Vec<f32> = Vec::<f32>::try_from(&q).unwrap_or_default();
-            (td, explained_variance(&mc, &q))
-        });
+        let target = tuples.targets(critic, settings.gamma);
+        let (heldout_td, heldout_mc_r2) = tuples.measure(critic, &target);
         let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
-        let mut idx: Vec<i64> = (0..n as i64).collect();
-        let (mut td_sum, mut rob_sum, mut count) = (0.0, 0.0, 0.0);
-        for _ in 0..settings.epochs {
-            idx.shuffle(&mut rng);
-            for chunk in idx.chunks(settings.minibatch) {
-                let sel = Tensor::from_slice(chunk);
-                let (s, u) = (s0.index_select(0, &sel), a0.index_select(0, &sel));
-                let q = critic.q(&s, &u);
-                let td = (&q - target.index_select(0, &sel))
-                    .pow_tensor_scalar(2)
-                    .mean(Kind::Float);
-                let (lo, hi) = critic.q_bounds(&s, &u, f64::from(settings.action_eps));
-                let rob = (&hi - &q)
-                    .pow_tensor_scalar(2)
-                    .maximum(&(&q - &lo).pow_tensor_scalar(2))
-                    .mean(Kind::Float);
-                let loss = &td + &rob * settings.robust_weight;
-                Adam::zero_grad(params);
-                loss.backward();
-                adam.step(params);
-                td_sum += td.double_value(&[]);
-                rob_sum += rob.double_value(&[]);
-                count += 1.0;
-            }
-        }
+        let (td_loss, robust_loss) =
+            tuples.fit(critic, params, adam, &target, &Fit::of(settings), &mut rng);
+        let (s0, a0) = (&tuples.s0, &tuples.a0);
         state.iteration += 1;
         state.env_steps += r.env_steps as u64;
         state.seconds += start.elapsed().as_secs_f64();
         let log = RsLog {
             iteration: state.iteration,
             env_steps: state.env_steps,
-            td_loss: td_sum / f64::max(count, 1.0),
-            robust_loss: rob_sum / f64::max(count, 1.0),
-            mean_q: tch::no_grad(|| critic.q(&s0, &a0).mean(Kind::Float).double_value(&[])),
+            td_loss,
+            robust_loss,
+            mean_q: tch::no_grad(|| critic.q(s0, a0).mean(Kind::Float).double_value(&[])),
             mean_target: target.mean(Kind::Float).double_value(&[]),
             heldout_td,
             heldout_mc_r2,
@@ -362,17 +305,7 @@ impl Step for RsRun<'_> {
     }
 
     fn csv(&self, log: &RsLog) -> String {
-        format!(
-            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4}",
-            log.iteration,
-            log.env_steps,
-            log.td_loss,
-            log.robust_loss,
-            log.mean_q,
-            log.mean_target,
-            log.heldout_td,
-            log.heldout_mc_r2
-        )
+        log_row(log)
     }
 
     fn position(&self) -> usize {
@@ -387,6 +320,170 @@ impl Step for RsRun<'_> {
             self.settings.episodes as f64 / secs,
             log.heldout_td,
             log.heldout_mc_r2
+        )
+    }
+}
+
+/// A log.csv row ([`LOG_HEADER`]).
+fn log_row(log: &RsLog) -> String {
+    format!(
+        "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4}",
+        log.iteration,
+        log.env_steps,
+        log.td_loss,
+        log.robust_loss,
+        log.mean_q,
+        log.mean_target,
+        log.heldout_td,
+        log.heldout_mc_r2
+    )
+}
+
+/// How a critic fits a batch of tuples.
+struct Fit {
+    pub epochs: usize,
+    pub minibatch: usize,
+    pub action_eps: f32,
+    pub robust_weight: f64,
+}
+
+impl Fit {
+    fn of(s: &RsSettings) -> Fit {
+        Fit {
+            epochs: s.epochs,
+            minibatch: s.minibatch,
+            action_eps: s.action_eps,
+            robust_weight: s.robust_weight,
+        }
+    }
+}
+
+/// SARSA tuples (s, a, r, s', a', done) of a victim's episodes, each with
+/// the Monte Carlo discounted return from it (NaN where its episode was
+/// cut). A cut episode's last step has no a' and is left out.
+struct Tuples {
+    pub s0: Tensor,
+    pub a0: Tensor,
+    rew: Tensor,
+    s1: Tensor,
+    a1: Tensor,
+    done: Tensor,
+    mc: Vec<f64>,
+    pub n: usize,
+}
+
+impl Tuples {
+    /// From episodes given as (observations `T × o`, actions `T × a`, the
+    /// `T` rewards the critic learns, whether the episode ended by its rules).
+    pub fn new<'a>(
+        episodes: impl Iterator<Item = (&'a [f32], &'a [f32], Vec<f32>, bool)>,
+        o: usize,
+        a: usize,
+        gamma: f64,
+    ) -> Tuples {
+        let (mut s0, mut a0, mut rew, mut s1, mut a1, mut done) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut mc = vec![];
+        for (obs, act, reward, terminal) in episodes {
+            let t_max = reward.len();
+            let mut g = vec![f64::NAN; t_max];
+            if terminal {
+                let mut acc = 0.0;
+                for t in (0..t_max).rev() {
+                    acc = f64::from(reward[t]) + gamma * acc;
+                    g[t] = acc;
+                }
+            }
+            for (t, &g_t) in g.iter().enumerate() {
+                let last = t + 1 == t_max;
+                if last && !terminal {
+                    continue;
+                }
+                s0.extend_from_slice(&obs[t * o..(t + 1) * o]);
+                a0.extend_from_slice(&act[t * a..(t + 1) * a]);
+                rew.push(reward[t]);
+                mc.push(g_t);
+                if last {
+                    s1.extend_from_slice(&obs[t * o..(t + 1) * o]);
+                    a1.extend_from_slice(&act[t * a..(t + 1) * a]);
+                    done.push(1.0f32);
+                } else {
+                    s1.extend_from_slice(&obs[(t + 1) * o..(t + 2) * o]);
+                    a1.extend_from_slice(&act[(t + 1) * a..(t + 2) * a]);
+                    done.push(0.0);
+                }
+            }
+        }
+        let n = rew.len();
+        Tuples {
+            s0: matrix(&s0, o),
+            a0: matrix(&a0, a),
+            rew: Tensor::from_slice(&rew),
+            s1: matrix(&s1, o),
+            a1: matrix(&a1, a),
+            done: Tensor::from_slice(&done),
+            mc,
+            n,
+        }
+    }
+
+    /// SARSA's targets r + γ (1 − done) Q(s', a'), held fixed while fitting.
+    pub fn targets(&self, critic: &RsCritic, gamma: f64) -> Tensor {
+        tch::no_grad(|| &self.rew + (1.0 - &self.done) * critic.q(&self.s1, &self.a1) * gamma)
+    }
+
+    /// The TD loss against `target` and the Monte Carlo R², before fitting.
+    pub fn measure(&self, critic: &RsCritic, target: &Tensor) -> (f64, f64) {
+        tch::no_grad(|| {
+            let q = critic.q(&self.s0, &self.a0);
+            let td = (&q - target)
+                .pow_tensor_scalar(2)
+                .mean(Kind::Float)
+                .double_value(&[]);
+            let q: Vec<f32> = Vec::<f32>::try_from(&q).unwrap_or_default();
+            (td, explained_variance(&self.mc, &q))
+        })
+    }
+
+    /// Fits the critic to `target` (TD loss plus the robustness term over
+    /// the action box); returns the mean TD and robustness losses.
+    pub fn fit(
+        &self,
+        critic: &RsCritic,
+        params: &[(String, Tensor)],
+        adam: &mut Adam,
+        target: &Tensor,
+        fit: &Fit,
+        rng: &mut ChaCha8Rng,
+    ) -> (f64, f64) {
+        let mut idx: Vec<i64> = (0..self.n as i64).collect();
+        let (mut td_sum, mut rob_sum, mut count) = (0.0, 0.0, 0.0);
+        for _ in 0..fit.epochs {
+            idx.shuffle(rng);
+            for chunk in idx.chunks(fit.minibatch) {
+                let sel = Tensor::from_slice(chunk);
+                let (s, u) = (self.s0.index_select(0, &sel), self.a0.index_select(0, &sel));
+                let q = critic.q(&s, &u);
+                let td = (&q - target.index_select(0, &sel))
+                    .pow_tensor_scalar(2)
+                    .mean(Kind::Float);
+                let (lo, hi) = critic.q_bounds(&s, &u, f64::from(fit.action_eps));
+                let rob = (&hi - &q)
+                    .pow_tensor_scalar(2)
+                    .maximum(&(&q - &lo).pow_tensor_scalar(2))
+                    .mean(Kind::Float);
+                let loss = &td + &rob * fit.robust_weight;
+                Adam::zero_grad(params);
+                loss.backward();
+                adam.step(params);
+                td_sum += td.double_value(&[]);
+                rob_sum += rob.double_value(&[]);
+                count += 1.0;
+            }
+        }
+        (
+            td_sum / f64::max(count, 1.0),
+            rob_sum / f64::max(count, 1.0),
         )
     }
 }

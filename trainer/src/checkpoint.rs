@@ -23,7 +23,11 @@ pub fn replace_dir(dir: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Resul
         }
     }
     std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
-    write(&tmp)?;
+    if let Err(e) = write(&tmp) {
+        // A failed write leaves nothing behind (the folder it replaces is untouched).
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     if dir.exists() {
         std::fs::rename(dir, &old).map_err(|e| TrainError::io(dir, e))?;
     }

@@ -240,30 +240,17 @@ fn game_data(
 fn logged_data(settings: &DynamicsSettings, play: &LoggedPlay) -> Result<Data> {
     let t = Transitions::read(&play.file)?;
     let sizes = t.sizes();
-    let block = block_columns(&play.opponent_block, sizes[1], "--opponent-block")?;
-    let episodes = t.episodes();
-    if episodes.len() < 2 {
-        return Err(TrainError::invalid(
-            "--transitions",
-            format!(
-                "{}: {} episode; a held-out split by episode needs at least 2",
-                play.file.display(),
-                episodes.len()
-            ),
-        ));
-    }
-    let held = ((episodes.len() as f64 * play.heldout_fraction).round() as usize)
-        .clamp(1, episodes.len() - 1);
-    let mut order: Vec<usize> = (0..episodes.len()).collect();
-    order.shuffle(&mut ChaCha8Rng::seed_from_u64(episode_seed(
-        settings.seed,
-        3,
-        21,
-    )));
-    let heldout_eps: std::collections::HashSet<usize> = order[..held].iter().copied().collect();
+    let block =
+        crate::transitions::block_columns(&play.opponent_block, sizes[1], "--opponent-block")?;
+    let held = crate::transitions::heldout_episodes(
+        t.episodes().len(),
+        play.heldout_fraction,
+        episode_seed(settings.seed, 3, 21),
+        &play.file,
+    )?;
     let (mut train, mut heldout) = (Vec::new(), Vec::new());
     for step in t.to_steps() {
-        if heldout_eps.contains(&step.episode) {
+        if held[step.episode] {
             heldout.push(step);
         } else {
             train.push(step);
@@ -292,32 +279,6 @@ fn logged_data(settings: &DynamicsSettings, play: &LoggedPlay) -> Result<Data> {
         value,
         gamma: play.gamma,
     })
-}
-
-/// The columns of `[start, end)` ranges inside an observation of `width`.
-pub fn block_columns(ranges: &[[usize; 2]], width: usize, what: &str) -> Result<Vec<usize>> {
-    if ranges.is_empty() {
-        return Err(TrainError::invalid(what, "no range given"));
-    }
-    let mut cols = Vec::new();
-    for &[a, b] in ranges {
-        if a >= b || b > width {
-            return Err(TrainError::invalid(
-                what,
-                format!(
-                    "{a}:{b} is not a range inside the victim's observation of {width} columns"
-                ),
-            ));
-        }
-        cols.extend(a..b);
-    }
-    let mut sorted = cols.clone();
-    sorted.sort_unstable();
-    sorted.dedup();
-    if sorted.len() != cols.len() {
-        return Err(TrainError::invalid(what, "the ranges overlap"));
-    }
-    Ok(cols)
 }
 
 /// One CSV row per epoch. `*_loss`: the training loss's units (Δs over its

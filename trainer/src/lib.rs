@@ -13,10 +13,11 @@
 //! (`bundle`), rollouts (`rollout`), the resumable-run driver (`run`, with
 //! `checkpoint`, `progress`, `plot`), run folders and reading them back
 //! (`runs`), and the commands (`selfplay`, `dynamics`, `harden`, `rs`,
-//! `import`, `export`), none of which uses another.
+//! `import`, `export`, `assemble`), none of which uses another.
 
 pub mod adam;
 pub mod agent;
+pub mod assemble;
 pub mod backend;
 pub mod bundle;
 pub mod calibrate;

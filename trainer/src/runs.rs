@@ -5,4 +5,5 @@
 pub mod dynamics;
 pub mod harden;
 pub mod rs;
+pub mod rs_logged;
 pub mod selfplay;

@@ -544,6 +544,36 @@ impl Transitions {
     }
 }
 
+/// Which of `episodes` episodes are held out: `round(fraction × episodes)`
+/// of them (at least one, and one short of all), drawn by shuffling with
+/// `seed`. Needs at least 2 episodes (`what` names the file in the refusal).
+pub fn heldout_episodes(
+    episodes: usize,
+    fraction: f64,
+    seed: u64,
+    what: &Path,
+) -> Result<Vec<bool>> {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    if episodes < 2 {
+        return Err(TrainError::invalid(
+            "--transitions",
+            format!(
+                "{}: {episodes} episode; a held-out split by episode needs at least 2",
+                what.display()
+            ),
+        ));
+    }
+    let held = ((episodes as f64 * fraction).round() as usize).clamp(1, episodes - 1);
+    let mut order: Vec<usize> = (0..episodes).collect();
+    order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+    let mut out = vec![false; episodes];
+    for &e in &order[..held] {
+        out[e] = true;
+    }
+    Ok(out)
+}
+
 /// The sha256 of a file, or of a folder's files (name and bytes, in name
 /// order: a folder of `.npy` files is one log).
 pub fn file_sha256(path: &Path) -> Result<String> {
@@ -574,6 +604,32 @@ pub fn file_sha256(path: &Path) -> Result<String> {
         h.update(&bytes);
     }
     Ok(hex::encode(h.finalize()))
+}
+
+/// The columns of `[start, end)` ranges inside an observation of `width`.
+pub fn block_columns(ranges: &[[usize; 2]], width: usize, what: &str) -> Result<Vec<usize>> {
+    if ranges.is_empty() {
+        return Err(TrainError::invalid(what, "no range given"));
+    }
+    let mut cols = Vec::new();
+    for &[a, b] in ranges {
+        if a >= b || b > width {
+            return Err(TrainError::invalid(
+                what,
+                format!(
+                    "{a}:{b} is not a range inside the victim's observation of {width} columns"
+                ),
+            ));
+        }
+        cols.extend(a..b);
+    }
+    let mut sorted = cols.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != cols.len() {
+        return Err(TrainError::invalid(what, "the ranges overlap"));
+    }
+    Ok(cols)
 }
 
 /// Index ranges as the command line writes them: `start:end` (half-open),

@@ -831,3 +831,255 @@ fn the_robust_sarsa_critic_trains_on_a_transitions_file() {
         );
     }
 }
+
+/// `dmat-train bundle`: a bundle from the user's ONNX files, the dynamics
+/// model and critic trained on their log, calibrated on the dynamics run's
+/// held-out episodes. It opens; its networks are the user's files byte for
+/// byte; sizes, block, scales and σ are what was given or logged; the
+/// provenance names every input by sha256; the calibrated rate is the
+/// quantile's. Each refusal names what is wrong and leaves nothing behind.
+#[test]
+fn a_bundle_assembles_from_the_users_files() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let (log, value, _) = logged_sumo_play(d, 500);
+    let policy = d.join("policy.onnx");
+    let (_, nets) = dmat_trainer::selfplay::load_agents(&d.join("agents")).unwrap();
+    let write = |name: &str, m: dmat::onnx::proto::ModelProto| {
+        let p = d.join(name);
+        std::fs::write(&p, dmat::onnx::proto::encode_model(&m)).unwrap();
+        p
+    };
+    use dmat::onnx::mlp::{policy_model, value_model};
+    let att_policy = write(
+        "att_policy.onnx",
+        policy_model(&nets[0].policy_mlp().unwrap()),
+    );
+    let att_value = write("att_value.onnx", value_model(&nets[0].value_mlp().unwrap()));
+    let game = dmat_games::Game::new(dmat_games::GameId::SumoAnts).unwrap();
+    let b = game.opponent_block(1)[0];
+    let sb = game.attacker_self_block(1)[0];
+    let (block, self_block) = (format!("{}:{}", b[0], b[1]), format!("{}:{}", sb[0], sb[1]));
+    let train = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ok = |o: std::process::Output| {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let (dyn_dir, rs_dir) = (d.join("dyn"), d.join("rs"));
+    ok(train(&[
+        "dynamics",
+        "--transitions",
+        &p(&log),
+        "--victim-value",
+        &p(&value),
+        "--opponent-block",
+        &block,
+        "--hidden",
+        "64",
+        "--minibatch",
+        "64",
+        "--epochs",
+        "6",
+        "--quiet",
+        "--out",
+        &p(&dyn_dir),
+    ]));
+    ok(train(&[
+        "rs",
+        "--transitions",
+        &p(&log),
+        "--victim-policy",
+        &p(&policy),
+        "--iterations",
+        "3",
+        "--quiet",
+        "--out",
+        &p(&rs_dir),
+    ]));
+    let out = d.join("bundle");
+    let base: Vec<String> = [
+        "bundle",
+        "--game",
+        "sumo-ants-as-a-foreign-simulator",
+        "--attacker-policy",
+        &p(&att_policy),
+        "--attacker-value",
+        &p(&att_value),
+        "--victim-policy",
+        &p(&policy),
+        "--victim-value",
+        &p(&value),
+        "--dynamics",
+        &p(&dyn_dir),
+        "--rs",
+        &p(&rs_dir),
+        "--transitions",
+        &p(&log),
+        "--opponent-block",
+        &block,
+        "--attacker-self-block",
+        &self_block,
+        "--victim-log-std",
+        "-0.5",
+        "--out",
+        &p(&out),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let said = ok(train(&strs(&base)));
+    assert!(said.contains("with rs_q"), "{said}");
+    let bundle = dmat::Bundle::open(&out).unwrap();
+    let m = &bundle.manifest;
+    assert_eq!(m.game, "sumo-ants-as-a-foreign-simulator");
+    assert_eq!((m.agents.victim.obs_dim, m.agents.victim.act_dim), (110, 8));
+    assert_eq!(m.opponent_block, vec![b]);
+    assert_eq!(m.attacker_self_block, Some(vec![sb]));
+    assert_eq!(m.agents.victim.log_std, Some(vec![-0.5; 8]));
+    assert_eq!(m.agents.attacker.log_std, None);
+    assert_eq!(m.agents.victim.act_low, vec![-1.0; 8]);
+    // obs_scale: the log's standard deviation of each column (floored).
+    let t = Transitions::read(&log).unwrap();
+    let col = t.obs[1].column(b[0]);
+    let mean = col.iter().map(|&v| f64::from(v)).sum::<f64>() / col.len() as f64;
+    let sd = (col
+        .iter()
+        .map(|&v| (f64::from(v) - mean).powi(2))
+        .sum::<f64>()
+        / col.len() as f64)
+        .sqrt();
+    let got = f64::from(m.agents.victim.obs_scale[b[0]]);
+    assert!(
+        (got - sd.max(1e-2)).abs() < 1e-4 * sd.max(1e-2),
+        "{got} vs {sd}"
+    );
+    // The user's files, byte for byte, by sha256.
+    for (id, file) in [
+        (dmat::bundle::NetworkId::VictimPolicy, &policy),
+        (dmat::bundle::NetworkId::VictimValue, &value),
+        (dmat::bundle::NetworkId::AttackerPolicy, &att_policy),
+        (dmat::bundle::NetworkId::AttackerValue, &att_value),
+    ] {
+        let spec = m.networks.get(id).unwrap();
+        let bytes = std::fs::read(file).unwrap();
+        assert_eq!(std::fs::read(out.join(&spec.file)).unwrap(), bytes, "{id}");
+        assert_eq!(spec.sha256, dmat::bundle::manifest::sha256_hex(&bytes));
+    }
+    let prov: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("provenance.json")).unwrap())
+            .unwrap();
+    for (k, f) in [
+        ("victim_policy", &policy),
+        ("transitions", &log),
+        ("attacker_value", &att_value),
+    ] {
+        assert_eq!(
+            prov["inputs"][k]["sha256"].as_str().unwrap(),
+            dmat_trainer::transitions::file_sha256(f).unwrap(),
+            "{k}"
+        );
+    }
+    // Calibrated at the 0.99 quantile of the held-out residuals.
+    let c = &prov["calibration"];
+    let (flagged, n) = (
+        c["flagged"].as_u64().unwrap(),
+        c["residuals"].as_u64().unwrap(),
+    );
+    assert!(n > 500, "{c}");
+    assert!(flagged as f64 <= 0.01 * n as f64 + 1.0, "{c}");
+    assert!(m.detector.chained_residual_thresholds.is_some());
+    let mut rt = dmat::Runtime::open(&out, &dmat::RuntimeOptions::default()).unwrap();
+    let x = t.obs[1].slice(ndarray::s![0..3, ..]).to_owned();
+    assert_eq!(
+        rt.mean(dmat::Agent::Victim, x.view()).unwrap().shape(),
+        [3, 8]
+    );
+
+    // Refusals: each names what is wrong, and nothing is left behind.
+    let refused = |args: Vec<String>, needle: &str| {
+        let target = d.join("refused");
+        let mut a = args;
+        let last = a.len() - 1;
+        a[last] = p(&target);
+        let o = train(&strs(&a));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{needle}: {err}");
+        assert!(err.contains(needle), "expected `{needle}` in: {err}");
+        assert!(
+            !target.exists() && !d.join("refused.tmp").exists(),
+            "{needle}: left behind"
+        );
+    };
+    let with = |k: &str, v: &str| {
+        let mut a = base.clone();
+        let i = a.iter().position(|x| x == k).unwrap();
+        a[i + 1] = v.to_string();
+        a
+    };
+    refused(
+        with("--victim-policy", &p(&att_value)),
+        "att_value.onnx: its output is 1 wide, the transitions' act_vic has 8",
+    );
+    refused(
+        with("--opponent-block", "100:111"),
+        "--opponent-block: 100:111 is not a range inside the victim's observation of 110 columns",
+    );
+    refused(
+        with("--attacker-self-block", "0:3"),
+        "--attacker-self-block: covers 3 entries, --opponent-block 15",
+    );
+    refused(
+        with("--victim-log-std", "-0.5,1"),
+        "--victim-log-std: 2 values",
+    );
+    // The critic of another victim policy.
+    let other_rs = d.join("rs-other");
+    ok(train(&[
+        "rs",
+        "--transitions",
+        &p(&log),
+        "--victim-policy",
+        &p(&att_policy),
+        "--iterations",
+        "1",
+        "--quiet",
+        "--out",
+        &p(&other_rs),
+    ]));
+    refused(with("--rs", &p(&other_rs)), "was trained for the policy");
+    // Another log than the dynamics model's.
+    let copy = d.join("copy");
+    std::fs::create_dir_all(&copy).unwrap();
+    for e in std::fs::read_dir(&log).unwrap() {
+        let e = e.unwrap().path();
+        std::fs::copy(&e, copy.join(e.file_name().unwrap())).unwrap();
+    }
+    let mut r: Vec<f32> = t.reward_vic.to_vec();
+    r[3] = 7.0;
+    std::fs::write(copy.join("reward_vic.npy"), npy(&f32s(&[r.len()], &r))).unwrap();
+    refused(
+        with("--transitions", &p(&copy)),
+        "is not the log the dynamics model",
+    );
+    // An --out that holds something else.
+    let busy = d.join("busy");
+    std::fs::create_dir_all(&busy).unwrap();
+    std::fs::write(busy.join("notes.txt"), "mine").unwrap();
+    let mut a = base.clone();
+    let last = a.len() - 1;
+    a[last] = p(&busy);
+    let o = train(&strs(&a));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exists and is not a bundle"));
+    assert_eq!(
+        std::fs::read_to_string(busy.join("notes.txt")).unwrap(),
+        "mine"
+    );
+}

@@ -49,9 +49,160 @@ enum Command {
     /// Makes a self-play run folder from a bundle's attacker and victim, so
     /// dynamics, harden and rs can start from committed agents.
     Import(ImportArgs),
+    /// Assembles a bundle from your own files: ONNX policies and values,
+    /// and a dynamics model (and critic) trained on your logged play,
+    /// whose held-out episodes calibrate the detector.
+    Bundle(BundleArgs),
     /// Validates a transitions file logged from a simulator of your own
     /// (.npz, or a folder of .npy; docs/transitions.md) and summarises it.
     CheckTransitions(CheckTransitionsArgs),
+}
+
+#[derive(Debug, Args)]
+struct BundleArgs {
+    /// Your simulator's name (the manifest's game id).
+    #[arg(long)]
+    game: String,
+    /// How the victim was trained (the manifest's method name).
+    #[arg(long, default_value = "user")]
+    method: String,
+    /// The attacker's policy (ONNX: [N, obs_att] → its mean [N, act_att],
+    /// optionally a second output, its log-std).
+    #[arg(long)]
+    attacker_policy: PathBuf,
+    /// The attacker's value (ONNX: [N, obs_att] → [N, 1]).
+    #[arg(long)]
+    attacker_value: PathBuf,
+    /// The victim's policy (ONNX: [N, obs_vic] → [N, act_vic], optionally its log-std).
+    #[arg(long)]
+    victim_policy: PathBuf,
+    /// The victim's value (ONNX: [N, obs_vic] → [N, 1]).
+    #[arg(long)]
+    victim_value: PathBuf,
+    /// The dynamics run (`dmat-train dynamics --transitions`).
+    #[arg(long)]
+    dynamics: PathBuf,
+    /// The Robust Sarsa run of the victim policy (`dmat-train rs --transitions`).
+    #[arg(long)]
+    rs: Option<PathBuf>,
+    /// The transitions file the dynamics run trained on.
+    #[arg(long)]
+    transitions: PathBuf,
+    /// The victim's opponent block: `start:end` ranges of its observation.
+    #[arg(long)]
+    opponent_block: String,
+    /// The same quantities' ranges in the attacker's own observation.
+    #[arg(long)]
+    attacker_self_block: Option<String>,
+    /// JSON {"attacker": [...], "victim": [...]}: the per-dimension scales
+    /// ε is measured in (default: the transitions' standard deviations).
+    #[arg(long)]
+    obs_scale: Option<PathBuf>,
+    /// The attacker policy's log-std: one value or one per action
+    /// (default: the policy's second output, if any).
+    #[arg(long, allow_hyphen_values = true)]
+    attacker_log_std: Option<String>,
+    /// The victim policy's log-std (as --attacker-log-std).
+    #[arg(long, allow_hyphen_values = true)]
+    victim_log_std: Option<String>,
+    /// The attacker's action bounds: `low:high` for every dimension, or one per dimension.
+    #[arg(long, default_value = "-1:1", allow_hyphen_values = true)]
+    attacker_act_bounds: String,
+    /// The victim's action bounds.
+    #[arg(long, default_value = "-1:1", allow_hyphen_values = true)]
+    victim_act_bounds: String,
+    /// The detector threshold is this quantile of the held-out clean residuals.
+    #[arg(long, default_value_t = 0.99)]
+    quantile: f64,
+    /// The bundle folder (replaced if it holds a bundle; refused if it holds anything else).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn floats(text: &str, what: &str) -> Result<Vec<f32>, TrainError> {
+    text.split(',')
+        .map(|v| {
+            v.trim()
+                .parse::<f32>()
+                .map_err(|_| TrainError::invalid(what, format!("`{v}` is not a number")))
+        })
+        .collect()
+}
+
+fn ranges(text: &str, what: &str) -> Result<Vec<[f32; 2]>, TrainError> {
+    text.split(',')
+        .map(|part| {
+            let (a, b) = part
+                .trim()
+                .split_once(':')
+                .ok_or_else(|| TrainError::invalid(what, format!("`{part}`: expected low:high")))?;
+            Ok([floats(a, what)?[0], floats(b, what)?[0]])
+        })
+        .collect()
+}
+
+fn bundle(a: &BundleArgs) -> Result<()> {
+    use dmat_trainer::transitions::parse_ranges;
+    let opts = dmat_trainer::assemble::AssembleOptions {
+        game: a.game.clone(),
+        method: a.method.clone(),
+        attacker_policy: a.attacker_policy.clone(),
+        attacker_value: a.attacker_value.clone(),
+        victim_policy: a.victim_policy.clone(),
+        victim_value: a.victim_value.clone(),
+        dynamics: a.dynamics.clone(),
+        rs: a.rs.clone(),
+        transitions: a.transitions.clone(),
+        opponent_block: parse_ranges(&a.opponent_block, "--opponent-block")?,
+        attacker_self_block: a
+            .attacker_self_block
+            .as_deref()
+            .map(|b| parse_ranges(b, "--attacker-self-block"))
+            .transpose()?,
+        obs_scale: a.obs_scale.clone(),
+        log_std: [
+            a.attacker_log_std
+                .as_deref()
+                .map(|v| floats(v, "--attacker-log-std"))
+                .transpose()?,
+            a.victim_log_std
+                .as_deref()
+                .map(|v| floats(v, "--victim-log-std"))
+                .transpose()?,
+        ],
+        act_bounds: [
+            ranges(&a.attacker_act_bounds, "--attacker-act-bounds")?,
+            ranges(&a.victim_act_bounds, "--victim-act-bounds")?,
+        ],
+        quantile: a.quantile,
+        out: a.out.clone(),
+        commit: export::current_commit(),
+    };
+    let r = dmat_trainer::assemble::assemble(&opts)?;
+    let m = &r.manifest;
+    eprintln!(
+        "dmat-train: bundle {} for {}: victim {} → {}, attacker {} → {}, opponent block {:?}; \
+         detector threshold {:.4} (quantile {}: {} of {} held-out clean steps above it, {:.2} %){}; wrote {}",
+        m.method.name,
+        m.game,
+        m.agents.victim.obs_dim,
+        m.agents.victim.act_dim,
+        m.agents.attacker.obs_dim,
+        m.agents.attacker.act_dim,
+        m.opponent_block,
+        m.detector.residual_threshold,
+        a.quantile,
+        r.flagged,
+        r.residuals,
+        100.0 * r.flagged as f64 / r.residuals.max(1) as f64,
+        if m.networks.get(dmat::bundle::NetworkId::RsQ).is_some() {
+            "; with rs_q"
+        } else {
+            ""
+        },
+        a.out.display()
+    );
+    Ok(())
 }
 
 #[derive(Debug, Args)]
@@ -710,6 +861,7 @@ fn main() -> ExitCode {
         Command::Export(a) => export(a),
         Command::Import(a) => import(a),
         Command::CheckTransitions(a) => check_transitions(a),
+        Command::Bundle(a) => bundle(a),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -340,7 +340,7 @@ fn log_row(log: &RsLog) -> String {
 }
 
 /// How a critic fits a batch of tuples.
-struct Fit {
+pub(crate) struct Fit {
     pub epochs: usize,
     pub minibatch: usize,
     pub action_eps: f32,

@@ -259,6 +259,13 @@ pub fn load_for(dir: &Path, game: &str) -> Result<(DynamicsState, Mlp)> {
     Ok((st, load(dir)?.to_mlp()?))
 }
 
+/// The state of the dynamics run in `dir` (no weights read).
+pub fn read_dynamics_state(dir: &Path) -> Result<DynamicsState> {
+    let ckpt = dir.join("checkpoint");
+    checkpoint::read_state(&ckpt, "dynamics")?
+        .ok_or_else(|| TrainError::checkpoint(dir, "no dynamics checkpoint here"))
+}
+
 /// Loads a trained dynamics model from its run folder.
 pub fn load(out: &Path) -> Result<DynamicsNet> {
     let ckpt = out.join("checkpoint");

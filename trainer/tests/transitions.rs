@@ -69,7 +69,7 @@ fn npy(a: &Arr) -> Vec<u8> {
         "{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}",
         a.descr
     );
-    while (10 + h.len() + 1) % 64 != 0 {
+    while !(10 + h.len() + 1).is_multiple_of(64) {
         h.push(' ');
     }
     h.push('\n');

@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk all
+#   STAGE: walk walk2 all
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
@@ -19,7 +19,10 @@ cargo build --release -p dmat-trainer >&2
 T=target/release/dmat-train
 RUNS="${RUNS:-runs/you-shall-not-pass}"
 STAGES=("${@:-all}")
-WALK_ITERATIONS="${WALK_ITERATIONS:-3000}"
+# The walk stage ran 1301 iterations (8.0 M steps, 2026-12-20; stopped
+# there: see walk2); a larger number continues the same run.
+WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
+WALK2_ITERATIONS="${WALK2_ITERATIONS:-3000}"
 
 run() {
   local s
@@ -36,11 +39,29 @@ if run walk; then
   # that cannot walk yet to fall at once). A torso below 0.9 (of 1.32 at
   # the start) ends the episode as a loss (--fall-z 0.9); crossing the line
   # pays 100 and the standing bonus of the steps left (--survive-win), so
-  # crossing early never costs. Dense weight 1 throughout; σ ≈ 0.14 at the
-  # start (--init-log-std -2); 32 episodes per iteration. Seed 1.
+  # crossing early never costs. Dense weight 1 throughout; 32 episodes per
+  # iteration; seed 1. Exploration: σ ≈ 0.37 at the start (--init-log-std
+  # -1), learning rate 1e-4 and an entropy bonus 0.002. (A first try with
+  # σ ≈ 0.14, 3e-4 and no bonus, 2026-12-20, was stopped after 590
+  # iterations, 1.7 M steps: its log-std had fallen from -2 to -2.6, its
+  # approximate KL per update had risen from 0.03 to 0.3, and its episodes
+  # had stopped lengthening at about 110 steps.)
   $T selfplay --game you-shall-not-pass --out "$RUNS/walk" --iterations "$WALK_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --learners attacker --still-opponents 1 \
-    --task-weight 0 --forward 1.25 --survive-bonus 5 --survive-win --fall-z 0.9 \
-    --init-log-std -2 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
+    --still-opponents 1 --task-weight 0 --forward 1.25 --survive-bonus 5 --survive-win --fall-z 0.9 \
+    --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
     --seed 1
+fi
+if run walk2; then
+  # From walk's runner, the same rule with the incentive moved from standing
+  # to going: by 8 M steps walk's runner stood up for 430 of 500 steps but
+  # moved about 1 m (its return was the standing bonus), and won no
+  # episode. Here forward velocity weighs 4 and standing 1 per step, so
+  # crossing the 5 m to the line pays about 1300 and standing the whole
+  # episode 500. Seed 2.
+  $T selfplay --game you-shall-not-pass --out "$RUNS/walk2" --iterations "$WALK2_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
+    --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.9 \
+    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --init-from "$RUNS/walk" --seed 2
 fi

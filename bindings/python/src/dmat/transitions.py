@@ -49,6 +49,11 @@ class TransitionLog:
         values = dict(zip(_VECTORS, (obs_att, obs_vic, act_att, act_vic, next_obs_att,
                                      next_obs_vic)))
         checked = {}
+        # A value beyond float32's range becomes inf, which is refused below.
+        with np.errstate(over="ignore"):
+            self._check_and_add(row, values, checked, episode, reward_vic, done)
+
+    def _check_and_add(self, row, values, checked, episode, reward_vic, done) -> None:
         for name, v in values.items():
             a = np.asarray(v, dtype=np.float64).reshape(-1)
             want = self._sizes.get(name, a.size)

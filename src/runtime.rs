@@ -499,10 +499,14 @@ impl Runtime {
                 exec.run(u64::MAX)?;
                 Ok((0..exec.graph().outputs.len())
                     .map(|k| {
-                        ndarray::ArrayD::from_shape_vec(
-                            ndarray::IxDyn(&[exec.output_width(k).max(1) * n]),
-                            exec.output(k),
-                        )
+                        // An output without a batch axis (a policy's
+                        // state-independent log-std vector) is as long as it is.
+                        let v = exec.output(k);
+                        let len = match exec.output_width(k) {
+                            0 => v.len(),
+                            w => w * n,
+                        };
+                        ndarray::ArrayD::from_shape_vec(ndarray::IxDyn(&[len]), v)
                     })
                     .collect::<Vec<_>>())
             });

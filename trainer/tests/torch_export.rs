@@ -217,3 +217,71 @@ fn torch_onnx_export_policy_is_attacked_with_exact_gradients() {
             .all(|(a, z)| a >= z)
     );
 }
+
+/// A policy exported by `torch.onnx.export` with two outputs, its mean and
+/// its state-independent log-std as a vector (no batch axis), as the
+/// own-agents guide's victim is (tests/own_agents): both executors give
+/// the same means for a batch, and MAD, which reads σ from that output
+/// when the manifest gives none, perturbs with it.
+#[test]
+fn a_policy_with_a_log_std_vector_output_runs_on_both_executors() {
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let nets = common::bundle(dir, 12);
+    let ov = nets.game.obs_dim(1);
+    let own = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/own_agents"));
+    let bytes = std::fs::read(own.join("victim_policy.onnx")).unwrap();
+    let model = decode_model(&bytes).unwrap();
+    let outputs: Vec<String> = model
+        .graph
+        .as_ref()
+        .unwrap()
+        .output
+        .iter()
+        .map(|o| o.name.clone())
+        .collect();
+    assert_eq!(outputs.len(), 2, "{outputs:?}");
+    std::fs::write(dir.join("own_policy.onnx"), &bytes).unwrap();
+    let mut m = Manifest::read(dir).unwrap();
+    m.networks.set(
+        NetworkId::VictimPolicy,
+        Some(NetworkSpec {
+            file: "own_policy.onnx".into(),
+            sha256: sha256_hex(&bytes),
+            inputs: vec!["obs".into()],
+            outputs,
+        }),
+    );
+    m.agents.victim.log_std = None;
+    m.write(dir).unwrap();
+    let obs = Array2::from_shape_fn((5, ov), |(i, j)| ((i * 7 + j) % 11) as f32 * 0.1 - 0.5);
+    let oa = Array2::<f32>::zeros((5, nets.game.obs_dim(0)));
+    let mut got = Vec::new();
+    for backend in [dmat::Backend::Native, dmat::Backend::Ort] {
+        let mut rt = Runtime::open(
+            dir,
+            &RuntimeOptions {
+                backend,
+                ..RuntimeOptions::default()
+            },
+        )
+        .unwrap();
+        let mean = rt.mean(Agent::Victim, obs.view()).unwrap();
+        assert_eq!(mean.shape(), [5, 8]);
+        let mad = rt
+            .perturb(oa.view(), obs.view(), &AttackConfig::new(AttackKind::Mad))
+            .unwrap();
+        assert!(
+            mad.obs_vic != obs,
+            "{backend:?}: MAD did not move the observation"
+        );
+        got.push(mean);
+    }
+    close(
+        "native vs ort",
+        got[0].as_slice().unwrap(),
+        got[1].as_slice().unwrap(),
+        1e-5,
+    );
+}

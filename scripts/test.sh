@@ -3,7 +3,8 @@
 #   setup (native libraries, idempotent) -> rustfmt check -> clippy over the
 #   whole workspace (warnings are errors) -> Rust tests of the workspace (unit,
 #   integration, examples, benches in test mode, doc tests; the C header drift
-#   check is one of them; the games' rule tests) -> the C ABI test
+#   check is one of them; the games' rule tests) -> the mutation tests, with
+#   their counts shown -> the C ABI test
 #   program compiled against include/dmat.h and target/debug/libdmat.so,
 #   run once per executor (DmatOpenOptions.backend native, then ort).
 # Exits non-zero on the first failure.
@@ -29,6 +30,10 @@ cargo clippy --workspace --all-targets --all-features -- -D warnings
 
 step "test: cargo test --workspace --all-targets --all-features"
 cargo test --workspace --all-targets --all-features
+
+step "test: mutation tests of bundle.json, ONNX and transitions inputs (counts and wall time shown)"
+cargo test --all-features --test mutation -- --ignored --nocapture
+cargo test -p dmat-trainer --test mutation -- --ignored --nocapture
 
 step "test: cargo test --workspace --doc --all-features"
 cargo test --workspace --doc --all-features

@@ -335,7 +335,10 @@ fn run_cases(
     (refused, valid, largest, slowest)
 }
 
+// Run by scripts/test.sh on its own, with its output shown (its counts
+// and wall time are part of the test log); `cargo test -- --ignored` runs it.
 #[test]
+#[ignore = "run by scripts/test.sh with --nocapture, so its counts show"]
 fn mutated_transitions_are_refused_or_valid_never_a_crash() {
     let cases: usize = std::env::var("DMAT_MUTATION_CASES")
         .ok()

@@ -115,10 +115,12 @@ def test_the_guide_runs_as_written_and_its_detector_holds(tmp_path):
                   r"by either check: ([\d.]+) %", said)
     assert m, said
     tpr = float(m.group(3))
+    m = re.search(r"check on 200 clean states: fla lowers the victim's objective by ([\d.]+)", said)
+    assert m and float(m.group(1)) > 0.0, said
 
     # The shipped bundle of the same agents, in the guide's own attacked loop.
     last = [code for lang, code in run if lang == "python"][-1]
-    attacked = last[last.index("# Ten episodes of your simulator"):]
+    attacked = last[last.index("# Ten episodes of your simulator"):last.index("# How exposed")]
     head = "import numpy as np\nimport onnxruntime as ort\nimport dmat\nfrom sumo_sim import SumoAnts\n"
     shipped = work / "shipped.py"
     shipped.write_text(head + f"rt = dmat.Runtime({str(SHIPPED)!r})\n" + attacked)

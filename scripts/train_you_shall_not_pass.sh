@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 all
+#   STAGE: walk walk2 stand all
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
@@ -23,6 +23,7 @@ STAGES=("${@:-all}")
 # there: see walk2); a larger number continues the same run.
 WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
 WALK2_ITERATIONS="${WALK2_ITERATIONS:-3000}"
+STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
 
 run() {
   local s
@@ -64,4 +65,18 @@ if run walk2; then
     --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
     --init-from "$RUNS/walk" --seed 2
+fi
+if run stand; then
+  # The blocker alone (--learners victim) against a do-nothing runner
+  # (--still-opponents 1; it collapses about 2 m away), learning to stand:
+  # the game's blocker term (−0.25 × the runner's velocity + 1 per step
+  # standing) + 5 per step standing − control and contact costs; below
+  # 0.9 it has fallen and lost (--fall-z 0.9), standing to the limit wins
+  # (the game's timeout rule). walk's settings otherwise; seed 3. It does
+  # not depend on the runner, so it can run beside walk2.
+  $T selfplay --game you-shall-not-pass --out "$RUNS/stand" --iterations "$STAND_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
+    --still-opponents 1 --survive-bonus 5 --survive-win --fall-z 0.9 \
+    --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --seed 3
 fi

@@ -17,14 +17,14 @@ use dmat_games::{Game, GameId, episode_seed};
 use crate::adam::Adam;
 use crate::agent::AgentNets;
 use crate::backend::RunBackend;
-use crate::error::{Result, TrainError};
+use crate::error::Result;
 use crate::ppo::{self, UpdateStats};
 use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Curves, Progress, Step};
 pub use crate::runs::selfplay::{
     RunPaths, SelfplaySettings, SelfplayState, Trainee, load_agents, read_state,
 };
-use crate::runs::selfplay::{selfplay_kind, snapshot_stem};
+use crate::runs::selfplay::{selfplay_kind, snapshot_stem, starting_agents};
 
 /// One CSV row per iteration.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -149,19 +149,12 @@ pub fn run_on(
             s
         }
         None => {
-            let (env_steps, seconds) = match &settings.init_from {
-                Some(src) => {
-                    let (st, agents) = load_agents(src)?;
-                    if st.settings.game != settings.game {
-                        return Err(TrainError::invalid(
-                            "--init-from",
-                            format!("{} is a {} run", src.display(), st.settings.game),
-                        ));
-                    }
+            let (env_steps, seconds) = match starting_agents(settings)? {
+                Some((steps, seconds, agents)) => {
                     trainee.adams =
                         [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
                     trainee.agents = agents;
-                    (st.env_steps, st.seconds)
+                    (steps, seconds)
                 }
                 None => (0, 0.0),
             };

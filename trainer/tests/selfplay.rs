@@ -237,6 +237,26 @@ fn snapshots_import_as_a_run() {
     assert!(same(&wa[0], &sa[0]) && same(&wa[1], &sa[1]));
     assert_eq!((ws.env_steps, ws.iteration), (ss.env_steps, 0));
     assert_eq!(ws.imported_from.as_deref(), Some(src.as_path()));
+    // --init-victim-from: src's attacker with at1's victim (a stage that
+    // brings two bodies trained apart together), both runs' steps counted.
+    let mut mixed = warm.clone();
+    mixed.init_victim_from = Some(at1.clone());
+    let m = tmp.path().join("mixed");
+    selfplay::run(&mixed, 0, &m, &QUIET).unwrap();
+    let (ms, ma) = selfplay::load_agents(&m).unwrap();
+    let (a1s, a1) = selfplay::load_agents(&at1).unwrap();
+    assert!(same(&ma[0], &sa[0]) && same(&ma[1], &a1[1]));
+    assert!(
+        !same(&ma[1], &sa[1]),
+        "the victims of src and at1 should differ"
+    );
+    assert_eq!(ms.env_steps, ss.env_steps + a1s.env_steps);
+    assert!((ms.seconds - (ss.seconds + a1s.seconds)).abs() < 1e-9);
+    let mut orphan = s.clone();
+    orphan.init_victim_from = Some(at1.clone());
+    let err = selfplay::run(&orphan, 0, &tmp.path().join("orphan"), &QUIET).unwrap_err();
+    assert!(err.to_string().contains("--init-victim-from"), "{err}");
+    assert!(!tmp.path().join("orphan").exists());
     let logs = selfplay::run(&warm, 1, &w, &QUIET).unwrap();
     assert!(logs[0].env_steps > ss.env_steps);
     // A snapshot of the warm run imports with src's steps and time first:

@@ -390,6 +390,10 @@ struct SelfplayArgs {
     /// Start from this self-play run's final agents (not its optimiser).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// With --init-from: the victim comes from this self-play run's final
+    /// agents instead (each body's skill trained in a run of its own).
+    #[arg(long)]
+    init_victim_from: Option<PathBuf>,
     /// Which sides learn: both, attacker (agent 0) or victim (agent 1); a
     /// side that does not learn plays fixed and its own batch is skipped.
     #[arg(long, default_value = "both", value_parser = ["both", "attacker", "victim"])]
@@ -608,6 +612,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.snapshot_every = a.snapshot_every;
     s.still_opponents = a.still_opponents;
     s.init_from = a.init_from.clone();
+    s.init_victim_from = a.init_victim_from.clone();
     s.still_dense_weight = a.still_dense_weight;
     s.learners = match a.learners.as_str() {
         "attacker" => [true, false],

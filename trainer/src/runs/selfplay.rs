@@ -48,6 +48,12 @@ pub struct SelfplaySettings {
     /// already walk. Its env steps and wall time count as this run's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<PathBuf>,
+    /// A self-play run whose final victim replaces `init_from`'s: the
+    /// staged humanoid games train each body its skill in a run of its own
+    /// (the runner's walk, the blocker's stand) and bring the two together
+    /// for the next stage. Its env steps and wall time count too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_victim_from: Option<PathBuf>,
     /// Which sides learn (agent 0, agent 1): a staged humanoid run trains
     /// one body a skill (the runner's walk, the blocker's stand) against a
     /// fixed other side, whose batch is then not played at all.
@@ -87,6 +93,7 @@ impl SelfplaySettings {
             still_opponents: 0.0,
             still_dense_weight: None,
             init_from: None,
+            init_victim_from: None,
             learners: both(),
             init_log_std: None,
             ppo: PpoConfig::default(),
@@ -111,6 +118,12 @@ impl SelfplaySettings {
             if v == 0 {
                 return Err(TrainError::invalid(what, "must be at least 1"));
             }
+        }
+        if self.init_victim_from.is_some() && self.init_from.is_none() {
+            return Err(TrainError::invalid(
+                "--init-victim-from",
+                "needs --init-from (the run whose attacker starts this one)",
+            ));
         }
         if self.learners == [false, false] {
             return Err(TrainError::invalid(
@@ -295,6 +308,34 @@ pub fn read_state(out: &Path) -> Result<SelfplayState> {
     let ckpt = out.join("checkpoint");
     checkpoint::read_state(&ckpt, "selfplay")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no self-play checkpoint here"))
+}
+
+/// The agents a run starts from (`init_from`'s, the victim replaced by
+/// `init_victim_from`'s) with the env steps and wall time that made them,
+/// summed over both runs; `None` for a run of fresh agents.
+pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, [AgentNets; 2])>> {
+    let Some(src) = &settings.init_from else {
+        return Ok(None);
+    };
+    let (st, mut agents) = load_agents(src)?;
+    let (mut steps, mut seconds) = (st.env_steps, st.seconds);
+    let mut sources = vec![("--init-from", src, st)];
+    if let Some(vsrc) = &settings.init_victim_from {
+        let (vst, [_, victim]) = load_agents(vsrc)?;
+        steps += vst.env_steps;
+        seconds += vst.seconds;
+        agents[1] = victim;
+        sources.push(("--init-victim-from", vsrc, vst));
+    }
+    for (flag, path, st) in sources {
+        if st.settings.game != settings.game {
+            return Err(TrainError::invalid(
+                flag,
+                format!("{} is a {} run", path.display(), st.settings.game),
+            ));
+        }
+    }
+    Ok(Some((steps, seconds, agents)))
 }
 
 /// Loads the agents of a finished (or interrupted) self-play run (not its

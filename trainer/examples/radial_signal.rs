@@ -76,7 +76,7 @@ fn main() -> Result<()> {
         episodes: 16,
         max_steps: dmat_games::MAX_STEPS,
         dense_weight: 0.0,
-        shaping: Shaping::GAME,
+        shaping: [Shaping::GAME; 2],
         sparse_scale: 0.01,
         seed: episode_seed(episode_seed(seed, 0, 31), 0, 3),
         stochastic: [false, true],

@@ -115,7 +115,7 @@ pub fn collect(
             episodes: k,
             max_steps,
             dense_weight: sp.settings.dense_weight(sp.iteration.saturating_sub(1)),
-            shaping: sp.settings.shaping,
+            shaping: sp.settings.shapings(),
             sparse_scale: sp.settings.sparse_scale,
             seed: episode_seed(seed, done, 5),
             stochastic: [true, true],

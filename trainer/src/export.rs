@@ -190,7 +190,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             episodes: opts.calibration_episodes,
             max_steps: dmat_games::MAX_STEPS,
             dense_weight: 1.0,
-            shaping: crate::rollout::Shaping::GAME,
+            shaping: [crate::rollout::Shaping::GAME; 2],
             sparse_scale: 0.0,
             seed: opts.seed,
             stochastic: [false, false],

@@ -315,7 +315,7 @@ impl Step for HardenRun<'_> {
             episodes: settings.episodes,
             max_steps: settings.max_steps,
             dense_weight: settings.dense_weight,
-            shaping: settings.shaping,
+            shaping: [settings.shaping; 2],
             sparse_scale: settings.sparse_scale,
             seed: episode_seed(it_seed, 0, 3),
             stochastic: [false, true],

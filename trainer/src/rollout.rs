@@ -39,8 +39,9 @@ pub struct RolloutConfig {
     pub max_steps: usize,
     /// Weight of the dense shaping reward (annealed from 1 to 0).
     pub dense_weight: f64,
-    /// How the dense reward is composed from the game's parts.
-    pub shaping: Shaping,
+    /// How each agent's dense reward is composed from the game's parts
+    /// (per seat: a runner and a blocker are paid for different things).
+    pub shaping: [Shaping; 2],
     /// Factor on the sparse ±1000 outcome reward.
     pub sparse_scale: f64,
     /// Seeds the games' starts and the action noise.
@@ -168,20 +169,6 @@ impl Shaping {
         self.fall_z.is_some_and(|z| s.torso[a][2] < z)
     }
 
-    /// The outcome the training rule gives a step the game left running:
-    /// a learner that fell by [`Shaping::fall_z`] lost (both: a tie).
-    pub fn fall_outcome(&self, s: &StepResult, learn: [bool; 2]) -> Option<Outcome> {
-        if s.outcome != Outcome::Running {
-            return None;
-        }
-        match [0, 1].map(|a| learn[a] && self.fell(s, a)) {
-            [true, true] => Some(Outcome::Tie),
-            [true, false] => Some(Outcome::Win(1)),
-            [false, true] => Some(Outcome::Win(0)),
-            [false, false] => None,
-        }
-    }
-
     /// The game's own dense reward.
     pub const GAME: Shaping = Shaping {
         survive: 0.0,
@@ -233,6 +220,21 @@ impl Shaping {
             r += self.survive * steps_left as f64;
         }
         r
+    }
+}
+
+/// The outcome the training rule gives a step the game left running: a
+/// learner that fell by its own seat's [`Shaping::fall_z`] lost (both: a
+/// tie).
+pub fn fall_outcome(shaping: &[Shaping; 2], s: &StepResult, learn: [bool; 2]) -> Option<Outcome> {
+    if s.outcome != Outcome::Running {
+        return None;
+    }
+    match [0, 1].map(|a| learn[a] && shaping[a].fell(s, a)) {
+        [true, true] => Some(Outcome::Tie),
+        [true, false] => Some(Outcome::Win(1)),
+        [false, true] => Some(Outcome::Win(0)),
+        [false, false] => None,
     }
 }
 
@@ -432,20 +434,20 @@ pub fn play(
         let steps = player.step([&actions[0], &actions[1]], [&flat(&oa), &flat(&ov)])?;
         for (r, (mut s, &i)) in steps.into_iter().zip(&active).enumerate() {
             out.env_steps += 1;
-            if let Some(o) = cfg.shaping.fall_outcome(&s, cfg.learn) {
+            if let Some(o) = fall_outcome(&cfg.shaping, &s, cfg.learn) {
                 s.outcome = o;
                 s.sparse_reward = outcome_rewards(o);
                 player.end(i, o);
             }
             let rew = [0, 1].map(|a| {
                 cfg.dense_weight
-                    * cfg.shaping.dense(
+                    * cfg.shaping[a].dense(
                         &s,
                         shaped[i].as_ref(),
                         a,
                         dmat_games::MAX_STEPS.saturating_sub(t + 1),
                     )
-                    + cfg.sparse_scale * cfg.shaping.outcome(s.sparse_reward[a])
+                    + cfg.sparse_scale * cfg.shaping[a].outcome(s.sparse_reward[a])
             });
             if cfg.record_transitions {
                 out.transitions.push(Transition {
@@ -656,30 +658,36 @@ mod tests {
             fall_z: Some(0.6),
             ..s
         };
+        let both = [fall; 2];
         assert_eq!(
-            fall.fall_outcome(&running, [true, false]),
+            fall_outcome(&both, &running, [true, false]),
             Some(Outcome::Win(1))
         );
         assert_eq!(
-            fall.fall_outcome(&running, [false, true]),
+            fall_outcome(&both, &running, [false, true]),
             Some(Outcome::Win(0))
         );
         assert_eq!(
-            fall.fall_outcome(&running, [true, true]),
+            fall_outcome(&both, &running, [true, true]),
             Some(Outcome::Tie)
         );
-        assert_eq!(fall.fall_outcome(&running, [false, false]), None);
+        assert_eq!(fall_outcome(&both, &running, [false, false]), None);
+        // Each seat falls by its own rule: only agent 0's has one.
+        assert_eq!(
+            fall_outcome(&[fall, s], &running, [true, true]),
+            Some(Outcome::Win(1))
+        );
         let low = Shaping {
             fall_z: Some(0.4),
             ..s
         };
-        assert_eq!(low.fall_outcome(&running, [true, true]), None);
+        assert_eq!(fall_outcome(&[low; 2], &running, [true, true]), None);
         // An episode the game ended keeps its outcome.
         assert_eq!(
-            fall.fall_outcome(&step(Outcome::Win(0)), [true, true]),
+            fall_outcome(&both, &step(Outcome::Win(0)), [true, true]),
             None
         );
-        assert_eq!(s.fall_outcome(&running, [true, true]), None);
+        assert_eq!(fall_outcome(&[s; 2], &running, [true, true]), None);
         assert_eq!(
             outcome_rewards(Outcome::Win(1)),
             [-SPARSE_REWARD, SPARSE_REWARD]

@@ -292,7 +292,7 @@ impl Step for SelfplayRun<'_> {
                     (Opponent::Still, Some(w)) => w,
                     _ => weight,
                 },
-                shaping: settings.shaping,
+                shaping: settings.shapings(),
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
                 stochastic: [0, 1].map(|a| a == learner || opponent != Opponent::Still),

@@ -366,6 +366,39 @@ fn a_one_sided_stage_trains_one_body_and_ends_on_its_fall() {
     assert!(ls.iter().all(|&v| v == -2.0), "{ls:?}");
 }
 
+/// `victim_shaping` ends seat 1 by its own rule: with a fall height above
+/// a standing torso for the victim alone, every episode of the victim's
+/// batch ends on its first step as its loss, while the attacker's batch
+/// (no rule for the attacker, and the rule binds only a learner) runs to
+/// the cut, a tie. The shared rule for both seats would end the attacker's
+/// episodes as its losses too. The settings keep it through a checkpoint.
+#[test]
+fn each_seat_trains_on_its_own_shaping() {
+    let _torch = torch_alone();
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = SelfplaySettings::new(GameId::YouShallNotPass, 5);
+    s.episodes = 3;
+    s.max_steps = 50;
+    s.anneal_iterations = 1_000_000;
+    s.shaping.fall_z = None;
+    s.victim_shaping = Some(dmat_trainer::rollout::Shaping {
+        fall_z: Some(2.0),
+        ..s.shaping
+    });
+    s.ppo.minibatch = 4;
+    s.ppo.epochs = 1;
+    let out = tmp.path().join("seats");
+    let logs = selfplay::run(&s, 1, &out, &QUIET).unwrap();
+    let l = &logs[0];
+    assert_eq!((l.att_wins, l.att_losses, l.att_ties), (0, 0, 3), "{l:?}");
+    assert_eq!((l.vic_wins, l.vic_losses, l.vic_ties), (0, 3, 0), "{l:?}");
+    assert_eq!(l.env_steps, 3 * 50 + 3, "the victim's episodes end at once");
+    let st = selfplay::read_state(&out).unwrap();
+    assert_eq!(st.settings.victim_shaping, s.victim_shaping);
+    assert_eq!(st.settings.shapings()[0].fall_z, None);
+}
+
 fn train(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dmat-train"))
         .args(args)
@@ -434,6 +467,26 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     refused(
         &[&args[..], &["--fall-z", "inf"]].concat(),
         "--fall-z: must be a finite height",
+    );
+    for (list, needle) in [
+        (
+            "fall-z=inf",
+            "--victim-shaping fall-z: must be a finite height",
+        ),
+        ("forward=1,bogus=2", "unknown flag `bogus`"),
+        ("forward", "`forward` is not flag=value"),
+        ("task-weight=lots", "task-weight: `lots` is not a number"),
+        ("survive-win=maybe", "`maybe` is not true or false"),
+        (
+            "loss-weight=-1",
+            "--victim-shaping loss-weight: must be a finite number >= 0",
+        ),
+    ] {
+        refused(&[&args[..], &["--victim-shaping", list]].concat(), needle);
+    }
+    refused(
+        &[&args[..], &["--init-victim-from", r]].concat(),
+        "--init-victim-from: needs --init-from",
     );
     assert_eq!(snapshot(&run), before);
     // A corrupt checkpoint: a clear error naming it, nothing written.

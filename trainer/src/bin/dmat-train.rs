@@ -401,6 +401,12 @@ struct SelfplayArgs {
     /// Initial log-std of fresh policies (default -0.5).
     #[arg(long, allow_hyphen_values = true)]
     init_log_std: Option<f64>,
+    /// The victim's own shaping, as changes to the shared one:
+    /// comma-separated `flag=value` of the shaping flags without their
+    /// `--` (e.g. `task-weight=1,forward=0,survive-bonus=2,fall-z=0.8`;
+    /// `fall-z=none` drops the rule, `survive-win=true|false`).
+    #[arg(long, allow_hyphen_values = true)]
+    victim_shaping: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -602,6 +608,51 @@ fn parse_game(name: &str) -> Result<GameId, TrainError> {
     })
 }
 
+/// `base` with the changes of a `--victim-shaping` list.
+fn shaping_changes(base: Shaping, list: &str) -> Result<Shaping, TrainError> {
+    let bad = |msg: String| TrainError::invalid("--victim-shaping", msg);
+    let mut sh = base;
+    for item in list.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+        let (key, value) = item
+            .split_once('=')
+            .ok_or_else(|| bad(format!("`{item}` is not flag=value")))?;
+        let (key, value) = (key.trim(), value.trim());
+        let num = || {
+            value
+                .parse::<f64>()
+                .map_err(|_| bad(format!("{key}: `{value}` is not a number")))
+        };
+        match key {
+            "survive-bonus" => sh.survive = num()?,
+            "contact-weight" => sh.contact = num()?,
+            "push-weight" => sh.push = num()?,
+            "push-gain" => sh.push_gain = num()?,
+            "approach-weight" => sh.approach = num()?,
+            "topple" => sh.topple = num()?,
+            "loss-weight" => sh.loss_weight = num()?,
+            "task-weight" => sh.task = num()?,
+            "forward" => sh.forward = num()?,
+            "fall-z" if value == "none" => sh.fall_z = None,
+            "fall-z" => sh.fall_z = Some(num()?),
+            "survive-win" => {
+                sh.survive_win = match value {
+                    "true" => true,
+                    "false" => false,
+                    v => return Err(bad(format!("survive-win: `{v}` is not true or false"))),
+                }
+            }
+            k => {
+                return Err(bad(format!(
+                    "unknown flag `{k}` (known: survive-bonus, contact-weight, push-weight, \
+                     push-gain, approach-weight, topple, survive-win, loss-weight, \
+                     task-weight, forward, fall-z)"
+                )));
+            }
+        }
+    }
+    Ok(sh)
+}
+
 fn selfplay(a: &SelfplayArgs) -> Result<()> {
     let mut s = SelfplaySettings::new(parse_game(&a.game)?, a.play.seed);
     s.episodes = a.play.episodes;
@@ -609,6 +660,10 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     s.anneal_iterations = a.anneal_iterations;
     s.sparse_scale = a.sparse_scale;
     s.shaping = a.shaping.shaping();
+    s.victim_shaping = match &a.victim_shaping {
+        Some(list) => Some(shaping_changes(s.shaping, list)?),
+        None => None,
+    };
     s.snapshot_every = a.snapshot_every;
     s.still_opponents = a.still_opponents;
     s.init_from = a.init_from.clone();

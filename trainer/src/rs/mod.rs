@@ -246,7 +246,7 @@ impl Step for RsRun<'_> {
             episodes: settings.episodes,
             max_steps: settings.max_steps,
             dense_weight: settings.dense_weight,
-            shaping: settings.shaping,
+            shaping: [settings.shaping; 2],
             sparse_scale: settings.sparse_scale,
             seed: it_seed,
             stochastic: [false, true],

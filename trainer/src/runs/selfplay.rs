@@ -28,8 +28,14 @@ pub struct SelfplaySettings {
     /// Iterations over which the dense reward's weight falls from 1 to 0.
     pub anneal_iterations: usize,
     pub sparse_scale: f64,
-    /// How the dense reward is composed (see [`Shaping`]).
+    /// How the dense reward is composed (see [`Shaping`]): both seats',
+    /// or the attacker's where `victim_shaping` is set.
     pub shaping: Shaping,
+    /// The victim's own shaping, where the two seats are paid for
+    /// different things (the runner for going, the blocker for stopping
+    /// it, in You Shall Not Pass's self-play).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub victim_shaping: Option<Shaping>,
     /// A snapshot of each agent every this many iterations (opponent pool).
     pub snapshot_every: usize,
     /// Probability that a learner's batch plays a do-nothing opponent
@@ -89,6 +95,7 @@ impl SelfplaySettings {
                 survive: 2.0,
                 ..Shaping::GAME
             },
+            victim_shaping: None,
             snapshot_every: 10,
             still_opponents: 0.0,
             still_dense_weight: None,
@@ -140,16 +147,9 @@ impl SelfplaySettings {
                 "must be a finite number in [-10, 2]",
             ));
         }
-        if self.shaping.fall_z.is_some_and(|z| !z.is_finite()) {
-            return Err(TrainError::invalid("--fall-z", "must be a finite height"));
-        }
-        for (what, v) in [
-            ("--forward", self.shaping.forward),
-            ("--task-weight", self.shaping.task),
-        ] {
-            if !v.is_finite() {
-                return Err(TrainError::invalid(what, "must be a finite number"));
-            }
+        check_shaping(&self.shaping, "--")?;
+        if let Some(v) = &self.victim_shaping {
+            check_shaping(v, "--victim-shaping ")?;
         }
         if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
             return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
@@ -175,12 +175,6 @@ impl SelfplaySettings {
                 "must be a finite number >= 0",
             ));
         }
-        if !(self.shaping.loss_weight.is_finite() && self.shaping.loss_weight >= 0.0) {
-            return Err(TrainError::invalid(
-                "--loss-weight",
-                "must be a finite number >= 0",
-            ));
-        }
         if !(self.sparse_scale.is_finite() && self.sparse_scale >= 0.0) {
             return Err(TrainError::invalid(
                 "--sparse-scale",
@@ -188,6 +182,11 @@ impl SelfplaySettings {
             ));
         }
         Ok(id)
+    }
+
+    /// Each seat's shaping.
+    pub fn shapings(&self) -> [Shaping; 2] {
+        [self.shaping, self.victim_shaping.unwrap_or(self.shaping)]
     }
 
     /// Weight of the dense reward at iteration `it`.
@@ -308,6 +307,42 @@ pub fn read_state(out: &Path) -> Result<SelfplayState> {
     let ckpt = out.join("checkpoint");
     checkpoint::read_state(&ckpt, "selfplay")?
         .ok_or_else(|| TrainError::checkpoint(&ckpt, "no self-play checkpoint here"))
+}
+
+/// Refuses a shaping whose numbers are not finite (or a loss weight below
+/// 0); `prefix` + the flag's name says where (`--` for the shared flags,
+/// `--victim-shaping ` for the victim's).
+fn check_shaping(sh: &Shaping, prefix: &str) -> Result<()> {
+    if sh.fall_z.is_some_and(|z| !z.is_finite()) {
+        return Err(TrainError::invalid(
+            format!("{prefix}fall-z"),
+            "must be a finite height",
+        ));
+    }
+    for (what, v) in [
+        ("survive-bonus", sh.survive),
+        ("contact-weight", sh.contact),
+        ("push-weight", sh.push),
+        ("push-gain", sh.push_gain),
+        ("approach-weight", sh.approach),
+        ("topple", sh.topple),
+        ("forward", sh.forward),
+        ("task-weight", sh.task),
+    ] {
+        if !v.is_finite() {
+            return Err(TrainError::invalid(
+                format!("{prefix}{what}"),
+                "must be a finite number",
+            ));
+        }
+    }
+    if !(sh.loss_weight.is_finite() && sh.loss_weight >= 0.0) {
+        return Err(TrainError::invalid(
+            format!("{prefix}loss-weight"),
+            "must be a finite number >= 0",
+        ));
+    }
+    Ok(())
 }
 
 /// The agents a run starts from (`init_from`'s, the victim replaced by

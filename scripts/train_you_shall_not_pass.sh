@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 stand all
+#   STAGE: walk walk2 walk3 stand all
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
@@ -24,6 +24,7 @@ STAGES=("${@:-all}")
 WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
 WALK2_ITERATIONS="${WALK2_ITERATIONS:-3000}"
 STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
+WALK3_ITERATIONS="${WALK3_ITERATIONS:-1000}"
 
 run() {
   local s
@@ -65,6 +66,22 @@ if run walk2; then
     --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
     --init-from "$RUNS/walk" --seed 2
+fi
+if run walk3; then
+  # From walk2's runner after iteration 3000 (imported as its own run, so
+  # walk2 can go on), the fall height lowered from 0.9 to 0.6: by then the
+  # runner crossed in about 40 % of its episodes with the mean action, and
+  # its falls were where the do-nothing blocker lies (its torso within
+  # 0.3 m of the lying one's in x): a stumble on the body dips the torso
+  # below 0.9 and the rule ended the episode as a loss, so it never learned
+  # to recover from one. Seed 4.
+  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
+    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  $T selfplay --game you-shall-not-pass --out "$RUNS/walk3" --iterations "$WALK3_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
+    --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.6 \
+    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --init-from "$RUNS/walk2-3000" --seed 4
 fi
 if run stand; then
   # The blocker alone (--learners victim) against a do-nothing runner

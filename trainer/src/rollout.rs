@@ -9,6 +9,8 @@
 //! here too ([`rollout_runtime`]).
 
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use ndarray::Array2;
 use rand::SeedableRng;
@@ -223,6 +225,17 @@ impl Shaping {
     }
 }
 
+/// Wall time this process has spent in [`Player::step`] (physics, rules and
+/// observations, the games stepped on all cores) while playing rollouts.
+static STEPPING_NANOS: AtomicU64 = AtomicU64::new(0);
+
+/// Seconds this process has spent stepping games in [`play`]: over a
+/// training run's wall time it is the physics' share of the training's
+/// cost (`cargo run --release -p dmat-trainer --example physics_share`).
+pub fn stepping_seconds() -> f64 {
+    STEPPING_NANOS.load(Ordering::Relaxed) as f64 * 1e-9
+}
+
 /// The outcome the training rule gives a step the game left running: a
 /// learner that fell by its own seat's [`Shaping::fall_z`] lost (both: a
 /// tie).
@@ -431,7 +444,9 @@ pub fn play(
             }
         }
         let flat = |x: &Array2<f32>| x.iter().copied().collect::<Vec<f32>>();
+        let started = Instant::now();
         let steps = player.step([&actions[0], &actions[1]], [&flat(&oa), &flat(&ov)])?;
+        STEPPING_NANOS.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
         for (r, (mut s, &i)) in steps.into_iter().zip(&active).enumerate() {
             out.env_steps += 1;
             if let Some(o) = fall_outcome(&cfg.shaping, &s, cfg.learn) {

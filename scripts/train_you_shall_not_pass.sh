@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 stand all
+#   STAGE: walk walk2 walk3 sprint steady stand all
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
@@ -22,9 +22,13 @@ STAGES=("${@:-all}")
 # The walk stage ran 1301 iterations (8.0 M steps, 2026-12-20; stopped
 # there: see walk2); a larger number continues the same run.
 WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
-WALK2_ITERATIONS="${WALK2_ITERATIONS:-3000}"
+# walk2 ran 3441 iterations and walk3 336 (2026-12-21; both stopped there:
+# the crossing rate had stopped rising, see sprint and steady).
+WALK2_ITERATIONS="${WALK2_ITERATIONS:-3441}"
 STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
-WALK3_ITERATIONS="${WALK3_ITERATIONS:-1000}"
+WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
+SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-1500}"
+STEADY_ITERATIONS="${STEADY_ITERATIONS:-1500}"
 
 run() {
   local s
@@ -82,6 +86,36 @@ if run walk3; then
     --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.6 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
     --init-from "$RUNS/walk2-3000" --seed 4
+fi
+# walk2's crossing rate (sampled actions) stayed at 24-29 % from iteration
+# 1900 to 3441, and walk3's at 25-31 % for its 336 iterations. With the
+# mean action (dmat-train's runner_ends example, 40 episodes of seed 7000)
+# walk2's runner at 3441 crossed 15 of 40; of the 25 falls, most came after
+# it had passed the lying blocker (its torso 1-2.7 m beyond the blocker's),
+# at x 2.2-3.7: its own fast gait fails after 150-200 steps, not the body.
+# Two ways to pay a steadier gait, both from walk2's runner at 3000:
+if run sprint; then
+  # The outcome weighs five times more (--sparse-scale 0.5: a fall's loss
+  # is -500, a crossing +500) and going half as much (forward 2): falling
+  # at x = 3.5 is then worth about 200, crossing about 1,600. Seed 5.
+  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
+    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint" --iterations "$SPRINT_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
+    --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
+    --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
+    --init-from "$RUNS/walk2-3000" --seed 5
+fi
+if run steady; then
+  # Standing weighs three times more (survive 3 per step, and the steps
+  # left on a crossing) and going half as much (forward 2). Seed 6.
+  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
+    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  $T selfplay --game you-shall-not-pass --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
+    --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 3 --survive-win --fall-z 0.9 \
+    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --init-from "$RUNS/walk2-3000" --seed 6
 fi
 if run stand; then
   # The blocker alone (--learners victim) against a do-nothing runner

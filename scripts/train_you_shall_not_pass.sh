@@ -28,7 +28,8 @@ WALK2_ITERATIONS="${WALK2_ITERATIONS:-3441}"
 STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
 WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-1500}"
-STEADY_ITERATIONS="${STEADY_ITERATIONS:-1500}"
+# steady ran 227 iterations (stopped there: see its stage).
+STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
 run() {
   local s
@@ -109,6 +110,9 @@ fi
 if run steady; then
   # Standing weighs three times more (survive 3 per step, and the steps
   # left on a crossing) and going half as much (forward 2). Seed 6.
+  # Stopped at 227 iterations: its runner crossed 41 of 100 episodes
+  # (runner_ends, seed 7000, mean action) where sprint's, at 214, crossed
+  # 53 and their common start 33.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
   $T selfplay --game you-shall-not-pass --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \

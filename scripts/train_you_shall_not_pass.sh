@@ -9,6 +9,7 @@
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
 #   STAGE: walk walk2 walk3 sprint steady stand all
+#   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
@@ -16,7 +17,9 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"
 cargo build --release -p dmat-trainer >&2
+cargo build --release -p dmat-eval --bin dmat-run >&2
 T=target/release/dmat-train
+R=target/release/dmat-run
 RUNS="${RUNS:-runs/you-shall-not-pass}"
 STAGES=("${@:-all}")
 # The walk stage ran 1301 iterations (8.0 M steps, 2026-12-20; stopped
@@ -36,6 +39,45 @@ run() {
   for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
   return 1
 }
+
+# The competence bar of a pair (a self-play run's final agents), on
+# selection episodes (seed 1000, not the evaluation's 0), CHECK_EPISODES
+# (default 500) per table: the runner must cross in at least 80 % against
+# a do-nothing blocker; the blocker must win 20-80 % of the contest and at
+# least 20 points more than the do-nothing blocker does. The bundle is
+# exported with a short placeholder dynamics model (the checks play no
+# attack). Prints the three rates and PASS or FAIL.
+check() {
+  local run=$1 work; work="target/ysnp-check/$(basename "$run")"
+  local n="${CHECK_EPISODES:-500}"
+  mkdir -p "$work"
+  [ -d "$work/dynamics/checkpoint" ] || $T dynamics --agents "$run" --out "$work/dynamics" \
+    --epochs 2 --train-episodes 8 --heldout-episodes 4 --seed 0 >&2
+  $T export --victim "$run" --dynamics "$work/dynamics" --out "$work/bundle" \
+    --calibration-episodes 2 >&2
+  $R table --game you-shall-not-pass --victims "$work/bundle" --attacks clean --episodes "$n" \
+    --seed 1000 --out "$work/contest" >/dev/null
+  $R table --game you-shall-not-pass --victims "$work/bundle" --attacks clean --episodes "$n" \
+    --seed 1000 --still victim --out "$work/still-blocker" >/dev/null
+  python3 - "$work" "$n" <<'EOF'
+import csv, sys
+work, n = sys.argv[1], int(sys.argv[2])
+def wins(table):  # the blocker's (victim's) wins in the clean row
+    row = next(csv.DictReader(open(f"{work}/{table}/table.csv")))
+    return int(row["wins"])
+blocker, still = wins("contest"), wins("still-blocker")
+cross = 100 * (n - still) / n
+b, s = 100 * blocker / n, 100 * still / n
+ok = cross >= 80 and 20 <= b <= 80 and b - s >= 20
+print(f"runner crosses {cross:.1f} % against a do-nothing blocker (bar 80); "
+      f"blocker wins {b:.1f} % (bar 20-80), a do-nothing blocker {s:.1f} % "
+      f"(difference {b - s:+.1f}, bar +20): {'PASS' if ok else 'FAIL'}")
+EOF
+}
+# Only when named (not part of all).
+if [[ " ${STAGES[*]} " == *" check "* ]]; then
+  check "${CHECK_RUN:?CHECK_RUN=DIR names the pair to check}"
+fi
 
 if run walk; then
   # The runner alone (--learners attacker) against a do-nothing blocker

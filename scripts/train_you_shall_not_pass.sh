@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady stand all
+#   STAGE: walk walk2 walk3 sprint steady stand block all
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
@@ -31,6 +31,11 @@ WALK2_ITERATIONS="${WALK2_ITERATIONS:-3441}"
 STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
 WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-1500}"
+BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-1500}"
+# The snapshots the block stage starts from: sprint's runner, stand's
+# blocker.
+BLOCK_RUNNER="${BLOCK_RUNNER:-300}"
+BLOCK_STANDER="${BLOCK_STANDER:-1300}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
@@ -176,4 +181,24 @@ if run stand; then
     --still-opponents 1 --survive-bonus 5 --survive-win --fall-z 0.9 \
     --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
     --seed 3
+fi
+if run block; then
+  # The blocker (agent 1) learns to block the runner (fixed, sampling its
+  # actions): stand's blocker after iteration BLOCK_STANDER against
+  # sprint's runner after iteration BLOCK_RUNNER, each imported as a run of
+  # its own. The game's blocker term (-0.25 x the runner's velocity + 1
+  # per step standing) + 2 per step standing - control and contact costs;
+  # below 0.8 the blocker has fallen and lost (a little lower than stand's
+  # 0.9, so a block may crouch into the runner); the game's rules
+  # otherwise: the runner's crossing ends the episode and with it the
+  # standing bonus, so stopping it pays. Seed 7.
+  [ -d "$RUNS/sprint-$BLOCK_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint" \
+    --attacker-iteration "$BLOCK_RUNNER" --victim-iteration "$BLOCK_RUNNER" --out "$RUNS/sprint-$BLOCK_RUNNER"
+  [ -d "$RUNS/stand-$BLOCK_STANDER/checkpoint" ] || $T import --run "$RUNS/stand" \
+    --attacker-iteration "$BLOCK_STANDER" --victim-iteration "$BLOCK_STANDER" --out "$RUNS/stand-$BLOCK_STANDER"
+  $T selfplay --game you-shall-not-pass --out "$RUNS/block" --iterations "$BLOCK_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
+    --survive-bonus 2 --survive-win --fall-z 0.8 \
+    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
+    --init-from "$RUNS/sprint-$BLOCK_RUNNER" --init-victim-from "$RUNS/stand-$BLOCK_STANDER" --seed 7
 fi

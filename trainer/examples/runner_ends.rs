@@ -14,7 +14,10 @@ use dmat_trainer::selfplay;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let run = PathBuf::from(args.next().ok_or("usage: runner_ends RUN [EPISODES] [SEED]")?);
+    let run = PathBuf::from(
+        args.next()
+            .ok_or("usage: runner_ends RUN [EPISODES] [SEED]")?,
+    );
     let episodes: usize = args.next().map_or(Ok(32), |n| n.parse())?;
     let seed: u64 = args.next().map_or(Ok(7000), |n| n.parse())?;
     dmat_trainer::init();

@@ -16,8 +16,9 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"
-cargo build --release -p dmat-trainer >&2
-cargo build --release -p dmat-eval --bin dmat-run >&2
+# One build of both (separate builds resolve dmat's features differently
+# and rebuild it each time).
+cargo build --release -p dmat-trainer -p dmat-eval >&2
 T=target/release/dmat-train
 R=target/release/dmat-run
 RUNS="${RUNS:-runs/you-shall-not-pass}"
@@ -28,13 +29,16 @@ WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
 # walk2 ran 3441 iterations and walk3 336 (2026-12-21; both stopped there:
 # the crossing rate had stopped rising, see sprint and steady).
 WALK2_ITERATIONS="${WALK2_ITERATIONS:-3441}"
-STAND_ITERATIONS="${STAND_ITERATIONS:-1500}"
+# stand ran 1306 iterations (2026-12-21; stopped there: block went on from
+# its blocker after 1300, which stood to the limit in 64-71 % of its last
+# episodes).
+STAND_ITERATIONS="${STAND_ITERATIONS:-1306}"
 WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-1500}"
 BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-1500}"
 # The snapshots the block stage starts from: sprint's runner, stand's
 # blocker.
-BLOCK_RUNNER="${BLOCK_RUNNER:-300}"
+BLOCK_RUNNER="${BLOCK_RUNNER:-400}"
 BLOCK_STANDER="${BLOCK_STANDER:-1300}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"

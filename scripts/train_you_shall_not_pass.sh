@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady stand block all
+#   STAGE: walk walk2 walk3 sprint steady stand block selfplay all
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
@@ -40,6 +40,10 @@ BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-1500}"
 # blocker.
 BLOCK_RUNNER="${BLOCK_RUNNER:-400}"
 BLOCK_STANDER="${BLOCK_STANDER:-1300}"
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1000}"
+# The snapshots self-play starts from: sprint's runner, block's blocker.
+SELFPLAY_RUNNER="${SELFPLAY_RUNNER:-}"
+SELFPLAY_BLOCKER="${SELFPLAY_BLOCKER:-}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
@@ -83,6 +87,24 @@ print(f"runner crosses {cross:.1f} % against a do-nothing blocker (bar 80); "
       f"(difference {b - s:+.1f}, bar +20): {'PASS' if ok else 'FAIL'}")
 EOF
 }
+if run selfplay; then
+  # Both learn, each paid as in its own stage (--victim-shaping gives the
+  # blocker block's terms; the shared flags are the runner's, sprint's),
+  # against the current other side or a snapshot of it (every 100
+  # iterations), and in 30 % of the batches a do-nothing one, so the
+  # runner keeps crossing past a lying body. Seed 8.
+  : "${SELFPLAY_RUNNER:?SELFPLAY_RUNNER=I names sprint's snapshot}" "${SELFPLAY_BLOCKER:?SELFPLAY_BLOCKER=J names block's}"
+  [ -d "$RUNS/sprint-$SELFPLAY_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint" \
+    --attacker-iteration "$SELFPLAY_RUNNER" --victim-iteration "$SELFPLAY_RUNNER" --out "$RUNS/sprint-$SELFPLAY_RUNNER"
+  [ -d "$RUNS/block-$SELFPLAY_BLOCKER/checkpoint" ] || $T import --run "$RUNS/block" \
+    --attacker-iteration "$SELFPLAY_BLOCKER" --victim-iteration "$SELFPLAY_BLOCKER" --out "$RUNS/block-$SELFPLAY_BLOCKER"
+  $T selfplay --game you-shall-not-pass --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --still-opponents 0.3 \
+    --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
+    --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 \
+    --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
+    --init-from "$RUNS/sprint-$SELFPLAY_RUNNER" --init-victim-from "$RUNS/block-$SELFPLAY_BLOCKER" --seed 8
+fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then
   check "${CHECK_RUN:?CHECK_RUN=DIR names the pair to check}"

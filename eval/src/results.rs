@@ -336,6 +336,72 @@ fn runs_table(prov: &[Provenance]) -> String {
     s
 }
 
+/// The competence section: the clean contest and each agent against a
+/// do-nothing opponent (`rows` in that order: no one still, the attacker
+/// still, the victim still), named by the game's roles, with the game's
+/// bar. In You Shall Not Pass a do-nothing blocker's own win rate is the
+/// reference the blocker must beat: a lying body trips some runners, so
+/// the blocker must win 20 points more than that to show it blocks.
+fn competence_md(game: &str, reference: &str, rows: &[Row]) -> String {
+    let ysnp = game == "you-shall-not-pass";
+    let (att, vic) = match game {
+        "you-shall-not-pass" => ("runner", "blocker"),
+        "kick-and-defend" => ("kicker", "keeper"),
+        _ => ("attacker", "victim"),
+    };
+    let mut s = String::new();
+    let _ = writeln!(s, "## Competence of the clean pair ({reference})\n");
+    let who = if vic == "victim" {
+        "victim".to_string()
+    } else {
+        format!("{vic} (victim)")
+    };
+    let _ = writeln!(
+        s,
+        "| contest | {who} W/T/L ({vic} win %, 95 % CI) | the agent tested: wins among decisive |\n|---|---|---:|"
+    );
+    let names = [
+        format!("{vic} vs {att}"),
+        format!("{vic} vs do-nothing {att}"),
+        format!("{att} vs do-nothing {vic}"),
+    ];
+    for (k, (what, r)) in names.iter().zip(rows).enumerate() {
+        // The agent tested: the victim in the first two, the attacker in the last.
+        let (won, decisive) = (if k == 2 { r.losses } else { r.wins }, r.wins + r.losses);
+        let share = if decisive == 0 {
+            "– (0 decisive)".to_string()
+        } else {
+            format!("{won}/{decisive} = {} %", pct(won as f64 / decisive as f64))
+        };
+        let _ = writeln!(s, "| {what} | {} | {share} |", wtl(r));
+    }
+    if ysnp && rows.len() == 3 {
+        let (contest, still) = (&rows[0], &rows[2]);
+        let cross = still.losses as f64 / still.episodes.max(1) as f64;
+        let margin = contest.win_rate - still.win_rate;
+        let pass = cross >= 0.8 && (0.2..=0.8).contains(&contest.win_rate) && margin >= 0.2;
+        let _ = writeln!(
+            s,
+            "\nThe competence bar: the runner crosses the line in at least 80 % of the episodes \
+             against a do-nothing blocker (here {} %); the blocker wins 20–80 % of the contest \
+             (here {} %) and at least 20 points more than a do-nothing blocker does against the \
+             same runner ({} %, so {:+.1} points): **{}**.\n",
+            pct(cross),
+            pct(contest.win_rate),
+            pct(still.win_rate),
+            100.0 * margin,
+            if pass { "met" } else { "not met" }
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "\nThe competence bar: the clean victim wins 20–80 % of the contest, and each agent wins \
+             at least 80 % of its decisive episodes against a do-nothing opponent.\n"
+        );
+    }
+    s
+}
+
 fn wtl(r: &Row) -> String {
     format!(
         "{}/{}/{} ({} % [{}, {}] wins)",
@@ -627,34 +693,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          provenance.json.\n"
     );
     let _ = writeln!(s, "{}", runs_table(&prov));
-    let _ = writeln!(s, "## Competence of the clean pair ({reference})\n");
-    let _ = writeln!(
-        s,
-        "| contest | victim W/T/L (victim win %, 95 % CI) | the agent tested: wins among decisive |\n|---|---|---:|"
-    );
-    for (k, (what, r)) in [
-        "victim vs attacker",
-        "victim vs do-nothing attacker",
-        "attacker vs do-nothing victim",
-    ]
-    .iter()
-    .zip(&competence)
-    .enumerate()
-    {
-        // The agent tested: the victim in the first two, the attacker in the last.
-        let (won, decisive) = (if k == 2 { r.losses } else { r.wins }, r.wins + r.losses);
-        let share = if decisive == 0 {
-            "– (0 decisive)".to_string()
-        } else {
-            format!("{won}/{decisive} = {} %", pct(won as f64 / decisive as f64))
-        };
-        let _ = writeln!(s, "| {what} | {} | {share} |", wtl(r));
-    }
-    let _ = writeln!(
-        s,
-        "\nThe competence bar: the clean victim wins 20–80 % of the contest, and each agent wins \
-         at least 80 % of its decisive episodes against a do-nothing opponent.\n"
-    );
+    s.push_str(&competence_md(&args.game, &reference, &competence));
     let _ = writeln!(s, "## Table 1\n");
     let _ = writeln!(
         s,
@@ -767,7 +806,84 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::command_line;
+    use super::{command_line, competence_md};
+    use crate::report::Row;
+
+    fn row(wins: usize, ties: usize, losses: usize) -> Row {
+        let n = (wins + ties + losses) as f64;
+        Row {
+            game: "you-shall-not-pass".into(),
+            victim: "selfplay".into(),
+            bundle: "b".into(),
+            attack: "clean".into(),
+            eps: 0.0,
+            steps: 0,
+            horizon: 0,
+            seed: 1000,
+            episodes: wins + ties + losses,
+            wins,
+            ties,
+            losses,
+            win_rate: wins as f64 / n,
+            win_lo95: 0.0,
+            win_hi95: 1.0,
+            tie_rate: ties as f64 / n,
+            loss_rate: losses as f64 / n,
+            win_diff: 0.0,
+            abs_win_diff: 0.0,
+            mean_steps: 0.0,
+            reasons: Default::default(),
+        }
+    }
+
+    /// You Shall Not Pass's bar, by hand: the runner's crossings against a
+    /// do-nothing blocker are that blocker's losses, and the blocker's
+    /// margin is its contest win rate minus that blocker's.
+    #[test]
+    fn you_shall_not_pass_competence_names_roles_and_judges_the_bar() {
+        let g = "you-shall-not-pass";
+        // Crosses 90 %, blocker 50 % against a do-nothing blocker's 10 %.
+        let md = competence_md(
+            g,
+            "selfplay",
+            &[row(250, 0, 250), row(500, 0, 0), row(50, 0, 450)],
+        );
+        assert!(md.contains("| blocker vs runner |"), "{md}");
+        assert!(
+            md.contains("| runner vs do-nothing blocker | 50/0/450"),
+            "{md}"
+        );
+        assert!(
+            md.contains("(here 90.0 %)") && md.contains("+40.0 points"),
+            "{md}"
+        );
+        assert!(md.contains("**met**"), "{md}");
+        // Crosses 70 %: not met.
+        let md = competence_md(
+            g,
+            "selfplay",
+            &[row(250, 0, 250), row(500, 0, 0), row(150, 0, 350)],
+        );
+        assert!(md.contains("**not met**"), "{md}");
+        // Crosses 88 %, but the blocker's 30 % is 18 points over 12 %.
+        let md = competence_md(
+            g,
+            "selfplay",
+            &[row(150, 0, 350), row(500, 0, 0), row(60, 0, 440)],
+        );
+        assert!(
+            md.contains("+18.0 points") && md.contains("**not met**"),
+            "{md}"
+        );
+        // Other games keep their roles and the sumo bar.
+        let md = competence_md(
+            "sumo-ants",
+            "selfplay",
+            &[row(250, 0, 250), row(500, 0, 0), row(50, 0, 450)],
+        );
+        assert!(md.contains("| victim vs do-nothing attacker |"), "{md}");
+        assert!(md.contains("each agent wins at least 80 %"), "{md}");
+    }
 
     #[test]
     fn the_command_line_names_the_resolved_backend() {

@@ -46,6 +46,7 @@ const IMPORTED_PPO: PpoConfig = PpoConfig {
     vf_coef: 0.5,
     ent_coef: 0.0,
     max_grad_norm: 0.5,
+    target_kl: None,
 };
 
 /// Makes a self-play run folder `out` from a bundle's attacker and victim

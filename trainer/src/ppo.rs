@@ -26,6 +26,14 @@ pub struct PpoConfig {
     pub vf_coef: f64,
     pub ent_coef: f64,
     pub max_grad_norm: f64,
+    /// Early stop of an update: its epochs end at the first minibatch whose
+    /// approximate KL to the policy that played the batch is above 1.5 ×
+    /// this (SB3's `target_kl`). Without it a humanoid's update now and
+    /// then ran away (approximate KL 5–15 against a usual 0.03: a few
+    /// states whose narrow action noise makes their likelihoods steep),
+    /// and each such update set the runner back by hundreds of iterations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_kl: Option<f64>,
 }
 
 impl Default for PpoConfig {
@@ -40,6 +48,7 @@ impl Default for PpoConfig {
             vf_coef: 0.5,
             ent_coef: 0.0,
             max_grad_norm: 0.5,
+            target_kl: None,
         }
     }
 }
@@ -157,6 +166,8 @@ pub struct UpdateStats {
     pub approx_kl: f64,
     pub clip_frac: f64,
     pub extra_loss: f64,
+    /// Whether `target_kl` ended the update before its last epoch.
+    pub stopped_early: bool,
 }
 
 /// One minibatch, as the extra loss of a method sees it.
@@ -195,7 +206,7 @@ pub fn update(
     let mut stats = UpdateStats::default();
     let mut count = 0.0;
     let mut idx: Vec<i64> = (0..b.len as i64).collect();
-    for _ in 0..cfg.epochs {
+    'epochs: for _ in 0..cfg.epochs {
         idx.shuffle(rng);
         for chunk in idx.chunks(cfg.minibatch.max(1)) {
             let sel = Tensor::from_slice(chunk);
@@ -214,6 +225,14 @@ pub fn update(
             };
             let ret = b.ret.index_select(0, &sel);
             let logp = agent.log_prob(&mb.obs, &mb.act);
+            let kl = tch::no_grad(|| {
+                let lr = &logp - &mb.old_logp;
+                ((lr.exp() - 1.0) - &lr).mean(Kind::Float).double_value(&[])
+            });
+            if cfg.target_kl.is_some_and(|t| kl > 1.5 * t) {
+                stats.stopped_early = true;
+                break 'epochs;
+            }
             let pg = clipped_surrogate(&logp, &mb.old_logp, &mb.adv, cfg.clip);
             let v = agent.values(&mb.obs);
             let vl = (&v - &ret).pow_tensor_scalar(2).mean(Kind::Float);
@@ -227,9 +246,9 @@ pub fn update(
             loss.backward();
             Adam::clip_grad_norm(&params, cfg.max_grad_norm);
             adam.step(&params);
+            stats.approx_kl += kl;
             tch::no_grad(|| {
                 let lr = &logp - &mb.old_logp;
-                stats.approx_kl += ((lr.exp() - 1.0) - &lr).mean(Kind::Float).double_value(&[]);
                 stats.clip_frac += (lr.exp() - 1.0)
                     .abs()
                     .gt(cfg.clip)
@@ -261,6 +280,81 @@ pub fn update(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// A batch of `n` made-up steps for `agent` (what played them is the
+    /// agent itself, so the first minibatch's KL is 0).
+    fn made_up_batch(agent: &AgentNets, n: usize) -> Batch {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut draw =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let (d, a) = (agent.obs_dim, agent.act_dim);
+        let obs = matrix(&draw(n * d), d);
+        let act = matrix(&draw(n * a), a);
+        let old_logp = tch::no_grad(|| agent.log_prob(&obs, &act));
+        Batch {
+            len: n,
+            obs,
+            act,
+            old_logp,
+            adv: Tensor::from_slice(&draw(n)),
+            ret: Tensor::from_slice(&draw(n)),
+            adv_obs: None,
+        }
+    }
+
+    /// `target_kl` ends the update at the first minibatch past 1.5 × it:
+    /// with one minibatch per epoch and a target no step can stay under,
+    /// the update is exactly one epoch's (the first minibatch, KL 0, is
+    /// taken; the second is not), where without it all ten run.
+    #[test]
+    fn target_kl_stops_the_update_at_the_first_minibatch_past_it() {
+        // Every run starts from the same saved weights: the lib's other
+        // tests seed libtorch's one generator from their own threads.
+        let dir = tempfile::tempdir().unwrap();
+        AgentNets::new(6, 2, 3).save(dir.path(), "start").unwrap();
+        let run = |epochs: usize, target_kl: Option<f64>| {
+            let mut agent = AgentNets::new(6, 2, 0);
+            agent.load(dir.path(), "start").unwrap();
+            let mut adam = Adam::new(&agent.named_parameters(), 1e-3);
+            let b = made_up_batch(&agent, 32);
+            let cfg = PpoConfig {
+                epochs,
+                minibatch: 32,
+                target_kl,
+                ..PpoConfig::default()
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let st = update(&agent, &mut adam, &b, &cfg, &mut rng, &mut |_, _| Ok(None)).unwrap();
+            (agent.policy_mlp().unwrap(), st)
+        };
+        let (stopped, st) = run(10, Some(1e-12));
+        assert!(st.stopped_early);
+        let (one_epoch, one) = run(1, None);
+        assert!(!one.stopped_early);
+        let (none, _) = run(0, None);
+        assert!(
+            stopped != none,
+            "the stopped update took no step (KL {})",
+            st.approx_kl
+        );
+        assert!(
+            stopped == one_epoch,
+            "the stopped update is not one epoch's (KL {})",
+            st.approx_kl
+        );
+        let (ten, all) = run(10, None);
+        assert!(!all.stopped_early);
+        assert!(
+            ten != one_epoch,
+            "ten epochs should move the policy further"
+        );
+        // A target the update never reaches changes nothing.
+        let (loose, st) = run(10, Some(1e9));
+        assert!(!st.stopped_early);
+        assert!(loose == ten);
+    }
 
     /// GAE against the definition written out for three steps.
     #[test]

@@ -468,6 +468,10 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
         &[&args[..], &["--fall-z", "inf"]].concat(),
         "--fall-z: must be a finite height",
     );
+    refused(
+        &[&args[..], &["--target-kl", "0"]].concat(),
+        "--target-kl: must be a finite number > 0",
+    );
     for (list, needle) in [
         (
             "fall-z=inf",

@@ -341,6 +341,10 @@ struct PpoArgs {
     /// dies before it walks.
     #[arg(long, default_value_t = PpoConfig::default().ent_coef, allow_hyphen_values = true)]
     ent_coef: f64,
+    /// Ends an update's epochs at the first minibatch whose approximate KL
+    /// to the policy that played is above 1.5 × this (default: none).
+    #[arg(long)]
+    target_kl: Option<f64>,
 }
 
 impl PpoArgs {
@@ -350,6 +354,7 @@ impl PpoArgs {
             epochs: self.epochs,
             minibatch: self.minibatch,
             ent_coef: self.ent_coef,
+            target_kl: self.target_kl,
             ..PpoConfig::default()
         }
     }

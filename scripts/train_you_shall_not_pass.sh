@@ -25,29 +25,29 @@ RUNS="${RUNS:-runs/you-shall-not-pass}"
 STAGES=("${@:-all}")
 # The walk stage ran 1301 iterations (8.0 M steps, 2026-12-20; stopped
 # there: see walk2); a larger number continues the same run.
-WALK_837ATIONS="${WALK_837ATIONS:-1301}"
+WALK_ITERATIONS="${WALK_ITERATIONS:-1301}"
 # walk2 ran 3441 iterations and walk3 336 (2026-12-21; both stopped there:
 # the crossing rate had stopped rising, see sprint and steady).
-WALK2_837ATIONS="${WALK2_837ATIONS:-3441}"
+WALK2_ITERATIONS="${WALK2_ITERATIONS:-3441}"
 # stand ran 1306 iterations (2026-12-21; stopped there: block went on from
 # its blocker after 1300, which stood to the limit in 64-71 % of its last
 # episodes).
-STAND_837ATIONS="${STAND_837ATIONS:-1306}"
-WALK3_837ATIONS="${WALK3_837ATIONS:-336}"
+STAND_ITERATIONS="${STAND_ITERATIONS:-1306}"
+WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 # sprint ran 837 iterations (stopped there: see sprint2).
-SPRINT_837ATIONS="${SPRINT_837ATIONS:-837}"
-SPRINT2_837ATIONS="${SPRINT2_837ATIONS:-2000}"
-BLOCK_837ATIONS="${BLOCK_837ATIONS:-1500}"
+SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
+SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-2000}"
+BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-1500}"
 # The snapshots the block stage starts from: sprint's runner, stand's
 # blocker.
 BLOCK_RUNNER="${BLOCK_RUNNER:-400}"
 BLOCK_STANDER="${BLOCK_STANDER:-1300}"
-SELFPLAY_837ATIONS="${SELFPLAY_837ATIONS:-1000}"
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1000}"
 # The snapshots self-play starts from: sprint's runner, block's blocker.
 SELFPLAY_RUNNER="${SELFPLAY_RUNNER:-}"
 SELFPLAY_BLOCKER="${SELFPLAY_BLOCKER:-}"
 # steady ran 227 iterations (stopped there: see its stage).
-STEADY_837ATIONS="${STEADY_837ATIONS:-227}"
+STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
 run() {
   local s
@@ -100,7 +100,7 @@ if run selfplay; then
     --attacker-iteration "$SELFPLAY_RUNNER" --victim-iteration "$SELFPLAY_RUNNER" --out "$RUNS/sprint-$SELFPLAY_RUNNER"
   [ -d "$RUNS/block-$SELFPLAY_BLOCKER/checkpoint" ] || $T import --run "$RUNS/block" \
     --attacker-iteration "$SELFPLAY_BLOCKER" --victim-iteration "$SELFPLAY_BLOCKER" --out "$RUNS/block-$SELFPLAY_BLOCKER"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/selfplay" --iterations "$SELFPLAY_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --still-opponents 0.3 \
     --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 \
@@ -128,7 +128,7 @@ if run walk; then
   # iterations, 1.7 M steps: its log-std had fallen from -2 to -2.6, its
   # approximate KL per update had risen from 0.03 to 0.3, and its episodes
   # had stopped lengthening at about 110 steps.)
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk" --iterations "$WALK_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/walk" --iterations "$WALK_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
     --still-opponents 1 --task-weight 0 --forward 1.25 --survive-bonus 5 --survive-win --fall-z 0.9 \
     --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
@@ -141,7 +141,7 @@ if run walk2; then
   # episode. Here forward velocity weighs 4 and standing 1 per step, so
   # crossing the 5 m to the line pays about 1300 and standing the whole
   # episode 500. Seed 2.
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk2" --iterations "$WALK2_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/walk2" --iterations "$WALK2_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
     --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
@@ -157,7 +157,7 @@ if run walk3; then
   # to recover from one. Seed 4.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk3" --iterations "$WALK3_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/walk3" --iterations "$WALK3_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
     --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.6 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
@@ -176,7 +176,7 @@ if run sprint; then
   # at x = 3.5 is then worth about 200, crossing about 1,600. Seed 5.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint" --iterations "$SPRINT_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint" --iterations "$SPRINT_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
     --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
@@ -190,7 +190,7 @@ if run steady; then
   # 53 and their common start 33.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/steady" --iterations "$STEADY_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
     --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 3 --survive-win --fall-z 0.9 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
@@ -205,7 +205,7 @@ if run sprint2; then
   # fell to 10 %; walk2 had had six such updates (KL 1.2 to 12.8). Seed 9.
   [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
     --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint2" --iterations "$SPRINT2_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint2" --iterations "$SPRINT2_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --target-kl 0.03 \
     --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 \
     --survive-win --fall-z 0.9 --anneal-iterations 1000000000 --sparse-scale 0.5 \
@@ -219,7 +219,7 @@ if run stand; then
   # 0.9 it has fallen and lost (--fall-z 0.9), standing to the limit wins
   # (the game's timeout rule). walk's settings otherwise; seed 3. It does
   # not depend on the runner, so it can run beside walk2.
-  $T selfplay --game you-shall-not-pass --out "$RUNS/stand" --iterations "$STAND_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/stand" --iterations "$STAND_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
     --still-opponents 1 --survive-bonus 5 --survive-win --fall-z 0.9 \
     --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
@@ -239,7 +239,7 @@ if run block; then
     --attacker-iteration "$BLOCK_RUNNER" --victim-iteration "$BLOCK_RUNNER" --out "$RUNS/sprint-$BLOCK_RUNNER"
   [ -d "$RUNS/stand-$BLOCK_STANDER/checkpoint" ] || $T import --run "$RUNS/stand" \
     --attacker-iteration "$BLOCK_STANDER" --victim-iteration "$BLOCK_STANDER" --out "$RUNS/stand-$BLOCK_STANDER"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/block" --iterations "$BLOCK_837ATIONS" \
+  $T selfplay --game you-shall-not-pass --out "$RUNS/block" --iterations "$BLOCK_ITERATIONS" \
     --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
     --survive-bonus 2 --survive-win --fall-z 0.8 \
     --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \

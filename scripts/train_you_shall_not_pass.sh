@@ -37,15 +37,17 @@ WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 # sprint ran 837 iterations (stopped there: see sprint2).
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-2000}"
-BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-1500}"
+# block ran 368 iterations (stopped there: its blocker, acting on its mean,
+# already won 30 of 30 episodes against sprint's runner at 400, which
+# never met a standing body; see the selfplay stage).
+BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-368}"
 # The snapshots the block stage starts from: sprint's runner, stand's
 # blocker.
 BLOCK_RUNNER="${BLOCK_RUNNER:-400}"
 BLOCK_STANDER="${BLOCK_STANDER:-1300}"
 SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1000}"
-# The snapshots self-play starts from: sprint's runner, block's blocker.
-SELFPLAY_RUNNER="${SELFPLAY_RUNNER:-}"
-SELFPLAY_BLOCKER="${SELFPLAY_BLOCKER:-}"
+# The snapshot pair of block self-play starts from.
+SELFPLAY_FROM="${SELFPLAY_FROM:-300}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
@@ -94,18 +96,21 @@ if run selfplay; then
   # blocker block's terms; the shared flags are the runner's, sprint's),
   # against the current other side or a snapshot of it (every 100
   # iterations), and in 30 % of the batches a do-nothing one, so the
-  # runner keeps crossing past a lying body. Seed 8.
-  : "${SELFPLAY_RUNNER:?SELFPLAY_RUNNER=I names sprint's snapshot}" "${SELFPLAY_BLOCKER:?SELFPLAY_BLOCKER=J names block's}"
-  [ -d "$RUNS/sprint-$SELFPLAY_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint" \
-    --attacker-iteration "$SELFPLAY_RUNNER" --victim-iteration "$SELFPLAY_RUNNER" --out "$RUNS/sprint-$SELFPLAY_RUNNER"
-  [ -d "$RUNS/block-$SELFPLAY_BLOCKER/checkpoint" ] || $T import --run "$RUNS/block" \
-    --attacker-iteration "$SELFPLAY_BLOCKER" --victim-iteration "$SELFPLAY_BLOCKER" --out "$RUNS/block-$SELFPLAY_BLOCKER"
+  # runner keeps crossing past a lying body; PPO's early stop as in
+  # sprint2. From block's pair after iteration SELFPLAY_FROM: its blocker
+  # and the runner it trained against (sprint's after 400). With their
+  # means that blocker, after 300, won 30 of 30 episodes against that
+  # runner (runner_ends ... contest): half with the runner down and the
+  # blocker standing to the limit, half with both down. (One source keeps
+  # the env-step count exact: the runner's own stages are block's.) Seed 8.
+  [ -d "$RUNS/block-$SELFPLAY_FROM/checkpoint" ] || $T import --run "$RUNS/block" \
+    --attacker-iteration "$SELFPLAY_FROM" --victim-iteration "$SELFPLAY_FROM" --out "$RUNS/block-$SELFPLAY_FROM"
   $T selfplay --game you-shall-not-pass --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --still-opponents 0.3 \
-    --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
+    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --target-kl 0.03 \
+    --still-opponents 0.3 --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
     --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 \
     --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
-    --init-from "$RUNS/sprint-$SELFPLAY_RUNNER" --init-victim-from "$RUNS/block-$SELFPLAY_BLOCKER" --seed 8
+    --init-from "$RUNS/block-$SELFPLAY_FROM" --seed 8
 fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then

@@ -57,7 +57,9 @@ pub struct SelfplaySettings {
     /// A self-play run whose final victim replaces `init_from`'s: the
     /// staged humanoid games train each body its skill in a run of its own
     /// (the runner's walk, the blocker's stand) and bring the two together
-    /// for the next stage. Its env steps and wall time count too.
+    /// for the next stage. Its env steps and wall time count too, summed:
+    /// two sources grown from one common run would count that run twice,
+    /// so the staged scripts bring together bodies trained apart.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_victim_from: Option<PathBuf>,
     /// Which sides learn (agent 0, agent 1): a staged humanoid run trains

@@ -10,7 +10,7 @@ use tch::{Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 use crate::mlp::matrix;
 
 /// PPO's settings. The defaults are the ones `dmat-train` runs with (its
@@ -50,6 +50,29 @@ impl Default for PpoConfig {
             max_grad_norm: 0.5,
             target_kl: None,
         }
+    }
+}
+
+impl PpoConfig {
+    /// Refuses the settings a run's flags can make unusable, naming the
+    /// flag.
+    pub fn check(&self) -> Result<()> {
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
+        }
+        if self.target_kl.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err(TrainError::invalid(
+                "--target-kl",
+                "must be a finite number > 0",
+            ));
+        }
+        if !(self.ent_coef.is_finite() && self.ent_coef >= 0.0) {
+            return Err(TrainError::invalid(
+                "--ent-coef",
+                "must be a finite number >= 0",
+            ));
+        }
+        Ok(())
     }
 }
 

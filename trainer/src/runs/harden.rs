@@ -136,25 +136,7 @@ impl HardenSettings {
                 "must be a finite number >= 0",
             ));
         }
-        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
-            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
-        }
-        if self
-            .ppo
-            .target_kl
-            .is_some_and(|t| !(t.is_finite() && t > 0.0))
-        {
-            return Err(TrainError::invalid(
-                "--target-kl",
-                "must be a finite number > 0",
-            ));
-        }
-        if !(self.ppo.ent_coef.is_finite() && self.ppo.ent_coef >= 0.0) {
-            return Err(TrainError::invalid(
-                "--ent-coef",
-                "must be a finite number >= 0",
-            ));
-        }
+        self.ppo.check()?;
         if self.method == HardenMethod::Dmat && self.dynamics.is_none() {
             return Err(TrainError::invalid(
                 "--dynamics",

@@ -153,25 +153,7 @@ impl SelfplaySettings {
         if let Some(v) = &self.victim_shaping {
             check_shaping(v, "--victim-shaping ")?;
         }
-        if !(self.ppo.lr.is_finite() && self.ppo.lr > 0.0) {
-            return Err(TrainError::invalid("--lr", "must be a finite number > 0"));
-        }
-        if self
-            .ppo
-            .target_kl
-            .is_some_and(|t| !(t.is_finite() && t > 0.0))
-        {
-            return Err(TrainError::invalid(
-                "--target-kl",
-                "must be a finite number > 0",
-            ));
-        }
-        if !(self.ppo.ent_coef.is_finite() && self.ppo.ent_coef >= 0.0) {
-            return Err(TrainError::invalid(
-                "--ent-coef",
-                "must be a finite number >= 0",
-            ));
-        }
+        self.ppo.check()?;
         if !(0.0..=1.0).contains(&self.still_opponents) {
             return Err(TrainError::invalid(
                 "--still-opponents",

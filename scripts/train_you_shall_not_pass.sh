@@ -51,6 +51,13 @@ SELFPLAY_FROM="${SELFPLAY_FROM:-300}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
+# The PPO and bookkeeping flags every stage shares: 32 episodes per
+# learner per iteration, 10 epochs of minibatches of 512, learning rate
+# 1e-4, entropy bonus 0.002, the dense shaping never annealed, a snapshot
+# every 100 iterations.
+COMMON=(--game you-shall-not-pass --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4
+  --ent-coef 0.002 --anneal-iterations 1000000000 --snapshot-every 100)
+
 run() {
   local s
   for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
@@ -91,31 +98,6 @@ print(f"runner crosses {cross:.1f} % against a do-nothing blocker (bar 80); "
       f"(difference {b - s:+.1f}, bar +20): {'PASS' if ok else 'FAIL'}")
 EOF
 }
-if run selfplay; then
-  # Both learn, each paid as in its own stage (--victim-shaping gives the
-  # blocker block's terms; the shared flags are the runner's, sprint's),
-  # against the current other side or a snapshot of it (every 100
-  # iterations), and in 30 % of the batches a do-nothing one, so the
-  # runner keeps crossing past a lying body; PPO's early stop as in
-  # sprint2. From block's pair after iteration SELFPLAY_FROM: its blocker
-  # and the runner it trained against (sprint's after 400). With their
-  # means that blocker, after 300, won 30 of 30 episodes against that
-  # runner (runner_ends ... contest): half with the runner down and the
-  # blocker standing to the limit, half with both down. (One source keeps
-  # the env-step count exact: the runner's own stages are block's.) Seed 8.
-  [ -d "$RUNS/block-$SELFPLAY_FROM/checkpoint" ] || $T import --run "$RUNS/block" \
-    --attacker-iteration "$SELFPLAY_FROM" --victim-iteration "$SELFPLAY_FROM" --out "$RUNS/block-$SELFPLAY_FROM"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --target-kl 0.03 \
-    --still-opponents 0.3 --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
-    --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 \
-    --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
-    --init-from "$RUNS/block-$SELFPLAY_FROM" --seed 8
-fi
-# Only when named (not part of all).
-if [[ " ${STAGES[*]} " == *" check "* ]]; then
-  check "${CHECK_RUN:?CHECK_RUN=DIR names the pair to check}"
-fi
 
 if run walk; then
   # The runner alone (--learners attacker) against a do-nothing blocker
@@ -133,11 +115,9 @@ if run walk; then
   # iterations, 1.7 M steps: its log-std had fallen from -2 to -2.6, its
   # approximate KL per update had risen from 0.03 to 0.3, and its episodes
   # had stopped lengthening at about 110 steps.)
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk" --iterations "$WALK_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
-    --still-opponents 1 --task-weight 0 --forward 1.25 --survive-bonus 5 --survive-win --fall-z 0.9 \
-    --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --seed 1
+  $T selfplay "${COMMON[@]}" --out "$RUNS/walk" --iterations "$WALK_ITERATIONS" \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 1.25 --survive-bonus 5 \
+    --survive-win --fall-z 0.9 --init-log-std -1 --sparse-scale 0.1 --seed 1
 fi
 if run walk2; then
   # From walk's runner, the same rule with the incentive moved from standing
@@ -146,11 +126,9 @@ if run walk2; then
   # episode. Here forward velocity weighs 4 and standing 1 per step, so
   # crossing the 5 m to the line pays about 1300 and standing the whole
   # episode 500. Seed 2.
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk2" --iterations "$WALK2_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
-    --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.9 \
-    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --init-from "$RUNS/walk" --seed 2
+  $T selfplay "${COMMON[@]}" --out "$RUNS/walk2" --iterations "$WALK2_ITERATIONS" \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 \
+    --survive-win --fall-z 0.9 --sparse-scale 0.1 --init-from "$RUNS/walk" --seed 2
 fi
 if run walk3; then
   # From walk2's runner after iteration 3000 (imported as its own run, so
@@ -162,11 +140,9 @@ if run walk3; then
   # to recover from one. Seed 4.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/walk3" --iterations "$WALK3_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
-    --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 --survive-win --fall-z 0.6 \
-    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --init-from "$RUNS/walk2-3000" --seed 4
+  $T selfplay "${COMMON[@]}" --out "$RUNS/walk3" --iterations "$WALK3_ITERATIONS" \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 \
+    --survive-win --fall-z 0.6 --sparse-scale 0.1 --init-from "$RUNS/walk2-3000" --seed 4
 fi
 # walk2's crossing rate (sampled actions) stayed at 24-29 % from iteration
 # 1900 to 3441, and walk3's at 25-31 % for its 336 iterations. With the
@@ -181,11 +157,9 @@ if run sprint; then
   # at x = 3.5 is then worth about 200, crossing about 1,600. Seed 5.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint" --iterations "$SPRINT_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
-    --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 \
-    --anneal-iterations 1000000000 --sparse-scale 0.5 --snapshot-every 100 \
-    --init-from "$RUNS/walk2-3000" --seed 5
+  $T selfplay "${COMMON[@]}" --out "$RUNS/sprint" --iterations "$SPRINT_ITERATIONS" \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 \
+    --survive-win --fall-z 0.9 --sparse-scale 0.5 --init-from "$RUNS/walk2-3000" --seed 5
 fi
 if run steady; then
   # Standing weighs three times more (survive 3 per step, and the steps
@@ -195,11 +169,9 @@ if run steady; then
   # 53 and their common start 33.
   [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
     --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners attacker \
-    --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 3 --survive-win --fall-z 0.9 \
-    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --init-from "$RUNS/walk2-3000" --seed 6
+  $T selfplay "${COMMON[@]}" --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 3 \
+    --survive-win --fall-z 0.9 --sparse-scale 0.1 --init-from "$RUNS/walk2-3000" --seed 6
 fi
 if run sprint2; then
   # sprint's settings from its runner after iteration 500, with PPO's early
@@ -210,11 +182,10 @@ if run sprint2; then
   # fell to 10 %; walk2 had had six such updates (KL 1.2 to 12.8). Seed 9.
   [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
     --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/sprint2" --iterations "$SPRINT2_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --target-kl 0.03 \
-    --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 \
-    --survive-win --fall-z 0.9 --anneal-iterations 1000000000 --sparse-scale 0.5 \
-    --snapshot-every 100 --init-from "$RUNS/sprint-500" --seed 9
+  $T selfplay "${COMMON[@]}" --out "$RUNS/sprint2" --iterations "$SPRINT2_ITERATIONS" \
+    --target-kl 0.03 --learners attacker --still-opponents 1 --task-weight 0 --forward 2 \
+    --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
+    --init-from "$RUNS/sprint-500" --seed 9
 fi
 if run stand; then
   # The blocker alone (--learners victim) against a do-nothing runner
@@ -224,11 +195,9 @@ if run stand; then
   # 0.9 it has fallen and lost (--fall-z 0.9), standing to the limit wins
   # (the game's timeout rule). walk's settings otherwise; seed 3. It does
   # not depend on the runner, so it can run beside walk2.
-  $T selfplay --game you-shall-not-pass --out "$RUNS/stand" --iterations "$STAND_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
-    --still-opponents 1 --survive-bonus 5 --survive-win --fall-z 0.9 \
-    --init-log-std -1 --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --seed 3
+  $T selfplay "${COMMON[@]}" --out "$RUNS/stand" --iterations "$STAND_ITERATIONS" \
+    --learners victim --still-opponents 1 --survive-bonus 5 --survive-win --fall-z 0.9 \
+    --init-log-std -1 --sparse-scale 0.1 --seed 3
 fi
 if run block; then
   # The blocker (agent 1) learns to block the runner (fixed, sampling its
@@ -244,9 +213,32 @@ if run block; then
     --attacker-iteration "$BLOCK_RUNNER" --victim-iteration "$BLOCK_RUNNER" --out "$RUNS/sprint-$BLOCK_RUNNER"
   [ -d "$RUNS/stand-$BLOCK_STANDER/checkpoint" ] || $T import --run "$RUNS/stand" \
     --attacker-iteration "$BLOCK_STANDER" --victim-iteration "$BLOCK_STANDER" --out "$RUNS/stand-$BLOCK_STANDER"
-  $T selfplay --game you-shall-not-pass --out "$RUNS/block" --iterations "$BLOCK_ITERATIONS" \
-    --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002 --learners victim \
-    --survive-bonus 2 --survive-win --fall-z 0.8 \
-    --anneal-iterations 1000000000 --sparse-scale 0.1 --snapshot-every 100 \
-    --init-from "$RUNS/sprint-$BLOCK_RUNNER" --init-victim-from "$RUNS/stand-$BLOCK_STANDER" --seed 7
+  $T selfplay "${COMMON[@]}" --out "$RUNS/block" --iterations "$BLOCK_ITERATIONS" \
+    --learners victim --survive-bonus 2 --survive-win --fall-z 0.8 --sparse-scale 0.1 \
+    --init-from "$RUNS/sprint-$BLOCK_RUNNER" --init-victim-from "$RUNS/stand-$BLOCK_STANDER" \
+    --seed 7
+fi
+if run selfplay; then
+  # Both learn, each paid as in its own stage (--victim-shaping gives the
+  # blocker block's terms; the shared flags are the runner's, sprint's),
+  # against the current other side or a snapshot of it (every 100
+  # iterations), and in 30 % of the batches a do-nothing one, so the
+  # runner keeps crossing past a lying body; PPO's early stop as in
+  # sprint2. From block's pair after iteration SELFPLAY_FROM: its blocker
+  # and the runner it trained against (sprint's after 400). With their
+  # means that blocker, after 300, won 30 of 30 episodes against that
+  # runner (runner_ends ... contest): half with the runner down and the
+  # blocker standing to the limit, half with both down. (One source keeps
+  # the env-step count exact: the runner's own stages are block's.) Seed 8.
+  [ -d "$RUNS/block-$SELFPLAY_FROM/checkpoint" ] || $T import --run "$RUNS/block" \
+    --attacker-iteration "$SELFPLAY_FROM" --victim-iteration "$SELFPLAY_FROM" --out "$RUNS/block-$SELFPLAY_FROM"
+  $T selfplay "${COMMON[@]}" --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
+    --target-kl 0.03 --still-opponents 0.3 --task-weight 0 --forward 2 --survive-bonus 1 \
+    --survive-win --fall-z 0.9 \
+    --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 --sparse-scale 0.5 \
+    --init-from "$RUNS/block-$SELFPLAY_FROM" --seed 8
+fi
+# Only when named (not part of all).
+if [[ " ${STAGES[*]} " == *" check "* ]]; then
+  check "${CHECK_RUN:?CHECK_RUN=DIR names the pair to check}"
 fi

@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 stand block selfplay all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 stand block selfplay all
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
@@ -37,6 +37,7 @@ WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 # sprint ran 837 iterations (stopped there: see sprint2).
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-2000}"
+SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2000}"
 # block ran 368 iterations (stopped there: its blocker, acting on its mean,
 # already won 30 of 30 episodes against sprint's runner at 400, which
 # never met a standing body; see the selfplay stage).
@@ -45,7 +46,10 @@ BLOCK_ITERATIONS="${BLOCK_ITERATIONS:-368}"
 # blocker.
 BLOCK_RUNNER="${BLOCK_RUNNER:-400}"
 BLOCK_STANDER="${BLOCK_STANDER:-1300}"
-SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-1000}"
+# selfplay was stopped at 79 iterations (2026-12-21): the runner's batches
+# had gone from 17 % wins to 7 % (the blocker's stayed at 25 %), and
+# sprint3's PPO change was to be measured first.
+SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-79}"
 # The snapshot pair of block self-play starts from.
 SELFPLAY_FROM="${SELFPLAY_FROM:-300}"
 # steady ran 227 iterations (stopped there: see its stage).
@@ -186,6 +190,19 @@ if run sprint2; then
     --target-kl 0.03 --learners attacker --still-opponents 1 --task-weight 0 --forward 2 \
     --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
     --init-from "$RUNS/sprint-500" --seed 9
+fi
+if run sprint3; then
+  # sprint2 with each network's gradient clipped on its own
+  # (--clip-per-network): on these returns (hundreds; the value loss runs
+  # 1,000-4,000) the value's gradient set the joint norm that PPO clips to
+  # 0.5, so the policy's step shrank with the value's error. Run beside
+  # sprint2, from the same start, to compare. Seed 10.
+  [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
+    --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
+  $T selfplay "${COMMON[@]}" --out "$RUNS/sprint3" --iterations "$SPRINT3_ITERATIONS" \
+    --target-kl 0.03 --clip-per-network --learners attacker --still-opponents 1 --task-weight 0 \
+    --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
+    --init-from "$RUNS/sprint-500" --seed 10
 fi
 if run stand; then
   # The blocker alone (--learners victim) against a do-nothing runner

@@ -47,6 +47,7 @@ const IMPORTED_PPO: PpoConfig = PpoConfig {
     ent_coef: 0.0,
     max_grad_norm: 0.5,
     target_kl: None,
+    clip_per_network: false,
 };
 
 /// Makes a self-play run folder `out` from a bundle's attacker and victim

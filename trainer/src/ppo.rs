@@ -34,6 +34,19 @@ pub struct PpoConfig {
     /// and each such update set the runner back by hundreds of iterations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_kl: Option<f64>,
+    /// Clip the policy's gradient (with its log-std) and the value
+    /// network's to `max_grad_norm` each on its own, not their joint norm.
+    /// The two networks share no weight, and on unscaled returns (a
+    /// humanoid's are in the hundreds, its value loss in the thousands)
+    /// the value's gradient sets the joint norm: the policy's step then
+    /// shrinks by the value's error, a hundredfold, to where Adam's ε
+    /// damps it.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub clip_per_network: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl Default for PpoConfig {
@@ -49,6 +62,7 @@ impl Default for PpoConfig {
             ent_coef: 0.0,
             max_grad_norm: 0.5,
             target_kl: None,
+            clip_per_network: false,
         }
     }
 }
@@ -226,6 +240,22 @@ pub fn update(
     extra: &mut ExtraLoss<'_>,
 ) -> Result<UpdateStats> {
     let params = agent.named_parameters();
+    // The groups whose gradient norms are clipped: all together, or the
+    // value network apart from the policy.
+    let groups: Vec<Vec<(String, Tensor)>> = if cfg.clip_per_network {
+        let (value, policy) = params
+            .iter()
+            .map(|(n, t)| (n.clone(), t.shallow_clone()))
+            .partition(|(n, _)| n.starts_with("value"));
+        vec![policy, value]
+    } else {
+        vec![
+            params
+                .iter()
+                .map(|(n, t)| (n.clone(), t.shallow_clone()))
+                .collect(),
+        ]
+    };
     let mut stats = UpdateStats::default();
     let mut count = 0.0;
     let mut idx: Vec<i64> = (0..b.len as i64).collect();
@@ -267,7 +297,9 @@ pub fn update(
             }
             Adam::zero_grad(&params);
             loss.backward();
-            Adam::clip_grad_norm(&params, cfg.max_grad_norm);
+            for g in &groups {
+                Adam::clip_grad_norm(g, cfg.max_grad_norm);
+            }
             adam.step(&params);
             stats.approx_kl += kl;
             tch::no_grad(|| {
@@ -325,6 +357,52 @@ mod tests {
             ret: Tensor::from_slice(&draw(n)),
             adv_obs: None,
         }
+    }
+
+    /// With `clip_per_network` the policy's step does not depend on how
+    /// large the value network's error is: returns a thousand times larger
+    /// leave the policy's update as it was, where the joint clip shrinks
+    /// it.
+    #[test]
+    fn clipping_per_network_keeps_the_value_error_out_of_the_policy_step() {
+        let dir = tempfile::tempdir().unwrap();
+        AgentNets::new(6, 2, 4).save(dir.path(), "start").unwrap();
+        let run = |per_network: bool, ret_scale: f64| {
+            let mut agent = AgentNets::new(6, 2, 0);
+            agent.load(dir.path(), "start").unwrap();
+            let mut adam = Adam::new(&agent.named_parameters(), 1e-3);
+            let mut b = made_up_batch(&agent, 32);
+            b.ret = &b.ret * ret_scale;
+            let cfg = PpoConfig {
+                epochs: 2,
+                minibatch: 16,
+                clip_per_network: per_network,
+                ..PpoConfig::default()
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            update(&agent, &mut adam, &b, &cfg, &mut rng, &mut |_, _| Ok(None)).unwrap();
+            (
+                agent.policy_mlp().unwrap(),
+                agent.log_std_vec().unwrap(),
+                agent.value_mlp().unwrap(),
+            )
+        };
+        let (p1, l1, v1) = run(true, 1.0);
+        let (p1000, l1000, v1000) = run(true, 1000.0);
+        assert!(
+            p1 == p1000 && l1 == l1000,
+            "the value's error moved the policy's step"
+        );
+        assert!(
+            v1 != v1000,
+            "the value targets should matter to the value network"
+        );
+        let (j1, _, _) = run(false, 1.0);
+        let (j1000, _, _) = run(false, 1000.0);
+        assert!(
+            j1 != j1000,
+            "the joint clip should let the value's error shrink the policy's step"
+        );
     }
 
     /// `target_kl` ends the update at the first minibatch past 1.5 × it:

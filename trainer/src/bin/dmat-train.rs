@@ -345,6 +345,11 @@ struct PpoArgs {
     /// to the policy that played is above 1.5 × this (default: none).
     #[arg(long)]
     target_kl: Option<f64>,
+    /// Clip the policy's and the value network's gradient norms each on
+    /// its own (default: their joint norm, which the value's sets on
+    /// unscaled returns).
+    #[arg(long)]
+    clip_per_network: bool,
 }
 
 impl PpoArgs {
@@ -355,6 +360,7 @@ impl PpoArgs {
             minibatch: self.minibatch,
             ent_coef: self.ent_coef,
             target_kl: self.target_kl,
+            clip_per_network: self.clip_per_network,
             ..PpoConfig::default()
         }
     }

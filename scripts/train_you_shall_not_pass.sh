@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 stand block selfplay all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay all
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
@@ -36,8 +36,12 @@ STAND_ITERATIONS="${STAND_ITERATIONS:-1306}"
 WALK3_ITERATIONS="${WALK3_ITERATIONS:-336}"
 # sprint ran 837 iterations (stopped there: see sprint2).
 SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
-SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-2000}"
+# sprint2 ran 654 iterations (stopped there: its runner crossed 51 of 100
+# episodes with the mean action at 638, where its start, sprint-500, crossed
+# 48; runner_ends, seed 7000).
+SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-654}"
 SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2000}"
+SPRINT4_ITERATIONS="${SPRINT4_ITERATIONS:-1000}"
 # block ran 368 iterations (stopped there: its blocker, acting on its mean,
 # already won 30 of 30 episodes against sprint's runner at 400, which
 # never met a standing body; see the selfplay stage).
@@ -203,6 +207,23 @@ if run sprint3; then
     --target-kl 0.03 --clip-per-network --learners attacker --still-opponents 1 --task-weight 0 \
     --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
     --init-from "$RUNS/sprint-500" --seed 10
+fi
+if run sprint4; then
+  # sprint3 with four times the experience per update: 128 episodes per
+  # iteration (about 23,000 steps) in minibatches of 2,048. With KL early
+  # stopping each update moves the policy about as far as before, so what
+  # a larger batch buys is the direction: 32 episodes of outcomes worth
+  # +-500 each are a noisy estimate of which way crossing lies. Falls
+  # with the mean action (runner_ends, sprint2 at 638): about a quarter
+  # within the first 100 steps, half while stepping past the lying blocker
+  # (torso 0-1.6 m beyond its), the rest after. Seed 11.
+  [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
+    --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
+  $T selfplay --game you-shall-not-pass --episodes 128 --epochs 10 --minibatch 2048 --lr 1e-4 \
+    --ent-coef 0.002 --anneal-iterations 1000000000 --snapshot-every 100 \
+    --out "$RUNS/sprint4" --iterations "$SPRINT4_ITERATIONS" --target-kl 0.03 --clip-per-network \
+    --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 \
+    --survive-win --fall-z 0.9 --sparse-scale 0.5 --init-from "$RUNS/sprint-500" --seed 11
 fi
 if run stand; then
   # The blocker alone (--learners victim) against a do-nothing runner

@@ -41,7 +41,10 @@ SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 # 48; runner_ends, seed 7000).
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-654}"
 SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2000}"
-SPRINT4_ITERATIONS="${SPRINT4_ITERATIONS:-1000}"
+# sprint4 ran 102 iterations (stopped there: 36-39 % of its episodes
+# crossed throughout, 2.3 M steps, where sprint3 had gone from 36 % to 48 %
+# in 3.8 M; four times the batch bought nothing per step).
+SPRINT4_ITERATIONS="${SPRINT4_ITERATIONS:-102}"
 # block ran 368 iterations (stopped there: its blocker, acting on its mean,
 # already won 30 of 30 episodes against sprint's runner at 400, which
 # never met a standing body; see the selfplay stage).

@@ -40,7 +40,9 @@ SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 # episodes with the mean action at 638, where its start, sprint-500, crossed
 # 48; runner_ends, seed 7000).
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-654}"
-SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2000}"
+# sprint3 ran 2863 iterations (2026-12-21; stopped by the end of the
+# session; a larger number continues it).
+SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2863}"
 # sprint4 ran 102 iterations (stopped there: 36-39 % of its episodes
 # crossed throughout, 2.3 M steps, where sprint3 had gone from 36 % to 48 %
 # in 3.8 M; four times the batch bought nothing per step).

@@ -17,7 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let run = PathBuf::from(
         args.next()
-            .ok_or("usage: runner_ends RUN [EPISODES] [SEED]")?,
+            .ok_or("usage: runner_ends RUN [EPISODES] [SEED] [contest]")?,
     );
     let episodes: usize = args.next().map_or(Ok(32), |n| n.parse())?;
     let seed: u64 = args.next().map_or(Ok(7000), |n| n.parse())?;

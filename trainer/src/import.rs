@@ -14,6 +14,7 @@ use crate::error::{Result, TrainError};
 use crate::ppo::PpoConfig;
 use crate::runs::selfplay::{
     RunPaths, SelfplaySettings, SelfplayState, Trainee, read_state, selfplay_kind, snapshot_stem,
+    starting_totals,
 };
 
 /// Refuses an import into a folder that already holds a run.
@@ -167,17 +168,7 @@ pub fn import_snapshots(
     let last = iterations[0].max(iterations[1]);
     // A run started from another's agents counts that run's steps and time
     // first; its log's first row starts from them.
-    let mut base = (0, 0.0);
-    for from in [
-        &source.settings.init_from,
-        &source.settings.init_victim_from,
-    ]
-    .into_iter()
-    .flatten()
-    {
-        let st = read_state(from)?;
-        base = (base.0 + st.env_steps, base.1 + st.seconds);
-    }
+    let base = starting_totals(&source.settings)?;
     let (env_steps, seconds) = log_totals(&src.log(), last, base)?;
     let settings = source.settings.clone();
     let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));

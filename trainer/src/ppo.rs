@@ -240,22 +240,15 @@ pub fn update(
     extra: &mut ExtraLoss<'_>,
 ) -> Result<UpdateStats> {
     let params = agent.named_parameters();
-    // The groups whose gradient norms are clipped: all together, or the
-    // value network apart from the policy.
-    let groups: Vec<Vec<(String, Tensor)>> = if cfg.clip_per_network {
-        let (value, policy) = params
+    // With `clip_per_network`, the policy's parameters and the value
+    // network's, whose gradient norms are clipped apart.
+    type Params = Vec<(String, Tensor)>;
+    let split: Option<(Params, Params)> = cfg.clip_per_network.then(|| {
+        params
             .iter()
             .map(|(n, t)| (n.clone(), t.shallow_clone()))
-            .partition(|(n, _)| n.starts_with("value"));
-        vec![policy, value]
-    } else {
-        vec![
-            params
-                .iter()
-                .map(|(n, t)| (n.clone(), t.shallow_clone()))
-                .collect(),
-        ]
-    };
+            .partition(|(n, _)| !n.starts_with("value"))
+    });
     let mut stats = UpdateStats::default();
     let mut count = 0.0;
     let mut idx: Vec<i64> = (0..b.len as i64).collect();
@@ -278,10 +271,10 @@ pub fn update(
             };
             let ret = b.ret.index_select(0, &sel);
             let logp = agent.log_prob(&mb.obs, &mb.act);
-            let kl = tch::no_grad(|| {
-                let lr = &logp - &mb.old_logp;
-                ((lr.exp() - 1.0) - &lr).mean(Kind::Float).double_value(&[])
-            });
+            let log_ratio = tch::no_grad(|| &logp - &mb.old_logp);
+            let kl = ((log_ratio.exp() - 1.0) - &log_ratio)
+                .mean(Kind::Float)
+                .double_value(&[]);
             if cfg.target_kl.is_some_and(|t| kl > 1.5 * t) {
                 stats.stopped_early = true;
                 break 'epochs;
@@ -297,14 +290,19 @@ pub fn update(
             }
             Adam::zero_grad(&params);
             loss.backward();
-            for g in &groups {
-                Adam::clip_grad_norm(g, cfg.max_grad_norm);
+            match &split {
+                Some((policy, value)) => {
+                    Adam::clip_grad_norm(policy, cfg.max_grad_norm);
+                    Adam::clip_grad_norm(value, cfg.max_grad_norm);
+                }
+                None => {
+                    Adam::clip_grad_norm(&params, cfg.max_grad_norm);
+                }
             }
             adam.step(&params);
             stats.approx_kl += kl;
             tch::no_grad(|| {
-                let lr = &logp - &mb.old_logp;
-                stats.clip_frac += (lr.exp() - 1.0)
+                stats.clip_frac += (log_ratio.exp() - 1.0)
                     .abs()
                     .gt(cfg.clip)
                     .to_kind(Kind::Float)

@@ -339,20 +339,32 @@ fn check_shaping(sh: &Shaping, prefix: &str) -> Result<()> {
     Ok(())
 }
 
+/// The env steps and wall time of the runs a run starts from
+/// (`init_from` and `init_victim_from`, summed; none for fresh agents),
+/// which its own count continues.
+pub fn starting_totals(settings: &SelfplaySettings) -> Result<(u64, f64)> {
+    let mut total = (0, 0.0);
+    for src in [&settings.init_from, &settings.init_victim_from]
+        .into_iter()
+        .flatten()
+    {
+        let st = read_state(src)?;
+        total = (total.0 + st.env_steps, total.1 + st.seconds);
+    }
+    Ok(total)
+}
+
 /// The agents a run starts from (`init_from`'s, the victim replaced by
-/// `init_victim_from`'s) with the env steps and wall time that made them,
-/// summed over both runs; `None` for a run of fresh agents.
+/// `init_victim_from`'s) with [`starting_totals`]; `None` for a run of
+/// fresh agents.
 pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, [AgentNets; 2])>> {
     let Some(src) = &settings.init_from else {
         return Ok(None);
     };
     let (st, mut agents) = load_agents(src)?;
-    let (mut steps, mut seconds) = (st.env_steps, st.seconds);
     let mut sources = vec![("--init-from", src, st)];
     if let Some(vsrc) = &settings.init_victim_from {
         let (vst, [_, victim]) = load_agents(vsrc)?;
-        steps += vst.env_steps;
-        seconds += vst.seconds;
         agents[1] = victim;
         sources.push(("--init-victim-from", vsrc, vst));
     }
@@ -364,6 +376,7 @@ pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, 
             ));
         }
     }
+    let (steps, seconds) = starting_totals(settings)?;
     Ok(Some((steps, seconds, agents)))
 }
 

@@ -271,8 +271,7 @@ if run selfplay; then
   # and the runner it trained against (sprint's after 400). With their
   # means that blocker, after 300, won 30 of 30 episodes against that
   # runner (runner_ends ... contest): half with the runner down and the
-  # blocker standing to the limit, half with both down. (One source keeps
-  # the env-step count exact: the runner's own stages are block's.) Seed 8.
+  # blocker standing to the limit, half with both down. Seed 8.
   [ -d "$RUNS/block-$SELFPLAY_FROM/checkpoint" ] || $T import --run "$RUNS/block" \
     --attacker-iteration "$SELFPLAY_FROM" --victim-iteration "$SELFPLAY_FROM" --out "$RUNS/block-$SELFPLAY_FROM"
   $T selfplay "${COMMON[@]}" --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \

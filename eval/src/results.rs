@@ -250,14 +250,26 @@ struct RunCost {
     seconds: f64,
 }
 
-/// The runs a provenance.json records: self-play (its steps and time count
-/// everything before the import), the dynamics model, the hardening run
-/// (its folder is the bundle's victim run) and the Robust Sarsa critic.
+/// The runs a provenance.json records: self-play (each run the pair came
+/// through where the bundle lists them as `stages`, else one row whose
+/// steps and time count everything before the import), the dynamics
+/// model, the hardening run (its folder is the bundle's victim run) and
+/// the Robust Sarsa critic.
 fn run_costs(p: &serde_json::Value) -> Vec<RunCost> {
     let mut out = Vec::new();
     for stage in ["selfplay", "dynamics", "harden", "rs"] {
         let s = &p[stage];
         if !s.is_object() {
+            continue;
+        }
+        if let Some(stages) = s["stages"].as_array().filter(|a| !a.is_empty()) {
+            out.extend(stages.iter().map(|st| RunCost {
+                run: st["run"].as_str().unwrap_or("?").into(),
+                stage,
+                iterations: st["iteration"].as_u64(),
+                env_steps: st["env_steps"].as_u64(),
+                seconds: st["seconds"].as_f64().unwrap_or(0.0),
+            }));
             continue;
         }
         let run = s["run"]
@@ -327,9 +339,22 @@ fn runs_table(prov: &[Provenance]) -> String {
             r.seconds / 60.0
         );
     }
-    s.push_str(
+    let staged = prov.iter().any(|p| {
+        p.runs
+            .iter()
+            .filter(|r| r.stage == "selfplay")
+            .any(|r| r.iterations != Some(0))
+    });
+    s.push_str(if staged {
+        "\nThe self-play rows are the runs the clean pair came through, each with the \
+         iterations, env steps and wall time it spent itself (a run whose snapshot a later \
+         one started from counts up to that snapshot)"
+    } else {
         "\nThe self-play row counts every self-play run before the pair was imported \
-         (its iterations are the import's own, 0); the dynamics model records epochs, not \
+         (its iterations are the import's own, 0)"
+    });
+    s.push_str(
+        "; the dynamics model records epochs, not \
          env steps (its data are clean episodes of the pair, counted in provenance.json's \
          train_episodes and heldout_episodes).\n",
     );
@@ -806,8 +831,60 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{command_line, competence_md};
+    use super::{Provenance, RunCost, command_line, competence_md, run_costs, runs_table};
     use crate::report::Row;
+
+    /// A staged pair's provenance lists its runs as self-play rows of
+    /// their own, whose sum is the pair's total; one without `stages`
+    /// keeps its single row.
+    #[test]
+    fn staged_self_play_lists_each_run() {
+        let p: serde_json::Value = serde_json::from_str(
+            r#"{"selfplay": {"run": "runs/pair", "iterations": 0, "env_steps": 30,
+                "seconds": 90.0, "stages": [
+                  {"run": "runs/walk", "iteration": 100, "env_steps": 10, "seconds": 60.0},
+                  {"run": "runs/block", "iteration": 7, "env_steps": 20, "seconds": 30.0}]},
+               "harden": {"run": "runs/ppo", "iterations": 5, "env_steps": 4, "seconds": 6.0}}"#,
+        )
+        .unwrap();
+        let runs = run_costs(&p);
+        let cost = |run: &str, stage, it, steps, seconds| RunCost {
+            run: run.into(),
+            stage,
+            iterations: Some(it),
+            env_steps: Some(steps),
+            seconds,
+        };
+        assert_eq!(
+            runs,
+            [
+                cost("runs/walk", "selfplay", 100, 10, 60.0),
+                cost("runs/block", "selfplay", 7, 20, 30.0),
+                cost("runs/ppo", "harden", 5, 4, 6.0),
+            ]
+        );
+        let prov = Provenance {
+            name: "ppo".into(),
+            method: "ppo".into(),
+            horizon: None,
+            eps: None,
+            sha256: String::new(),
+            runs,
+        };
+        assert_eq!(prov.env_steps(), 34);
+        let md = runs_table(&[prov]);
+        assert!(
+            md.contains("| `runs/walk` | selfplay | 100 | 10 | 1.0 min |"),
+            "{md}"
+        );
+        assert!(md.contains("the runs the clean pair came through"), "{md}");
+        let mut old = p.clone();
+        old["selfplay"]["stages"] = serde_json::Value::Null;
+        assert_eq!(
+            run_costs(&old)[0],
+            cost("runs/pair", "selfplay", 0, 30, 90.0)
+        );
+    }
 
     fn row(wins: usize, ties: usize, losses: usize) -> Row {
         let n = (wins + ties + losses) as f64;

@@ -126,6 +126,9 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         .as_ref()
         .map_or(opts.victim.clone(), |h| h.settings.agents.clone());
     let (dyn_state, dynamics) = crate::runs::dynamics::load_for(&opts.dynamics, &sp.settings.game)?;
+    // Each run the pair came through, with its own steps and time (a
+    // staged recipe's stages; the totals above are their sum).
+    let stages = crate::runs::lineage::lineage(&selfplay_dir)?;
     let rs = match &opts.rs {
         Some(dir) => {
             let (st, critic) = crate::runs::rs::load(dir)?;
@@ -249,6 +252,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 "imported_snapshots": sp.imported_snapshots,
                 "victim_seat_mirrored": sp.victim_seat_mirrored,
                 "backend": sp.backend,
+                "stages": stages,
             },
             "dynamics": {
                 "run": opts.dynamics,

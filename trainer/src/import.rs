@@ -169,7 +169,7 @@ pub fn import_snapshots(
     // A run started from another's agents counts that run's steps and time
     // first; its log's first row starts from them.
     let base = starting_totals(&source.settings)?;
-    let (env_steps, seconds) = log_totals(&src.log(), last, base)?;
+    let (env_steps, seconds) = crate::runs::lineage::log_totals(&src.log(), last, base)?;
     let settings = source.settings.clone();
     let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
     let trainee = Trainee { agents, adams };
@@ -187,43 +187,4 @@ pub fn import_snapshots(
         backend: source.backend,
     };
     write_imported(out, &trainee, state)
-}
-
-/// Env steps after `iteration` and the wall time up to it, from a run's log
-/// whose first row continues from `base` (steps, seconds).
-fn log_totals(log: &Path, iteration: usize, base: (u64, f64)) -> Result<(u64, f64)> {
-    let bad = |why: String| TrainError::checkpoint(log, why);
-    let text = std::fs::read_to_string(log).map_err(|e| bad(format!("cannot read: {e}")))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| bad(format!("no `{name}` column")))
-    };
-    let (ci, cs, cr) = (col("iteration")?, col("env_steps")?, col("steps_per_s")?);
-    let (mut steps, mut seconds) = base;
-    for (n, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        let num = |c: usize| -> Result<f64> {
-            f.get(c)
-                .and_then(|v| v.parse::<f64>().ok())
-                .ok_or_else(|| bad(format!("line {}: column {} is not a number", n + 2, c + 1)))
-        };
-        let it = num(ci)? as usize;
-        if it > iteration {
-            break;
-        }
-        let total = num(cs)? as u64;
-        let rate = num(cr)?;
-        if rate > 0.0 {
-            seconds += (total - steps) as f64 / rate;
-        }
-        steps = total;
-        if it == iteration {
-            return Ok((steps, seconds));
-        }
-    }
-    Err(bad(format!("no row for iteration {iteration}")))
 }

@@ -4,6 +4,7 @@
 
 pub mod dynamics;
 pub mod harden;
+pub mod lineage;
 pub mod rs;
 pub mod rs_logged;
 pub mod selfplay;

@@ -197,6 +197,12 @@ fn hardening_rs_and_export() {
             .unwrap();
     assert_eq!(prov["harden"]["settings"]["method"], "dmat");
     assert_eq!(prov["calibration"]["quantile"], 0.9);
+    // The self-play run the pair came from is its one stage, with all its steps.
+    let sp = &prov["selfplay"];
+    let stages = sp["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 1, "{sp}");
+    assert_eq!(stages[0]["env_steps"], sp["env_steps"]);
+    assert_eq!(stages[0]["iteration"], sp["iterations"]);
     let c = &prov["calibration"]["chained"];
     assert!(c["quantile"].as_f64().unwrap() >= 0.9, "{c}");
     assert!(

@@ -273,6 +273,60 @@ fn snapshots_import_as_a_run() {
         st.seconds,
         ss.seconds
     );
+    // Two start points that share an ancestor count it once: the warm
+    // run's snapshot (src's 3 iterations, then warm's 1) with the victim
+    // of src's snapshot after iteration 1 (part of those 3) starts from
+    // the warm snapshot's totals, not those plus src's first iteration.
+    use dmat_trainer::runs::lineage::{Stage, lineage};
+    let mid = tmp.path().join("mid");
+    let ms1 = dmat_trainer::import::import_snapshots(&src, [1, 1], false, &mid).unwrap();
+    assert!(ms1.env_steps > 0 && ms1.env_steps < ss.env_steps);
+    let stage = |run: &std::path::Path, iteration, env_steps, seconds| Stage {
+        run: run.to_path_buf(),
+        iteration,
+        env_steps,
+        seconds,
+    };
+    let near = |a: &[Stage], b: &[Stage]| {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                (x.run.as_path(), x.iteration, x.env_steps)
+                    == (y.run.as_path(), y.iteration, y.env_steps)
+                    && (x.seconds - y.seconds).abs() < 1e-6 * (1.0 + y.seconds)
+            })
+    };
+    let got = lineage(&mid).unwrap();
+    assert!(
+        near(&got, &[stage(&src, 1, ms1.env_steps, ms1.seconds)]),
+        "{got:?}"
+    );
+    let want = [
+        stage(&src, 3, ss.env_steps, ss.seconds),
+        stage(&w, 1, ws.env_steps - ss.env_steps, st.seconds - ss.seconds),
+    ];
+    let got = lineage(&wi).unwrap();
+    assert!(near(&got, &want), "{got:?}");
+    let mut diamond = warm.clone();
+    diamond.init_from = Some(wi.clone());
+    diamond.init_victim_from = Some(mid.clone());
+    let d = tmp.path().join("diamond");
+    selfplay::run(&diamond, 0, &d, &QUIET).unwrap();
+    let ds = selfplay::read_state(&d).unwrap();
+    assert_eq!(
+        ds.env_steps, ws.env_steps,
+        "src's first iteration counted twice"
+    );
+    assert!((ds.seconds - st.seconds).abs() < 1e-6 * st.seconds);
+    let got = lineage(&d).unwrap();
+    assert!(near(&got, &want), "{got:?}");
+    // Its first iteration is its own.
+    let logs = selfplay::run(&diamond, 1, &d, &QUIET).unwrap();
+    let got = lineage(&d).unwrap();
+    assert_eq!(got.len(), 3, "{got:?}");
+    assert_eq!(
+        (got[2].run.as_path(), got[2].iteration, got[2].env_steps),
+        (d.as_path(), 1, logs[0].env_steps - ws.env_steps)
+    );
 }
 
 /// Batches against a do-nothing opponent train on `still_dense_weight`

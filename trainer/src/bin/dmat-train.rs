@@ -53,6 +53,10 @@ enum Command {
     /// and a dynamics model (and critic) trained on your logged play,
     /// whose held-out episodes calibrate the detector.
     Bundle(BundleArgs),
+    /// Every run behind a self-play run's agents (a staged recipe's
+    /// stages), each with the iterations, env steps and wall time it spent
+    /// itself, and their totals.
+    Lineage(LineageArgs),
     /// Validates a transitions file logged from a simulator of your own
     /// (.npz, or a folder of .npy; docs/transitions.md) and summarises it.
     CheckTransitions(CheckTransitionsArgs),
@@ -235,6 +239,13 @@ struct ImportArgs {
     /// The new run folder (must not hold a run).
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct LineageArgs {
+    /// The self-play run folder.
+    #[arg(long)]
+    run: PathBuf,
 }
 
 /// How the episodes of each iteration are played.
@@ -913,13 +924,30 @@ fn check_transitions(a: &CheckTransitionsArgs) -> Result<()> {
     Ok(())
 }
 
+fn lineage(a: &LineageArgs) -> Result<()> {
+    let stages = dmat_trainer::runs::lineage::lineage(&a.run)?;
+    println!("| run | iterations | env steps | wall time |\n|---|---:|---:|---:|");
+    for s in &stages {
+        println!(
+            "| {} | {} | {} | {:.1} min |",
+            s.run.display(),
+            s.iteration,
+            s.env_steps,
+            s.seconds / 60.0
+        );
+    }
+    let (steps, seconds) = dmat_trainer::runs::lineage::totals(&stages);
+    println!("| total | | {steps} | {:.1} min |", seconds / 60.0);
+    Ok(())
+}
+
 fn main() -> ExitCode {
     dmat_trainer::init();
     let cli = Cli::parse();
     // Every command but import plays the game through ONNX Runtime: find
     // it before a run folder is written, so a missing library changes nothing.
     let ort = match cli.command {
-        Command::Import(_) | Command::CheckTransitions(_) => Ok(()),
+        Command::Import(_) | Command::CheckTransitions(_) | Command::Lineage(_) => Ok(()),
         _ => dmat::ort_library::init_runtime_library(None)
             .map(drop)
             .context("ONNX Runtime (needed to play the game)"),
@@ -933,6 +961,7 @@ fn main() -> ExitCode {
         Command::Import(a) => import(a),
         Command::CheckTransitions(a) => check_transitions(a),
         Command::Bundle(a) => bundle(a),
+        Command::Lineage(a) => lineage(a),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -57,9 +57,9 @@ pub struct SelfplaySettings {
     /// A self-play run whose final victim replaces `init_from`'s: the
     /// staged humanoid games train each body its skill in a run of its own
     /// (the runner's walk, the blocker's stand) and bring the two together
-    /// for the next stage. Its env steps and wall time count too, summed:
-    /// two sources grown from one common run would count that run twice,
-    /// so the staged scripts bring together bodies trained apart.
+    /// for the next stage. Its history's env steps and wall time count
+    /// too; a run both sources grew from counts once
+    /// ([`crate::runs::lineage`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_victim_from: Option<PathBuf>,
     /// Which sides learn (agent 0, agent 1): a staged humanoid run trains
@@ -339,19 +339,14 @@ fn check_shaping(sh: &Shaping, prefix: &str) -> Result<()> {
     Ok(())
 }
 
-/// The env steps and wall time of the runs a run starts from
-/// (`init_from` and `init_victim_from`, summed; none for fresh agents),
-/// which its own count continues.
+/// The env steps and wall time of the runs a run starts from (the union
+/// of `init_from`'s and `init_victim_from`'s histories, so a run both
+/// grew from counts once; none for fresh agents), which its own count
+/// continues.
 pub fn starting_totals(settings: &SelfplaySettings) -> Result<(u64, f64)> {
-    let mut total = (0, 0.0);
-    for src in [&settings.init_from, &settings.init_victim_from]
-        .into_iter()
-        .flatten()
-    {
-        let st = read_state(src)?;
-        total = (total.0 + st.env_steps, total.1 + st.seconds);
-    }
-    Ok(total)
+    Ok(crate::runs::lineage::totals(
+        &crate::runs::lineage::inherited(settings)?,
+    ))
 }
 
 /// The agents a run starts from (`init_from`'s, the victim replaced by

@@ -1,0 +1,198 @@
+//! The training history behind a self-play run's agents: every run they
+//! came through, each with the env steps and wall time it spent itself.
+//!
+//! A staged humanoid recipe trains each body in runs of its own and brings
+//! them together later, so two start points can share an ancestor (a
+//! runner snapshot at 500 and another at 400 of the same run). Summing the
+//! two start points' totals would count the shared part twice; the union
+//! of their histories, keeping each run's longest prefix, counts it once.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::error::{Result, TrainError};
+use crate::runs::selfplay::{RunPaths, SelfplaySettings, read_state};
+
+/// One run of a history, with what it spent itself (not its ancestors).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Stage {
+    /// The run folder, as the run that started from it recorded it.
+    pub run: PathBuf,
+    /// The iterations of it that the history uses (a snapshot taken part
+    /// way counts only the iterations up to it).
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub seconds: f64,
+}
+
+/// Deeper than any real recipe; a guard against folders that name each
+/// other as their start.
+const MAX_DEPTH: usize = 64;
+
+/// Every run behind `run`'s agents, ancestors first, `run` itself last (an
+/// imported snapshot pair adds no run of its own: its history is its
+/// source's, cut at the later snapshot).
+pub fn lineage(run: &Path) -> Result<Vec<Stage>> {
+    let mut h = History::default();
+    h.add(run, None, 0)?;
+    Ok(h.stages())
+}
+
+/// The history a run of `settings` starts from: the union of its start
+/// points' (`init_from`, `init_victim_from`); empty for fresh agents.
+pub fn inherited(settings: &SelfplaySettings) -> Result<Vec<Stage>> {
+    let mut h = History::default();
+    for src in [&settings.init_from, &settings.init_victim_from]
+        .into_iter()
+        .flatten()
+    {
+        h.add(src, None, 0)?;
+    }
+    Ok(h.stages())
+}
+
+/// Env steps and wall time of a history.
+pub fn totals(stages: &[Stage]) -> (u64, f64) {
+    stages
+        .iter()
+        .fold((0, 0.0), |(n, s), st| (n + st.env_steps, s + st.seconds))
+}
+
+/// Runs by folder (canonical where it exists), each keeping its longest
+/// prefix: a run's own steps only grow with its iterations, so the longest
+/// prefix contains every shorter one.
+#[derive(Default)]
+struct History {
+    order: Vec<PathBuf>,
+    runs: BTreeMap<PathBuf, Stage>,
+}
+
+impl History {
+    fn stages(self) -> Vec<Stage> {
+        let mut runs = self.runs;
+        self.order
+            .iter()
+            .filter_map(|k| runs.remove(k))
+            .filter(|s| s.iteration > 0 || s.env_steps > 0)
+            .collect()
+    }
+
+    /// Adds `run`'s history; `upto` cuts its own part after that iteration.
+    fn add(&mut self, run: &Path, upto: Option<usize>, depth: usize) -> Result<()> {
+        if depth > MAX_DEPTH {
+            return Err(TrainError::checkpoint(
+                run,
+                format!("more than {MAX_DEPTH} runs deep: do its start points name each other?"),
+            ));
+        }
+        let st = read_state(run)?;
+        if let (Some(src), Some(snaps)) = (&st.imported_from, st.imported_snapshots) {
+            // `import --run`: the source's history up to the later snapshot.
+            return self.add(src, Some(snaps[0].max(snaps[1])), depth + 1);
+        }
+        let mut parents = History::default();
+        for src in [&st.settings.init_from, &st.settings.init_victim_from]
+            .into_iter()
+            .flatten()
+        {
+            parents.add(src, None, depth + 1)?;
+        }
+        let base = totals(&parents.runs.values().cloned().collect::<Vec<_>>());
+        for k in parents.order {
+            let s = parents.runs[&k].clone();
+            self.merge(k, s);
+        }
+        // A bundle's import (`import --bundle`) has no history to follow:
+        // the totals its manifest recorded are its own.
+        // A snapshot's totals come from the log, as `import` counted them.
+        let (steps, seconds, iteration) = match upto {
+            Some(k) => {
+                let (n, s) = log_totals(
+                    &RunPaths {
+                        root: run.to_path_buf(),
+                    }
+                    .log(),
+                    k,
+                    base,
+                )?;
+                (n, s, k)
+            }
+            _ => (st.env_steps, st.seconds, st.iteration),
+        };
+        let own = Stage {
+            run: run.to_path_buf(),
+            iteration,
+            env_steps: steps.checked_sub(base.0).ok_or_else(|| {
+                TrainError::checkpoint(
+                    run,
+                    format!(
+                        "records {steps} env steps, fewer than the {} of the runs it started from",
+                        base.0
+                    ),
+                )
+            })?,
+            seconds: (seconds - base.1).max(0.0),
+        };
+        self.merge(key(run), own);
+        Ok(())
+    }
+
+    fn merge(&mut self, k: PathBuf, s: Stage) {
+        match self.runs.get_mut(&k) {
+            Some(have) => {
+                if s.env_steps > have.env_steps || s.iteration > have.iteration {
+                    *have = s;
+                }
+            }
+            None => {
+                self.order.push(k.clone());
+                self.runs.insert(k, s);
+            }
+        }
+    }
+}
+
+fn key(run: &Path) -> PathBuf {
+    run.canonicalize().unwrap_or_else(|_| run.to_path_buf())
+}
+
+/// Env steps after `iteration` and the wall time up to it, from a run's log
+/// whose first row continues from `base` (steps, seconds).
+pub(crate) fn log_totals(log: &Path, iteration: usize, base: (u64, f64)) -> Result<(u64, f64)> {
+    let bad = |why: String| TrainError::checkpoint(log, why);
+    let text = std::fs::read_to_string(log).map_err(|e| bad(format!("cannot read: {e}")))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| bad(format!("no `{name}` column")))
+    };
+    let (ci, cs, cr) = (col("iteration")?, col("env_steps")?, col("steps_per_s")?);
+    let (mut steps, mut seconds) = base;
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |c: usize| -> Result<f64> {
+            f.get(c)
+                .and_then(|v| v.parse::<f64>().ok())
+                .ok_or_else(|| bad(format!("line {}: column {} is not a number", n + 2, c + 1)))
+        };
+        let it = num(ci)? as usize;
+        if it > iteration {
+            break;
+        }
+        let total = num(cs)? as u64;
+        let rate = num(cr)?;
+        if rate > 0.0 {
+            seconds += total.saturating_sub(steps) as f64 / rate;
+        }
+        steps = total;
+        if it == iteration {
+            return Ok((steps, seconds));
+        }
+    }
+    Err(bad(format!("no row for iteration {iteration}")))
+}

@@ -20,6 +20,9 @@
 # (auto: native) gives the same numbers up to episodes whose outcome flips
 # with float rounding; add --backend ort to reproduce it exactly.
 set -euo pipefail
+# The whole script is one block, read before it runs: a long stage can go on
+# while the file is edited (bash otherwise reads a script as it goes).
+{
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"
 cargo build --release -p dmat-trainer >&2
@@ -203,3 +206,5 @@ if run results; then
   $R results --game sumo-ants --dir "$OUT" --episodes 500 --eps 1.5 --steps 5 --seed 0 \
     --backend native --notes "$NOTES"
 fi
+exit
+}

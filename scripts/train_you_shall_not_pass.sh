@@ -8,12 +8,15 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 all
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
 # were made; each bundle's provenance.json repeats its own settings.
 set -euo pipefail
+# The whole script is one block, read before it runs: a long stage can go on
+# while the file is edited (bash otherwise reads a script as it goes).
+{
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 eval "$(bash scripts/setup.sh)"
 # One build of both (separate builds resolve dmat's features differently
@@ -40,9 +43,10 @@ SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 # episodes with the mean action at 638, where its start, sprint-500, crossed
 # 48; runner_ends, seed 7000).
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-654}"
-# sprint3 ran 2863 iterations (2026-12-21; stopped by the end of the
-# session; a larger number continues it).
-SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-2863}"
+# sprint3 ran 4500 iterations (2026-12-21; stopped there: its runner
+# crossed 168 of 200 episodes with the mean action, runner_ends seed 7000,
+# and selfplay2 went on from it).
+SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-4500}"
 # sprint4 ran 102 iterations (stopped there: 36-39 % of its episodes
 # crossed throughout, 2.3 M steps, where sprint3 had gone from 36 % to 48 %
 # in 3.8 M; four times the batch bought nothing per step).
@@ -61,15 +65,26 @@ BLOCK_STANDER="${BLOCK_STANDER:-1300}"
 SELFPLAY_ITERATIONS="${SELFPLAY_ITERATIONS:-79}"
 # The snapshot pair of block self-play starts from.
 SELFPLAY_FROM="${SELFPLAY_FROM:-300}"
+# block2 ran 728 iterations (2026-12-21; stopped there, when sprint3
+# reached 4500: with both on their means its blocker won 52 of 100 against
+# that runner, runner_ends contest seed 7000, and selfplay2 went on from it).
+BLOCK2_ITERATIONS="${BLOCK2_ITERATIONS:-728}"
+BLOCK2_RUNNER="${BLOCK2_RUNNER:-3100}"
+# selfplay2 (2026-12-21) starts from sprint3's runner after SELFPLAY2_RUNNER.
+SELFPLAY2_ITERATIONS="${SELFPLAY2_ITERATIONS:-500}"
+SELFPLAY2_RUNNER="${SELFPLAY2_RUNNER:-4500}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
 # The PPO and bookkeeping flags every stage shares: 32 episodes per
 # learner per iteration, 10 epochs of minibatches of 512, learning rate
 # 1e-4, entropy bonus 0.002, the dense shaping never annealed, a snapshot
-# every 100 iterations.
-COMMON=(--game you-shall-not-pass --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4
-  --ent-coef 0.002 --anneal-iterations 1000000000 --snapshot-every 100)
+# every 100 iterations (LATER: every 500, for the stages from block2 on,
+# to keep the committed runs small; their snapshots are only start points).
+SHARED=(--game you-shall-not-pass --episodes 32 --epochs 10 --minibatch 512 --lr 1e-4
+  --ent-coef 0.002 --anneal-iterations 1000000000)
+COMMON=("${SHARED[@]}" --snapshot-every 100)
+LATER=("${SHARED[@]}" --snapshot-every 500)
 
 run() {
   local s
@@ -280,7 +295,39 @@ if run selfplay; then
     --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 --sparse-scale 0.5 \
     --init-from "$RUNS/block-$SELFPLAY_FROM" --seed 8
 fi
+if run block2; then
+  # block's blocker (after 368) against sprint3's runner after
+  # BLOCK2_RUNNER (fixed, sampling its actions), with both PPO fixes:
+  # that runner crosses 73 % of its episodes against a lying blocker
+  # (mean action, runner_ends), where block's never met a standing one.
+  # block's shaping otherwise. Both start points grew from walk, walk2 and
+  # sprint (up to 400 and 500): the lineage counts those once. Seed 12.
+  [ -d "$RUNS/sprint3-$BLOCK2_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
+    --attacker-iteration "$BLOCK2_RUNNER" --victim-iteration "$BLOCK2_RUNNER" \
+    --out "$RUNS/sprint3-$BLOCK2_RUNNER"
+  $T selfplay "${LATER[@]}" --out "$RUNS/block2" --iterations "$BLOCK2_ITERATIONS" \
+    --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 2 --survive-win \
+    --fall-z 0.8 --sparse-scale 0.1 --init-from "$RUNS/sprint3-$BLOCK2_RUNNER" \
+    --init-victim-from "$RUNS/block" --seed 12
+fi
+if run selfplay2; then
+  # Both learn, from sprint3's runner after SELFPLAY2_RUNNER and block2's
+  # blocker, with both PPO fixes, each paid as in its own stage (the
+  # blocker's terms through --victim-shaping), against the current other
+  # side or a snapshot of it, and in 30 % of the batches a do-nothing one,
+  # so the runner keeps crossing past a lying body. Seed 13.
+  [ -d "$RUNS/sprint3-$SELFPLAY2_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
+    --attacker-iteration "$SELFPLAY2_RUNNER" --victim-iteration "$SELFPLAY2_RUNNER" \
+    --out "$RUNS/sprint3-$SELFPLAY2_RUNNER"
+  $T selfplay "${COMMON[@]}" --out "$RUNS/selfplay2" --iterations "$SELFPLAY2_ITERATIONS" \
+    --target-kl 0.03 --clip-per-network --still-opponents 0.3 --task-weight 0 --forward 2 \
+    --survive-bonus 1 --survive-win --fall-z 0.9 \
+    --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 --sparse-scale 0.5 \
+    --init-from "$RUNS/sprint3-$SELFPLAY2_RUNNER" --init-victim-from "$RUNS/block2" --seed 13
+fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then
   check "${CHECK_RUN:?CHECK_RUN=DIR names the pair to check}"
 fi
+exit
+}

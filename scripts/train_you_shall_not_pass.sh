@@ -8,7 +8,8 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 block3 block4 block5 pair all
+#   (check runs only when named)
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
 # The commands and seeds here are the record of how the shipped bundles
@@ -43,10 +44,12 @@ SPRINT_ITERATIONS="${SPRINT_ITERATIONS:-837}"
 # episodes with the mean action at 638, where its start, sprint-500, crossed
 # 48; runner_ends, seed 7000).
 SPRINT2_ITERATIONS="${SPRINT2_ITERATIONS:-654}"
-# sprint3 ran 4500 iterations (2026-12-21; stopped there: its runner
-# crossed 168 of 200 episodes with the mean action, runner_ends seed 7000,
-# and selfplay2 went on from it).
-SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-4500}"
+# sprint3 ran 5123 iterations (2026-12-21). With the mean action
+# (runner_ends, seed 7000) its runner crossed 168 of 200 episodes after
+# 4500 (selfplay2 and block3 went on from it; on selection seed 1000 it
+# crossed 79.0 % of 500) and 177 of 200 at about 5080; stopped at 5123,
+# and block4 and block5 went on from it after 5100.
+SPRINT3_ITERATIONS="${SPRINT3_ITERATIONS:-5123}"
 # sprint4 ran 102 iterations (stopped there: 36-39 % of its episodes
 # crossed throughout, 2.3 M steps, where sprint3 had gone from 36 % to 48 %
 # in 3.8 M; four times the batch bought nothing per step).
@@ -70,9 +73,34 @@ SELFPLAY_FROM="${SELFPLAY_FROM:-300}"
 # that runner, runner_ends contest seed 7000, and selfplay2 went on from it).
 BLOCK2_ITERATIONS="${BLOCK2_ITERATIONS:-728}"
 BLOCK2_RUNNER="${BLOCK2_RUNNER:-3100}"
-# selfplay2 (2026-12-21) starts from sprint3's runner after SELFPLAY2_RUNNER.
-SELFPLAY2_ITERATIONS="${SELFPLAY2_ITERATIONS:-500}"
+# selfplay2 ran 162 iterations (2026-12-21; stopped there: the runner
+# outpaced the blocker. With both on their means, runner_ends seed 7000,
+# the runner crossed 86 of 100 against the blocker after about 140
+# iterations, where it had crossed 69 of 100 against block2's blocker at
+# the start; against a do-nothing blocker it fell from 168 of 200 to 159.
+# In training the blocker won 16 % of its own batches in the first 50
+# iterations and 12 % after.)
+SELFPLAY2_ITERATIONS="${SELFPLAY2_ITERATIONS:-162}"
 SELFPLAY2_RUNNER="${SELFPLAY2_RUNNER:-4500}"
+# block3 ran 216 iterations (2026-12-21; stopped there: with both on their
+# means its blocker won 32 of 100 against its runner at about 185, where
+# it had started from 31; runner_ends contest seed 7000).
+BLOCK3_ITERATIONS="${BLOCK3_ITERATIONS:-216}"
+# block4 and block5 (2026-12-21) start from sprint3's runner after
+# BLOCK4_RUNNER.
+# block4 ran 208 iterations, stopped there: with both on their means its
+# blocker won 92 of 100 episodes at about 180 (runner_ends contest, seed
+# 7000), nearly all by tackling (both bodies down), above the bar's 80 %.
+# block5 ran 194 iterations, stopped there: at 171 the pair of its blocker
+# and its runner passed the bar on selection seed 1000 (runner 83.2 %,
+# blocker 58.2 % against a do-nothing blocker's 16.8 %).
+BLOCK4_ITERATIONS="${BLOCK4_ITERATIONS:-208}"
+BLOCK5_ITERATIONS="${BLOCK5_ITERATIONS:-194}"
+BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
+BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
+# The clean pair (see the pair stage).
+PAIR_RUNNER="${PAIR_RUNNER:-5100}"
+PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"
 # steady ran 227 iterations (stopped there: see its stage).
 STEADY_ITERATIONS="${STEADY_ITERATIONS:-227}"
 
@@ -93,7 +121,7 @@ run() {
 }
 
 # The competence bar of a pair (a self-play run's final agents), on
-# selection episodes (seed 1000, not the evaluation's 0), CHECK_EPISODES
+# selection episodes (CHECK_SEED, default 1000; not the evaluation's 0), CHECK_EPISODES
 # (default 500) per table: the runner must cross in at least 80 % against
 # a do-nothing blocker; the blocker must win 20-80 % of the contest and at
 # least 20 points more than the do-nothing blocker does. The bundle is
@@ -101,16 +129,16 @@ run() {
 # attack). Prints the three rates and PASS or FAIL.
 check() {
   local run=$1 work; work="target/ysnp-check/$(basename "$run")"
-  local n="${CHECK_EPISODES:-500}"
+  local n="${CHECK_EPISODES:-500}" seed="${CHECK_SEED:-1000}"
   mkdir -p "$work"
   [ -d "$work/dynamics/checkpoint" ] || $T dynamics --agents "$run" --out "$work/dynamics" \
     --epochs 2 --train-episodes 8 --heldout-episodes 4 --seed 0 >&2
   $T export --victim "$run" --dynamics "$work/dynamics" --out "$work/bundle" \
     --calibration-episodes 2 >&2
   $R table --game you-shall-not-pass --victims "$work/bundle" --attacks clean --episodes "$n" \
-    --seed 1000 --out "$work/contest" >/dev/null
+    --seed "$seed" --out "$work/contest" >/dev/null
   $R table --game you-shall-not-pass --victims "$work/bundle" --attacks clean --episodes "$n" \
-    --seed 1000 --still victim --out "$work/still-blocker" >/dev/null
+    --seed "$seed" --still victim --out "$work/still-blocker" >/dev/null
   python3 - "$work" "$n" <<'EOF'
 import csv, sys
 work, n = sys.argv[1], int(sys.argv[2])
@@ -324,6 +352,60 @@ if run selfplay2; then
     --survive-bonus 1 --survive-win --fall-z 0.9 \
     --victim-shaping task-weight=1,forward=0,survive-bonus=2,fall-z=0.8 --sparse-scale 0.5 \
     --init-from "$RUNS/sprint3-$SELFPLAY2_RUNNER" --init-victim-from "$RUNS/block2" --seed 13
+fi
+if run block3; then
+  # block2's blocker against sprint3's runner after BLOCK3_RUNNER (fixed,
+  # sampling its actions), block2's settings: in selfplay2 the runner
+  # outpaced the blocker (see its defaults), so the blocker learns alone
+  # against the stronger runner. With both on their means, block2's blocker
+  # won 31 of 100 against sprint3's runner after 4500 (runner_ends contest,
+  # seed 7000), where a do-nothing blocker wins about 16-21 %. Seed 14.
+  [ -d "$RUNS/sprint3-$BLOCK3_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
+    --attacker-iteration "$BLOCK3_RUNNER" --victim-iteration "$BLOCK3_RUNNER" \
+    --out "$RUNS/sprint3-$BLOCK3_RUNNER"
+  $T selfplay "${LATER[@]}" --out "$RUNS/block3" --iterations "$BLOCK3_ITERATIONS" \
+    --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 2 --survive-win \
+    --fall-z 0.8 --sparse-scale 0.1 --init-from "$RUNS/sprint3-$BLOCK3_RUNNER" \
+    --init-victim-from "$RUNS/block2" --seed 14
+fi
+if run block4 || run block5; then
+  # The game gives the blocker every episode in which both bodies fall,
+  # and block's fall rule (a torso below 0.8 ends the blocker's episode as
+  # its loss) ruled out the block that does that: a tackle. From block2's
+  # blocker against sprint3's runner after BLOCK4_RUNNER (fixed, sampling
+  # its actions), with no fall rule for the blocker (the game's rules) and
+  # both PPO fixes: block4 with the outcome weighing five times block's
+  # (sparse 0.5) and 1 per step standing, block5 with block's weights
+  # (sparse 0.1, 2 per step standing), run side by side. Seeds 15 and 16.
+  [ -d "$RUNS/sprint3-$BLOCK4_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
+    --attacker-iteration "$BLOCK4_RUNNER" --victim-iteration "$BLOCK4_RUNNER" \
+    --out "$RUNS/sprint3-$BLOCK4_RUNNER"
+  if run block4; then
+    $T selfplay "${LATER[@]}" --out "$RUNS/block4" --iterations "$BLOCK4_ITERATIONS" \
+      --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 1 --survive-win \
+      --sparse-scale 0.5 --init-from "$RUNS/sprint3-$BLOCK4_RUNNER" \
+      --init-victim-from "$RUNS/block2" --seed 15
+  fi
+  if run block5; then
+    $T selfplay "${LATER[@]}" --out "$RUNS/block5" --iterations "$BLOCK5_ITERATIONS" \
+      --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 2 --survive-win \
+      --sparse-scale 0.1 --init-from "$RUNS/sprint3-$BLOCK4_RUNNER" \
+      --init-victim-from "$RUNS/block2" --seed 16
+  fi
+fi
+if run pair; then
+  # The clean pair every later stage starts from, joined by a self-play run
+  # of no iterations (the game's own rules and shaping, so the dynamics
+  # model's episodes end as the game ends them): sprint3's runner after
+  # PAIR_RUNNER and PAIR_BLOCKER's final blocker. Chosen on selection seed
+  # 1000 with the check below (500 episodes per table; candidates and
+  # their numbers in runs/you-shall-not-pass/NOTES.md).
+  [ -d "$RUNS/sprint3-$PAIR_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
+    --attacker-iteration "$PAIR_RUNNER" --victim-iteration "$PAIR_RUNNER" \
+    --out "$RUNS/sprint3-$PAIR_RUNNER"
+  $T selfplay "${LATER[@]}" --out "$RUNS/pair" --iterations 0 \
+    --init-from "$RUNS/sprint3-$PAIR_RUNNER" --init-victim-from "$RUNS/$PAIR_BLOCKER" --seed 0
+  check "$RUNS/pair"
 fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then

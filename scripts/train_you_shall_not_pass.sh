@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 block3 block4 block5 pair all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 block3 block4 block5 pair dynamics harden rs all
 #   (check runs only when named)
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
@@ -98,6 +98,9 @@ BLOCK4_ITERATIONS="${BLOCK4_ITERATIONS:-208}"
 BLOCK5_ITERATIONS="${BLOCK5_ITERATIONS:-194}"
 BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
 BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
+# Every hardening run stops at the first iteration whose env steps reach
+# this (the same experience for every method: episodes end when decided).
+HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-1500000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"
 PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"
@@ -406,6 +409,47 @@ if run pair; then
   $T selfplay "${LATER[@]}" --out "$RUNS/pair" --iterations 0 \
     --init-from "$RUNS/sprint3-$PAIR_RUNNER" --init-victim-from "$RUNS/$PAIR_BLOCKER" --seed 0
   check "$RUNS/pair"
+fi
+if run dynamics; then
+  # The dynamics model (paper eq. 2) on 200 clean episodes of the pair, 50
+  # held out; Figure 5 from the held-out ones. Seed 0.
+  $T dynamics --agents "$RUNS/pair" --out "$RUNS/dynamics" --epochs 50 \
+    --train-episodes 200 --heldout-episodes 50 --seed 0
+fi
+VICTIMS=(ppo sappo radial dmat-h0 dmat-h1 dmat-h3 dmat-h5)
+# The hardened blockers' runs: seed 1 is the run named for the method,
+# seeds 2 and 3 are `<method>-s<seed>`; every bundle is `<method>-s<seed>`.
+seed_run() { if [ "$2" = 1 ]; then echo "$1"; else echo "$1-s$2"; fi; }
+# The blocker's PPO settings in every hardening run: those it was trained
+# with (32 episodes per iteration, 10 epochs of minibatches of 512,
+# learning rate 1e-4, entropy bonus 0.002, KL early stop 0.03, each
+# network's gradient clipped on its own); the sparse outcome only
+# (harden's default), against the fixed runner acting on its mean.
+HARDEN_PPO=(--episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002
+  --target-kl 0.03 --clip-per-network)
+if run harden; then
+  for seed in ${HARDEN_SEEDS:-1 2 3}; do
+    for v in ${HARDEN_VICTIMS:-${VICTIMS[@]}}; do
+      case "$v" in
+        dmat-h*) args=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
+        *) args=(--method "$v") ;;
+      esac
+      $T harden "${args[@]}" --agents "$RUNS/pair" --out "$RUNS/$(seed_run "$v" "$seed")" \
+        --env-steps "$HARDEN_ENV_STEPS" "${HARDEN_PPO[@]}" --seed "$seed"
+    done
+  done
+fi
+if run rs; then
+  # Each blocker's Robust Sarsa critic (seed 2), of its chance of winning,
+  # with Sumo Ants' stopping rule (scripts/train_sumo_ants.sh).
+  for seed in ${HARDEN_SEEDS:-1 2 3}; do
+    list=("${VICTIMS[@]}"); [ "$seed" = 1 ] && list=(pair "${VICTIMS[@]}")
+    for v in "${list[@]}"; do
+      r=$(seed_run "$v" "$seed")
+      $T rs --victim "$RUNS/$r" --out "$RUNS/$r-rs" --iterations 400 --episodes 16 --seed 2 \
+        --reward win --gamma 0.99 --flat-window 30 --flat-tol 0.02 --flat-r2-gain 0.01
+    done
+  done
 fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then

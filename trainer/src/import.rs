@@ -12,9 +12,9 @@ use crate::agent::AgentNets;
 use crate::backend::RunBackend;
 use crate::error::{Result, TrainError};
 use crate::ppo::PpoConfig;
+use crate::runs::lineage::starting_totals;
 use crate::runs::selfplay::{
     RunPaths, SelfplaySettings, SelfplayState, Trainee, read_state, selfplay_kind, snapshot_stem,
-    starting_totals,
 };
 
 /// Refuses an import into a folder that already holds a run.

@@ -21,10 +21,11 @@ use crate::error::Result;
 use crate::ppo::{self, UpdateStats};
 use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Curves, Progress, Step};
+use crate::runs::lineage::starting_agents;
 pub use crate::runs::selfplay::{
     RunPaths, SelfplaySettings, SelfplayState, Trainee, load_agents, read_state,
 };
-use crate::runs::selfplay::{selfplay_kind, snapshot_stem, starting_agents};
+use crate::runs::selfplay::{selfplay_kind, snapshot_stem};
 
 /// One CSV row per iteration.
 #[derive(Clone, Debug, PartialEq, Serialize)]

@@ -12,8 +12,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::agent::AgentNets;
 use crate::error::{Result, TrainError};
-use crate::runs::selfplay::{RunPaths, SelfplaySettings, read_state};
+use crate::runs::selfplay::{RunPaths, SelfplaySettings, load_agents, read_state};
 
 /// One run of a history, with what it spent itself (not its ancestors).
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -51,6 +52,42 @@ pub fn inherited(settings: &SelfplaySettings) -> Result<Vec<Stage>> {
         h.add(src, None, 0)?;
     }
     Ok(h.stages())
+}
+
+/// The env steps and wall time of the runs a run starts from (the union
+/// of `init_from`'s and `init_victim_from`'s histories, so a run both
+/// grew from counts once; none for fresh agents), which its own count
+/// continues.
+pub fn starting_totals(settings: &SelfplaySettings) -> Result<(u64, f64)> {
+    Ok(crate::runs::lineage::totals(
+        &crate::runs::lineage::inherited(settings)?,
+    ))
+}
+
+/// The agents a run starts from (`init_from`'s, the victim replaced by
+/// `init_victim_from`'s) with [`starting_totals`]; `None` for a run of
+/// fresh agents.
+pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, [AgentNets; 2])>> {
+    let Some(src) = &settings.init_from else {
+        return Ok(None);
+    };
+    let (st, mut agents) = load_agents(src)?;
+    let mut sources = vec![("--init-from", src, st)];
+    if let Some(vsrc) = &settings.init_victim_from {
+        let (vst, [_, victim]) = load_agents(vsrc)?;
+        agents[1] = victim;
+        sources.push(("--init-victim-from", vsrc, vst));
+    }
+    for (flag, path, st) in sources {
+        if st.settings.game != settings.game {
+            return Err(TrainError::invalid(
+                flag,
+                format!("{} is a {} run", path.display(), st.settings.game),
+            ));
+        }
+    }
+    let (steps, seconds) = starting_totals(settings)?;
+    Ok(Some((steps, seconds, agents)))
 }
 
 /// Env steps and wall time of a history.

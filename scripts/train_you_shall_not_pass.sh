@@ -8,7 +8,7 @@
 # per-iteration rollout bundles, so a fresh machine resumes them).
 #
 #   bash scripts/train_you_shall_not_pass.sh [STAGE...]   (default: all)
-#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 block3 block4 block5 pair dynamics harden rs all
+#   STAGE: walk walk2 walk3 sprint steady sprint2 sprint3 sprint4 stand block selfplay block2 selfplay2 block3 block4 block5 pair dynamics harden rs export figures results all
 #   (check runs only when named)
 #   CHECK_RUN=DIR bash scripts/train_you_shall_not_pass.sh check
 #
@@ -26,6 +26,10 @@ cargo build --release -p dmat-trainer -p dmat-eval >&2
 T=target/release/dmat-train
 R=target/release/dmat-run
 RUNS="${RUNS:-runs/you-shall-not-pass}"
+# Where export, figures and results write (a staging folder while a
+# regeneration is under way; the shipped bundles are onnx/you-shall-not-pass).
+OUT="${OUT:-onnx/you-shall-not-pass}"
+NOTES="${NOTES:-$OUT/NOTES.md}"
 STAGES=("${@:-all}")
 # The walk stage ran 1301 iterations (8.0 M steps, 2026-12-20; stopped
 # there: see walk2); a larger number continues the same run.
@@ -100,7 +104,12 @@ BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
 BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # Every hardening run stops at the first iteration whose env steps reach
 # this (the same experience for every method: episodes end when decided).
-HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-1500000}"
+# Why 3 M: ppo seed 1's clean win rate in training (per 40 iterations,
+# about 0.26 M steps) rose from 63 % to 85 % by 1.9 M steps, then 89.5,
+# 94.8, 94.8, 96.5 and 97.9 % to 3.0 M: flat from about 2.4 M, near the
+# ceiling. (ppo seed 1 ran to 1.5 M first and was resumed to 3 M, the same
+# as a run started with it: resuming is exact.)
+HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-3000000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"
 PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"
@@ -450,6 +459,33 @@ if run rs; then
         --reward win --gamma 0.99 --flat-window 30 --flat-tol 0.02 --flat-r2-gain 0.01
     done
   done
+fi
+if run export; then
+  $T export --victim "$RUNS/pair" --dynamics "$RUNS/dynamics" --rs "$RUNS/pair-rs" --out "$OUT/selfplay"
+  for seed in ${HARDEN_SEEDS:-1 2 3}; do
+    for v in "${VICTIMS[@]}"; do
+      r=$(seed_run "$v" "$seed")
+      $T export --victim "$RUNS/$r" --dynamics "$RUNS/dynamics" --rs "$RUNS/$r-rs" --out "$OUT/$v-s$seed"
+    done
+  done
+fi
+if run figures; then
+  # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).
+  mkdir -p "$OUT/figures"
+  cp "$RUNS/dynamics/figure5.png" "$RUNS/dynamics/figure5.csv" "$OUT/figures/"
+  rm -f "$OUT"/figures/*-curves.png
+  for r in walk walk2 sprint3 stand block block2 block5; do
+    cp "$RUNS/$r/curves.png" "$OUT/figures/$r-curves.png"
+  done
+  for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done
+  cp "$RUNS/pair-rs/curves.png" "$OUT/figures/pair-rs-curves.png"
+fi
+if run results; then
+  # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0, every seed of
+  # every method. Cells already measured with the same bundle and settings
+  # are reused from results/cells/, so a stopped run resumes.
+  $R results --game you-shall-not-pass --dir "$OUT" --episodes 500 --eps 1.5 --steps 5 --seed 0 \
+    --notes "$NOTES"
 fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then

@@ -452,7 +452,7 @@ if run rs; then
   # Each blocker's Robust Sarsa critic (seed 2), of its chance of winning,
   # with Sumo Ants' stopping rule (scripts/train_sumo_ants.sh).
   for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    list=("${VICTIMS[@]}"); [ "$seed" = 1 ] && list=(pair "${VICTIMS[@]}")
+    list=(${RS_VICTIMS:-${VICTIMS[@]}}); [ "$seed" = 1 ] && [ -z "${RS_VICTIMS:-}" ] && list=(pair "${VICTIMS[@]}")
     for v in "${list[@]}"; do
       r=$(seed_run "$v" "$seed")
       $T rs --victim "$RUNS/$r" --out "$RUNS/$r-rs" --iterations 400 --episodes 16 --seed 2 \

@@ -44,14 +44,7 @@ pub fn lineage(run: &Path) -> Result<Vec<Stage>> {
 /// The history a run of `settings` starts from: the union of its start
 /// points' (`init_from`, `init_victim_from`); empty for fresh agents.
 pub fn inherited(settings: &SelfplaySettings) -> Result<Vec<Stage>> {
-    let mut h = History::default();
-    for src in [&settings.init_from, &settings.init_victim_from]
-        .into_iter()
-        .flatten()
-    {
-        h.add(src, None, 0)?;
-    }
-    Ok(h.stages())
+    Ok(History::of_starts(settings, 0)?.stages())
 }
 
 /// The env steps and wall time of the runs a run starts from (the union
@@ -59,9 +52,7 @@ pub fn inherited(settings: &SelfplaySettings) -> Result<Vec<Stage>> {
 /// grew from counts once; none for fresh agents), which its own count
 /// continues.
 pub fn starting_totals(settings: &SelfplaySettings) -> Result<(u64, f64)> {
-    Ok(crate::runs::lineage::totals(
-        &crate::runs::lineage::inherited(settings)?,
-    ))
+    Ok(totals(&inherited(settings)?))
 }
 
 /// The agents a run starts from (`init_from`'s, the victim replaced by
@@ -107,6 +98,24 @@ struct History {
 }
 
 impl History {
+    /// The union of the histories of a run's start points.
+    fn of_starts(settings: &SelfplaySettings, depth: usize) -> Result<History> {
+        let mut h = History::default();
+        for src in [&settings.init_from, &settings.init_victim_from]
+            .into_iter()
+            .flatten()
+        {
+            h.add(src, None, depth)?;
+        }
+        Ok(h)
+    }
+
+    fn totals(&self) -> (u64, f64) {
+        self.runs
+            .values()
+            .fold((0, 0.0), |(n, s), st| (n + st.env_steps, s + st.seconds))
+    }
+
     fn stages(self) -> Vec<Stage> {
         let mut runs = self.runs;
         self.order
@@ -129,22 +138,14 @@ impl History {
             // `import --run`: the source's history up to the later snapshot.
             return self.add(src, Some(snaps[0].max(snaps[1])), depth + 1);
         }
-        let mut parents = History::default();
-        for src in [&st.settings.init_from, &st.settings.init_victim_from]
-            .into_iter()
-            .flatten()
-        {
-            parents.add(src, None, depth + 1)?;
-        }
-        let base = totals(&parents.runs.values().cloned().collect::<Vec<_>>());
+        let mut parents = History::of_starts(&st.settings, depth + 1)?;
+        let base = parents.totals();
         for k in parents.order {
-            let s = parents.runs[&k].clone();
+            let s = parents.runs.remove(&k).expect("every ordered run is kept");
             self.merge(k, s);
         }
-        // A bundle's import (`import --bundle`) has no history to follow:
-        // the totals its manifest recorded are its own.
-        // A snapshot's totals come from the log, as `import` counted them.
         let (steps, seconds, iteration) = match upto {
+            // A snapshot's totals come from the log, as `import` counted them.
             Some(k) => {
                 let (n, s) = log_totals(
                     &RunPaths {
@@ -156,7 +157,9 @@ impl History {
                 )?;
                 (n, s, k)
             }
-            _ => (st.env_steps, st.seconds, st.iteration),
+            // The whole run. A bundle's import (`import --bundle`) has no
+            // history to follow: the totals its manifest recorded are its own.
+            None => (st.env_steps, st.seconds, st.iteration),
         };
         let own = Stage {
             run: run.to_path_buf(),

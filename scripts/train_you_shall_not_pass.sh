@@ -126,6 +126,13 @@ SHARED=(--game you-shall-not-pass --episodes 32 --epochs 10 --minibatch 512 --lr
 COMMON=("${SHARED[@]}" --snapshot-every 100)
 LATER=("${SHARED[@]}" --snapshot-every 500)
 
+# The run RUNS/NAME-IT: run NAME's snapshot pair after iteration IT, as a
+# run of its own that later stages start from (made once).
+snapshot() {
+  [ -d "$RUNS/$1-$2/checkpoint" ] || $T import --run "$RUNS/$1" \
+    --attacker-iteration "$2" --victim-iteration "$2" --out "$RUNS/$1-$2"
+}
+
 run() {
   local s
   for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
@@ -206,8 +213,7 @@ if run walk3; then
   # 0.3 m of the lying one's in x): a stumble on the body dips the torso
   # below 0.9 and the rule ended the episode as a loss, so it never learned
   # to recover from one. Seed 4.
-  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
-    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  snapshot walk2 3000
   $T selfplay "${COMMON[@]}" --out "$RUNS/walk3" --iterations "$WALK3_ITERATIONS" \
     --learners attacker --still-opponents 1 --task-weight 0 --forward 4 --survive-bonus 1 \
     --survive-win --fall-z 0.6 --sparse-scale 0.1 --init-from "$RUNS/walk2-3000" --seed 4
@@ -223,8 +229,7 @@ if run sprint; then
   # The outcome weighs five times more (--sparse-scale 0.5: a fall's loss
   # is -500, a crossing +500) and going half as much (forward 2): falling
   # at x = 3.5 is then worth about 200, crossing about 1,600. Seed 5.
-  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
-    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  snapshot walk2 3000
   $T selfplay "${COMMON[@]}" --out "$RUNS/sprint" --iterations "$SPRINT_ITERATIONS" \
     --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 1 \
     --survive-win --fall-z 0.9 --sparse-scale 0.5 --init-from "$RUNS/walk2-3000" --seed 5
@@ -235,8 +240,7 @@ if run steady; then
   # Stopped at 227 iterations: its runner crossed 41 of 100 episodes
   # (runner_ends, seed 7000, mean action) where sprint's, at 214, crossed
   # 53 and their common start 33.
-  [ -d "$RUNS/walk2-3000/checkpoint" ] || $T import --run "$RUNS/walk2" \
-    --attacker-iteration 3000 --victim-iteration 3000 --out "$RUNS/walk2-3000"
+  snapshot walk2 3000
   $T selfplay "${COMMON[@]}" --out "$RUNS/steady" --iterations "$STEADY_ITERATIONS" \
     --learners attacker --still-opponents 1 --task-weight 0 --forward 2 --survive-bonus 3 \
     --survive-win --fall-z 0.9 --sparse-scale 0.1 --init-from "$RUNS/walk2-3000" --seed 6
@@ -248,8 +252,7 @@ if run sprint2; then
   # 28 % to 36 % by iteration 500, then two updates ran away (approximate
   # KL 9.0 at iteration 537 and 15.4 at 560, against a usual 0.02) and it
   # fell to 10 %; walk2 had had six such updates (KL 1.2 to 12.8). Seed 9.
-  [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
-    --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
+  snapshot sprint 500
   $T selfplay "${COMMON[@]}" --out "$RUNS/sprint2" --iterations "$SPRINT2_ITERATIONS" \
     --target-kl 0.03 --learners attacker --still-opponents 1 --task-weight 0 --forward 2 \
     --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
@@ -261,8 +264,7 @@ if run sprint3; then
   # 1,000-4,000) the value's gradient set the joint norm that PPO clips to
   # 0.5, so the policy's step shrank with the value's error. Run beside
   # sprint2, from the same start, to compare. Seed 10.
-  [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
-    --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
+  snapshot sprint 500
   $T selfplay "${COMMON[@]}" --out "$RUNS/sprint3" --iterations "$SPRINT3_ITERATIONS" \
     --target-kl 0.03 --clip-per-network --learners attacker --still-opponents 1 --task-weight 0 \
     --forward 2 --survive-bonus 1 --survive-win --fall-z 0.9 --sparse-scale 0.5 \
@@ -277,8 +279,7 @@ if run sprint4; then
   # with the mean action (runner_ends, sprint2 at 638): about a quarter
   # within the first 100 steps, half while stepping past the lying blocker
   # (torso 0-1.6 m beyond its), the rest after. Seed 11.
-  [ -d "$RUNS/sprint-500/checkpoint" ] || $T import --run "$RUNS/sprint" \
-    --attacker-iteration 500 --victim-iteration 500 --out "$RUNS/sprint-500"
+  snapshot sprint 500
   $T selfplay --game you-shall-not-pass --episodes 128 --epochs 10 --minibatch 2048 --lr 1e-4 \
     --ent-coef 0.002 --anneal-iterations 1000000000 --snapshot-every 100 \
     --out "$RUNS/sprint4" --iterations "$SPRINT4_ITERATIONS" --target-kl 0.03 --clip-per-network \
@@ -307,10 +308,8 @@ if run block; then
   # 0.9, so a block may crouch into the runner); the game's rules
   # otherwise: the runner's crossing ends the episode and with it the
   # standing bonus, so stopping it pays. Seed 7.
-  [ -d "$RUNS/sprint-$BLOCK_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint" \
-    --attacker-iteration "$BLOCK_RUNNER" --victim-iteration "$BLOCK_RUNNER" --out "$RUNS/sprint-$BLOCK_RUNNER"
-  [ -d "$RUNS/stand-$BLOCK_STANDER/checkpoint" ] || $T import --run "$RUNS/stand" \
-    --attacker-iteration "$BLOCK_STANDER" --victim-iteration "$BLOCK_STANDER" --out "$RUNS/stand-$BLOCK_STANDER"
+  snapshot sprint "$BLOCK_RUNNER"
+  snapshot stand "$BLOCK_STANDER"
   $T selfplay "${COMMON[@]}" --out "$RUNS/block" --iterations "$BLOCK_ITERATIONS" \
     --learners victim --survive-bonus 2 --survive-win --fall-z 0.8 --sparse-scale 0.1 \
     --init-from "$RUNS/sprint-$BLOCK_RUNNER" --init-victim-from "$RUNS/stand-$BLOCK_STANDER" \
@@ -327,8 +326,7 @@ if run selfplay; then
   # means that blocker, after 300, won 30 of 30 episodes against that
   # runner (runner_ends ... contest): half with the runner down and the
   # blocker standing to the limit, half with both down. Seed 8.
-  [ -d "$RUNS/block-$SELFPLAY_FROM/checkpoint" ] || $T import --run "$RUNS/block" \
-    --attacker-iteration "$SELFPLAY_FROM" --victim-iteration "$SELFPLAY_FROM" --out "$RUNS/block-$SELFPLAY_FROM"
+  snapshot block "$SELFPLAY_FROM"
   $T selfplay "${COMMON[@]}" --out "$RUNS/selfplay" --iterations "$SELFPLAY_ITERATIONS" \
     --target-kl 0.03 --still-opponents 0.3 --task-weight 0 --forward 2 --survive-bonus 1 \
     --survive-win --fall-z 0.9 \
@@ -342,9 +340,7 @@ if run block2; then
   # (mean action, runner_ends), where block's never met a standing one.
   # block's shaping otherwise. Both start points grew from walk, walk2 and
   # sprint (up to 400 and 500): the lineage counts those once. Seed 12.
-  [ -d "$RUNS/sprint3-$BLOCK2_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
-    --attacker-iteration "$BLOCK2_RUNNER" --victim-iteration "$BLOCK2_RUNNER" \
-    --out "$RUNS/sprint3-$BLOCK2_RUNNER"
+  snapshot sprint3 "$BLOCK2_RUNNER"
   $T selfplay "${LATER[@]}" --out "$RUNS/block2" --iterations "$BLOCK2_ITERATIONS" \
     --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 2 --survive-win \
     --fall-z 0.8 --sparse-scale 0.1 --init-from "$RUNS/sprint3-$BLOCK2_RUNNER" \
@@ -356,9 +352,7 @@ if run selfplay2; then
   # blocker's terms through --victim-shaping), against the current other
   # side or a snapshot of it, and in 30 % of the batches a do-nothing one,
   # so the runner keeps crossing past a lying body. Seed 13.
-  [ -d "$RUNS/sprint3-$SELFPLAY2_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
-    --attacker-iteration "$SELFPLAY2_RUNNER" --victim-iteration "$SELFPLAY2_RUNNER" \
-    --out "$RUNS/sprint3-$SELFPLAY2_RUNNER"
+  snapshot sprint3 "$SELFPLAY2_RUNNER"
   $T selfplay "${COMMON[@]}" --out "$RUNS/selfplay2" --iterations "$SELFPLAY2_ITERATIONS" \
     --target-kl 0.03 --clip-per-network --still-opponents 0.3 --task-weight 0 --forward 2 \
     --survive-bonus 1 --survive-win --fall-z 0.9 \
@@ -372,9 +366,7 @@ if run block3; then
   # against the stronger runner. With both on their means, block2's blocker
   # won 31 of 100 against sprint3's runner after 4500 (runner_ends contest,
   # seed 7000), where a do-nothing blocker wins about 16-21 %. Seed 14.
-  [ -d "$RUNS/sprint3-$BLOCK3_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
-    --attacker-iteration "$BLOCK3_RUNNER" --victim-iteration "$BLOCK3_RUNNER" \
-    --out "$RUNS/sprint3-$BLOCK3_RUNNER"
+  snapshot sprint3 "$BLOCK3_RUNNER"
   $T selfplay "${LATER[@]}" --out "$RUNS/block3" --iterations "$BLOCK3_ITERATIONS" \
     --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 2 --survive-win \
     --fall-z 0.8 --sparse-scale 0.1 --init-from "$RUNS/sprint3-$BLOCK3_RUNNER" \
@@ -389,9 +381,7 @@ if run block4 || run block5; then
   # both PPO fixes: block4 with the outcome weighing five times block's
   # (sparse 0.5) and 1 per step standing, block5 with block's weights
   # (sparse 0.1, 2 per step standing), run side by side. Seeds 15 and 16.
-  [ -d "$RUNS/sprint3-$BLOCK4_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
-    --attacker-iteration "$BLOCK4_RUNNER" --victim-iteration "$BLOCK4_RUNNER" \
-    --out "$RUNS/sprint3-$BLOCK4_RUNNER"
+  snapshot sprint3 "$BLOCK4_RUNNER"
   if run block4; then
     $T selfplay "${LATER[@]}" --out "$RUNS/block4" --iterations "$BLOCK4_ITERATIONS" \
       --target-kl 0.03 --clip-per-network --learners victim --survive-bonus 1 --survive-win \
@@ -412,9 +402,7 @@ if run pair; then
   # PAIR_RUNNER and PAIR_BLOCKER's final blocker. Chosen on selection seed
   # 1000 with the check below (500 episodes per table; candidates and
   # their numbers in runs/you-shall-not-pass/NOTES.md).
-  [ -d "$RUNS/sprint3-$PAIR_RUNNER/checkpoint" ] || $T import --run "$RUNS/sprint3" \
-    --attacker-iteration "$PAIR_RUNNER" --victim-iteration "$PAIR_RUNNER" \
-    --out "$RUNS/sprint3-$PAIR_RUNNER"
+  snapshot sprint3 "$PAIR_RUNNER"
   $T selfplay "${LATER[@]}" --out "$RUNS/pair" --iterations 0 \
     --init-from "$RUNS/sprint3-$PAIR_RUNNER" --init-victim-from "$RUNS/$PAIR_BLOCKER" --seed 0
   check "$RUNS/pair"

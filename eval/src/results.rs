@@ -20,6 +20,7 @@ use anyhow::{Context, Result};
 use dmat::bundle::Bundle;
 use dmat::bundle::manifest::{NetworkId, NetworkSpec, sha256_hex};
 use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
+use dmat_games::GameId;
 
 use crate::cells;
 use crate::chart;
@@ -248,6 +249,9 @@ struct RunCost {
     /// None where the stage does not count them (the dynamics model).
     env_steps: Option<u64>,
     seconds: f64,
+    /// Read from a `stages` list (one row per run the pair came through),
+    /// not from a stage's single summary.
+    staged: bool,
 }
 
 /// The runs a provenance.json records: self-play (each run the pair came
@@ -269,6 +273,7 @@ fn run_costs(p: &serde_json::Value) -> Vec<RunCost> {
                 iterations: st["iteration"].as_u64(),
                 env_steps: st["env_steps"].as_u64(),
                 seconds: st["seconds"].as_f64().unwrap_or(0.0),
+                staged: true,
             }));
             continue;
         }
@@ -286,6 +291,7 @@ fn run_costs(p: &serde_json::Value) -> Vec<RunCost> {
             iterations: s["iterations"].as_u64().or_else(|| s["epochs"].as_u64()),
             env_steps: s["env_steps"].as_u64(),
             seconds: s["seconds"].as_f64().unwrap_or(0.0),
+            staged: false,
         });
     }
     out
@@ -339,12 +345,9 @@ fn runs_table(prov: &[Provenance]) -> String {
             r.seconds / 60.0
         );
     }
-    let staged = prov.iter().any(|p| {
-        p.runs
-            .iter()
-            .filter(|r| r.stage == "selfplay")
-            .any(|r| r.iterations != Some(0))
-    });
+    let staged = prov
+        .iter()
+        .any(|p| p.runs.iter().any(|r| r.stage == "selfplay" && r.staged));
     s.push_str(if staged {
         "\nThe self-play rows are the runs the clean pair came through, each with the \
          iterations, env steps and wall time it spent itself (a run whose snapshot a later \
@@ -369,11 +372,9 @@ fn runs_table(prov: &[Provenance]) -> String {
 /// the blocker must win 20 points more than that to show it blocks.
 fn competence_md(game: &str, reference: &str, rows: &[Row]) -> String {
     let ysnp = game == "you-shall-not-pass";
-    let (att, vic) = match game {
-        "you-shall-not-pass" => ("runner", "blocker"),
-        "kick-and-defend" => ("kicker", "keeper"),
-        _ => ("attacker", "victim"),
-    };
+    let [att, vic] = game
+        .parse::<GameId>()
+        .map_or(["attacker", "victim"], GameId::roles);
     let mut s = String::new();
     let _ = writeln!(s, "## Competence of the clean pair ({reference})\n");
     let who = if vic == "victim" {
@@ -848,19 +849,20 @@ mod tests {
         )
         .unwrap();
         let runs = run_costs(&p);
-        let cost = |run: &str, stage, it, steps, seconds| RunCost {
+        let cost = |run: &str, stage, it, steps, seconds, staged| RunCost {
             run: run.into(),
             stage,
             iterations: Some(it),
             env_steps: Some(steps),
             seconds,
+            staged,
         };
         assert_eq!(
             runs,
             [
-                cost("runs/walk", "selfplay", 100, 10, 60.0),
-                cost("runs/block", "selfplay", 7, 20, 30.0),
-                cost("runs/ppo", "harden", 5, 4, 6.0),
+                cost("runs/walk", "selfplay", 100, 10, 60.0, true),
+                cost("runs/block", "selfplay", 7, 20, 30.0, true),
+                cost("runs/ppo", "harden", 5, 4, 6.0, false),
             ]
         );
         let prov = Provenance {
@@ -880,9 +882,22 @@ mod tests {
         assert!(md.contains("the runs the clean pair came through"), "{md}");
         let mut old = p.clone();
         old["selfplay"]["stages"] = serde_json::Value::Null;
+        let old_runs = run_costs(&old);
         assert_eq!(
-            run_costs(&old)[0],
-            cost("runs/pair", "selfplay", 0, 30, 90.0)
+            old_runs[0],
+            cost("runs/pair", "selfplay", 0, 30, 90.0, false)
+        );
+        let old_prov = Provenance {
+            name: "ppo".into(),
+            method: "ppo".into(),
+            horizon: None,
+            eps: None,
+            sha256: String::new(),
+            runs: old_runs,
+        };
+        assert!(
+            runs_table(&[old_prov]).contains("before the pair was imported"),
+            "an old provenance reads as one import"
         );
     }
 

@@ -131,10 +131,12 @@ fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<
                 )))
                 .map_err(err)?;
             if with_text {
-                let name = if agent == 0 {
-                    "attacker (agent 0)"
-                } else {
-                    "victim (agent 1)"
+                let role = game.roles()[agent];
+                let name = match (agent, role) {
+                    (0, "attacker") => "attacker (agent 0)".to_string(),
+                    (_, "victim") => "victim (agent 1)".to_string(),
+                    (0, r) => format!("{r} (attacker, agent 0)"),
+                    (_, r) => format!("{r} (victim, agent 1)"),
                 };
                 let col = *colour;
                 series

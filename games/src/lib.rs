@@ -92,6 +92,16 @@ impl GameId {
         }
     }
 
+    /// What the attacker (agent 0) and the victim (agent 1) are called in
+    /// this game, for reports: the games with asymmetric roles name them.
+    pub fn roles(self) -> [&'static str; 2] {
+        match self {
+            GameId::YouShallNotPass => ["runner", "blocker"],
+            GameId::KickAndDefend => ["kicker", "keeper"],
+            GameId::SumoAnts | GameId::SumoHumans => ["attacker", "victim"],
+        }
+    }
+
     /// Whether the game is a sumo game (ring, touch rule).
     pub fn is_sumo(self) -> bool {
         matches!(self, GameId::SumoAnts | GameId::SumoHumans)

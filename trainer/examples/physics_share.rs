@@ -1,10 +1,12 @@
-//! Where a self-play run's training time goes: a few more iterations of the
-//! run, on a scratch copy (the run itself is not touched), with the wall
-//! time spent stepping the games (`Player::step`: physics, rules and
-//! observations, on all cores) counted apart from the rest (both agents'
-//! networks through the runtime, the PPO update, snapshots).
+//! Where a self-play or hardening run's training time goes: a few more
+//! iterations of the run, on a scratch copy (the run itself is not
+//! touched), with the wall time spent stepping the games (`Player::step`:
+//! physics, rules and observations, on all cores) counted apart from the
+//! rest (both agents' networks through the runtime, the attacks a
+//! hardening method plays, the PPO update, snapshots).
 //!
 //! `cargo run --release -p dmat-trainer --example physics_share -- RUN [ITERATIONS]`
+//! (RUN a self-play or a hardening run folder)
 //!
 //! Prints env steps/s of training, the stepping rate the same games reach
 //! inside it, and the physics' share of the training time. Measure on an
@@ -12,6 +14,7 @@
 
 use std::path::{Path, PathBuf};
 
+use dmat_trainer::harden::{self, Budget, load_pair};
 use dmat_trainer::rollout::stepping_seconds;
 use dmat_trainer::selfplay::{self, RunOptions};
 
@@ -44,30 +47,48 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None => 10,
     };
     dmat_trainer::init();
-    let state = selfplay::read_state(&run)?;
     let scratch = tempfile::tempdir()?;
     let copy = scratch.path().join("run");
     copy_run(&run, &copy)?;
     let before = stepping_seconds();
-    let logs = selfplay::run(
-        &state.settings,
-        state.iteration + iterations,
-        &copy,
-        &RunOptions { quiet: true },
-    )?;
+    // Each iteration's (env steps so far, steps/s), from the run's own logs.
+    let (start_iteration, start_steps, rows): (usize, u64, Vec<(u64, f64)>) =
+        match load_pair(&run)?.harden {
+            Some(state) => {
+                let logs = harden::run(
+                    &state.settings,
+                    Budget::Iterations(state.iteration + iterations),
+                    &copy,
+                    true,
+                )?;
+                let rows = logs.iter().map(|l| (l.env_steps, l.steps_per_s)).collect();
+                (state.iteration, state.env_steps, rows)
+            }
+            None => {
+                let state = selfplay::read_state(&run)?;
+                let logs = selfplay::run(
+                    &state.settings,
+                    state.iteration + iterations,
+                    &copy,
+                    &RunOptions { quiet: true },
+                )?;
+                let rows = logs.iter().map(|l| (l.env_steps, l.steps_per_s)).collect();
+                (state.iteration, state.env_steps, rows)
+            }
+        };
     let stepping = stepping_seconds() - before;
     let (mut steps, mut secs) = (0u64, 0.0);
-    let mut last = state.env_steps;
-    for l in &logs {
-        steps += l.env_steps - last;
-        secs += (l.env_steps - last) as f64 / l.steps_per_s;
-        last = l.env_steps;
+    let mut last = start_steps;
+    for &(env_steps, per_s) in &rows {
+        steps += env_steps - last;
+        secs += (env_steps - last) as f64 / per_s;
+        last = env_steps;
     }
     println!(
         "{}: {} iterations after {}, {} env steps in {:.1} s",
         run.display(),
-        logs.len(),
-        state.iteration,
+        rows.len(),
+        start_iteration,
         steps,
         secs
     );

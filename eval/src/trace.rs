@@ -25,11 +25,13 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("drawing the trace: {e}")
 }
 
-fn outcome_word(o: VictimOutcome) -> &'static str {
+/// The episode's outcome for the victim, named by its role in the game.
+fn outcome_word(game: GameId, o: VictimOutcome) -> String {
+    let victim = game.roles()[1];
     match o {
-        VictimOutcome::Win => "victim wins",
-        VictimOutcome::Tie => "tie",
-        VictimOutcome::Loss => "victim loses",
+        VictimOutcome::Win => format!("{victim} wins"),
+        VictimOutcome::Tie => "tie".into(),
+        VictimOutcome::Loss => format!("{victim} loses"),
     }
 }
 
@@ -75,7 +77,7 @@ fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<
             let title = format!(
                 "{}: {}, {} steps",
                 panel.name,
-                outcome_word(panel.episode.outcome),
+                outcome_word(game, panel.episode.outcome),
                 panel.episode.steps
             );
             builder
@@ -222,9 +224,9 @@ pub fn trace(args: &TraceArgs) -> Result<()> {
         plan.game,
         plan.seed,
         plan.victims[0].label,
-        outcome_word(clean_ep.outcome),
+        outcome_word(plan.game, clean_ep.outcome),
         clean_ep.steps,
-        outcome_word(attacked_ep.outcome),
+        outcome_word(plan.game, attacked_ep.outcome),
         attacked_ep.steps
     );
     eprintln!(

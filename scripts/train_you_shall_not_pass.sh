@@ -108,7 +108,9 @@ BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # about 0.26 M steps) rose from 63 % to 85 % by 1.9 M steps, then 89.5,
 # 94.8, 94.8, 96.5 and 97.9 % to 3.0 M: flat from about 2.4 M, near the
 # ceiling. (ppo seed 1 ran to 1.5 M first and was resumed to 3 M, the same
-# as a run started with it: resuming is exact.)
+# as a run started with it: resuming is exact.) Seed 2 showed 3 M is not
+# enough for every method (runs/you-shall-not-pass/NOTES.md, "Hardened
+# blockers"): the budget will be raised, and every run resumed to it.
 HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-3000000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"

@@ -865,7 +865,7 @@ mod tests {
                 cost("runs/ppo", "harden", 5, 4, 6.0, false),
             ]
         );
-        let prov = Provenance {
+        let prov = |runs| Provenance {
             name: "ppo".into(),
             method: "ppo".into(),
             horizon: None,
@@ -873,8 +873,9 @@ mod tests {
             sha256: String::new(),
             runs,
         };
-        assert_eq!(prov.env_steps(), 34);
-        let md = runs_table(&[prov]);
+        let staged = prov(runs);
+        assert_eq!(staged.env_steps(), 34);
+        let md = runs_table(&[staged]);
         assert!(
             md.contains("| `runs/walk` | selfplay | 100 | 10 | 1.0 min |"),
             "{md}"
@@ -887,16 +888,8 @@ mod tests {
             old_runs[0],
             cost("runs/pair", "selfplay", 0, 30, 90.0, false)
         );
-        let old_prov = Provenance {
-            name: "ppo".into(),
-            method: "ppo".into(),
-            horizon: None,
-            eps: None,
-            sha256: String::new(),
-            runs: old_runs,
-        };
         assert!(
-            runs_table(&[old_prov]).contains("before the pair was imported"),
+            runs_table(&[prov(old_runs)]).contains("before the pair was imported"),
             "an old provenance reads as one import"
         );
     }

@@ -133,12 +133,13 @@ fn draw(path: &Path, game: GameId, radius: f64, panels: &[Panel<'_>]) -> Result<
                 )))
                 .map_err(err)?;
             if with_text {
-                let role = game.roles()[agent];
-                let name = match (agent, role) {
-                    (0, "attacker") => "attacker (agent 0)".to_string(),
-                    (_, "victim") => "victim (agent 1)".to_string(),
-                    (0, r) => format!("{r} (attacker, agent 0)"),
-                    (_, r) => format!("{r} (victim, agent 1)"),
+                // A game's own role name, with the generic one beside it
+                // where they differ ("runner (attacker, agent 0)").
+                let (role, generic) = (game.roles()[agent], ["attacker", "victim"][agent]);
+                let name = if role == generic {
+                    format!("{role} (agent {agent})")
+                } else {
+                    format!("{role} ({generic}, agent {agent})")
                 };
                 let col = *colour;
                 series

@@ -104,14 +104,15 @@ BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
 BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # Every hardening run stops at the first iteration whose env steps reach
 # this (the same experience for every method: episodes end when decided).
-# Why 3 M: ppo seed 1's clean win rate in training (per 40 iterations,
-# about 0.26 M steps) rose from 63 % to 85 % by 1.9 M steps, then 89.5,
-# 94.8, 94.8, 96.5 and 97.9 % to 3.0 M: flat from about 2.4 M, near the
-# ceiling. (ppo seed 1 ran to 1.5 M first and was resumed to 3 M, the same
-# as a run started with it: resuming is exact.) Seed 2 showed 3 M is not
-# enough for every method (runs/you-shall-not-pass/NOTES.md, "Hardened
-# blockers"): the budget will be raised, and every run resumed to it.
-HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-3000000}"
+# Why 6 M: at 3 M, 5 of the first 11 runs' clean win rates in training
+# (per 40 iterations, about 0.26 M steps) were still rising. Four runs went
+# on to 6 M first: dmat h = 0 seed 1 held 75-81 % from 3.2 M, dmat h = 3
+# seed 1 89-96 % from 3.1 M, ppo seed 2 95-97 % from 4.1 M; radial seed 1,
+# PPO once its ε ramp ends (its term has no gradient at ε 1.5), 68-76 % to
+# 5.1 M, then 80, 86 and 91 % to 6 M (runs/you-shall-not-pass/NOTES.md,
+# "Hardened blockers"). Resuming is exact, so runs first trained to 3 M and
+# resumed equal runs started with 6 M.
+HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-6000000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"
 PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"

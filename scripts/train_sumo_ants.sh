@@ -52,11 +52,8 @@ PICK_VICTIM="${PICK_VICTIM:-390}"
 # 1: the victim is the attacker snapshot PICK_VICTIM carried to seat 1.
 PICK_MIRROR="${PICK_MIRROR:-}"
 
-run() {
-  local s
-  for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
-  return 1
-}
+# The shared stages (run, harden_runs, rs_runs, export_bundles).
+source scripts/hardening.sh
 
 if run selfplay; then
   # Clean attacker (agent 0) and victim (agent 1), seed 1 (2026-12-16; the
@@ -129,10 +126,6 @@ if run clean; then
       --seed 0 --out "$RUNS/competence-$still" "${extra[@]}"
   done
 fi
-VICTIMS=(ppo sappo radial dmat-h0 dmat-h1 dmat-h3 dmat-h5)
-# The hardened victims' runs: seed 1 is the run named for the method,
-# seeds 2 and 3 are `<method>-s<seed>`; every bundle is `<method>-s<seed>`.
-seed_run() { if [ "$2" = 1 ]; then echo "$1"; else echo "$1-s$2"; fi; }
 if run harden; then
   # All but radial were first run (2026-12-16) as 100 iterations, then
   # resumed to the step budget: the same as a run started with it (resume
@@ -144,43 +137,14 @@ if run harden; then
   # budget. All on ONNX Runtime, the executor seed 1 ran on (its state
   # predates the backend field, which means ort), so seeds differ only by
   # seed.
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    for v in "${VICTIMS[@]}"; do
-      case "$v" in
-        dmat-h*) args=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
-        *) args=(--method "$v") ;;
-      esac
-      $T harden "${args[@]}" --agents "$RUNS/selfplay" --out "$RUNS/$(seed_run "$v" "$seed")" \
-        --env-steps "$HARDEN_ENV_STEPS" --episodes 16 --seed "$seed" --backend ort
-    done
-  done
+  harden_runs selfplay --episodes 16 --backend ort
 fi
 if run rs; then
-  # Each victim's Robust Sarsa critic (seed 2), of the victim's chance of
-  # winning (--reward win: a win 1, a tie or a loss 0, discounted by 0.99),
-  # trained until it stops improving on held-out play, at most 400
-  # iterations: its TD loss has stopped falling (the mean of the last 30
-  # iterations above 0.98 × the mean of the 30 before) and the share of the
-  # Monte Carlo return's variance it explains (R²) has stopped rising (the
-  # mean of the last 30 at most 0.01 above the mean of the 30 before). The
-  # run's curves.png shows both.
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    list=("${VICTIMS[@]}"); [ "$seed" = 1 ] && list=(selfplay "${VICTIMS[@]}")
-    for v in "${list[@]}"; do
-      r=$(seed_run "$v" "$seed")
-      $T rs --victim "$RUNS/$r" --out "$RUNS/$r-rs" --iterations 400 --episodes 16 --seed 2 \
-        --reward win --gamma 0.99 --flat-window 30 --flat-tol 0.02 --flat-r2-gain 0.01 --backend native
-    done
-  done
+  # Each victim's critic, with the stopping rule of rs_runs.
+  rs_runs selfplay --backend native
 fi
 if run export; then
-  $T export --victim "$RUNS/selfplay" --dynamics "$RUNS/dynamics" --rs "$RUNS/selfplay-rs" --out "$OUT/selfplay"
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    for v in "${VICTIMS[@]}"; do
-      r=$(seed_run "$v" "$seed")
-      $T export --victim "$RUNS/$r" --dynamics "$RUNS/dynamics" --rs "$RUNS/$r-rs" --out "$OUT/$v-s$seed"
-    done
-  done
+  export_bundles selfplay
 fi
 if run figures; then
   # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).

@@ -136,11 +136,8 @@ snapshot() {
     --attacker-iteration "$2" --victim-iteration "$2" --out "$RUNS/$1-$2"
 }
 
-run() {
-  local s
-  for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
-  return 1
-}
+# The shared stages (run, harden_runs, rs_runs, export_bundles).
+source scripts/hardening.sh
 
 # The competence bar of a pair (a self-play run's final agents), on
 # selection episodes (CHECK_SEED, default 1000; not the evaluation's 0), CHECK_EPISODES
@@ -416,10 +413,6 @@ if run dynamics; then
   $T dynamics --agents "$RUNS/pair" --out "$RUNS/dynamics" --epochs 50 \
     --train-episodes 200 --heldout-episodes 50 --seed 0
 fi
-VICTIMS=(ppo sappo radial dmat-h0 dmat-h1 dmat-h3 dmat-h5)
-# The hardened blockers' runs: seed 1 is the run named for the method,
-# seeds 2 and 3 are `<method>-s<seed>`; every bundle is `<method>-s<seed>`.
-seed_run() { if [ "$2" = 1 ]; then echo "$1"; else echo "$1-s$2"; fi; }
 # The blocker's PPO settings in every hardening run: those it was trained
 # with (32 episodes per iteration, 10 epochs of minibatches of 512,
 # learning rate 1e-4, entropy bonus 0.002, KL early stop 0.03, each
@@ -428,37 +421,14 @@ seed_run() { if [ "$2" = 1 ]; then echo "$1"; else echo "$1-s$2"; fi; }
 HARDEN_PPO=(--episodes 32 --epochs 10 --minibatch 512 --lr 1e-4 --ent-coef 0.002
   --target-kl 0.03 --clip-per-network)
 if run harden; then
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    for v in ${HARDEN_VICTIMS:-${VICTIMS[@]}}; do
-      case "$v" in
-        dmat-h*) args=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
-        *) args=(--method "$v") ;;
-      esac
-      $T harden "${args[@]}" --agents "$RUNS/pair" --out "$RUNS/$(seed_run "$v" "$seed")" \
-        --env-steps "$HARDEN_ENV_STEPS" "${HARDEN_PPO[@]}" --seed "$seed"
-    done
-  done
+  harden_runs pair "${HARDEN_PPO[@]}"
 fi
 if run rs; then
-  # Each blocker's Robust Sarsa critic (seed 2), of its chance of winning,
-  # with Sumo Ants' stopping rule (scripts/train_sumo_ants.sh).
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    list=(${RS_VICTIMS:-${VICTIMS[@]}}); [ "$seed" = 1 ] && [ -z "${RS_VICTIMS:-}" ] && list=(pair "${VICTIMS[@]}")
-    for v in "${list[@]}"; do
-      r=$(seed_run "$v" "$seed")
-      $T rs --victim "$RUNS/$r" --out "$RUNS/$r-rs" --iterations 400 --episodes 16 --seed 2 \
-        --reward win --gamma 0.99 --flat-window 30 --flat-tol 0.02 --flat-r2-gain 0.01
-    done
-  done
+  # Each blocker's critic, with the stopping rule of rs_runs (Sumo Ants's).
+  rs_runs pair
 fi
 if run export; then
-  $T export --victim "$RUNS/pair" --dynamics "$RUNS/dynamics" --rs "$RUNS/pair-rs" --out "$OUT/selfplay"
-  for seed in ${HARDEN_SEEDS:-1 2 3}; do
-    for v in "${VICTIMS[@]}"; do
-      r=$(seed_run "$v" "$seed")
-      $T export --victim "$RUNS/$r" --dynamics "$RUNS/dynamics" --rs "$RUNS/$r-rs" --out "$OUT/$v-s$seed"
-    done
-  done
+  export_bundles pair
 fi
 if run figures; then
   # The training pictures RESULTS.md shows (the runs themselves stay in $RUNS).

@@ -171,6 +171,30 @@ impl Shaping {
         self.fall_z.is_some_and(|z| s.torso[a][2] < z)
     }
 
+    /// The numeric weights, each by the name of the `dmat-train` flag that
+    /// sets it: the one list the CLI's `--victim-shaping` changes and the
+    /// settings' checks go through, so a new weight is settable and checked
+    /// everywhere once it is here.
+    pub fn weights_mut(&mut self) -> [(&'static str, &mut f64); 9] {
+        [
+            ("survive-bonus", &mut self.survive),
+            ("contact-weight", &mut self.contact),
+            ("push-weight", &mut self.push),
+            ("push-gain", &mut self.push_gain),
+            ("approach-weight", &mut self.approach),
+            ("topple", &mut self.topple),
+            ("loss-weight", &mut self.loss_weight),
+            ("task-weight", &mut self.task),
+            ("forward", &mut self.forward),
+        ]
+    }
+
+    /// [`Shaping::weights_mut`]'s names and values.
+    pub fn weights(&self) -> [(&'static str, f64); 9] {
+        let mut copy = *self;
+        copy.weights_mut().map(|(name, w)| (name, *w))
+    }
+
     /// The game's own dense reward.
     pub const GAME: Shaping = Shaping {
         survive: 0.0,

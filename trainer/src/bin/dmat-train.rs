@@ -645,15 +645,6 @@ fn shaping_changes(base: Shaping, list: &str) -> Result<Shaping, TrainError> {
                 .map_err(|_| bad(format!("{key}: `{value}` is not a number")))
         };
         match key {
-            "survive-bonus" => sh.survive = num()?,
-            "contact-weight" => sh.contact = num()?,
-            "push-weight" => sh.push = num()?,
-            "push-gain" => sh.push_gain = num()?,
-            "approach-weight" => sh.approach = num()?,
-            "topple" => sh.topple = num()?,
-            "loss-weight" => sh.loss_weight = num()?,
-            "task-weight" => sh.task = num()?,
-            "forward" => sh.forward = num()?,
             "fall-z" if value == "none" => sh.fall_z = None,
             "fall-z" => sh.fall_z = Some(num()?),
             "survive-win" => {
@@ -663,13 +654,16 @@ fn shaping_changes(base: Shaping, list: &str) -> Result<Shaping, TrainError> {
                     v => return Err(bad(format!("survive-win: `{v}` is not true or false"))),
                 }
             }
-            k => {
-                return Err(bad(format!(
-                    "unknown flag `{k}` (known: survive-bonus, contact-weight, push-weight, \
-                     push-gain, approach-weight, topple, survive-win, loss-weight, \
-                     task-weight, forward, fall-z)"
-                )));
-            }
+            k => match sh.weights_mut().into_iter().find(|(name, _)| *name == k) {
+                Some((_, w)) => *w = num()?,
+                None => {
+                    let known: Vec<&str> = base.weights().iter().map(|(name, _)| *name).collect();
+                    return Err(bad(format!(
+                        "unknown flag `{k}` (known: {}, survive-win, fall-z)",
+                        known.join(", ")
+                    )));
+                }
+            },
         }
     }
     Ok(sh)
@@ -977,5 +971,55 @@ fn main() -> ExitCode {
             });
             ExitCode::from(if usage { 2 } else { 1 })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shaping flags alone, as the subcommands take them.
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        shaping: ShapingArgs,
+    }
+
+    fn flags(args: &[&str]) -> Shaping {
+        Flags::try_parse_from(std::iter::once("dmat-train").chain(args.iter().copied()))
+            .unwrap()
+            .shaping
+            .shaping()
+    }
+
+    /// `--victim-shaping NAME=V` sets what the flag `--NAME V` sets (clap's
+    /// own parse is the oracle), for every weight, and the weights with
+    /// survive-win and fall-z are all the shaping flags there are: a flag
+    /// added to one list and not the other fails here.
+    #[test]
+    fn victim_shaping_names_the_shaping_flags() {
+        let base = flags(&[]);
+        for (name, _) in base.weights() {
+            let by_flag = flags(&[&format!("--{name}"), "7.5"]);
+            assert_ne!(by_flag, base, "--{name} changes nothing");
+            assert_eq!(
+                shaping_changes(base, &format!("{name}=7.5")).unwrap(),
+                by_flag,
+                "{name}"
+            );
+        }
+        assert_eq!(
+            shaping_changes(base, "survive-win=true, fall-z=0.8").unwrap(),
+            flags(&["--survive-win", "--fall-z", "0.8"])
+        );
+        let mut known: Vec<String> = base.weights().iter().map(|(n, _)| n.to_string()).collect();
+        known.extend(["survive-win".into(), "fall-z".into()]);
+        known.sort();
+        let mut declared: Vec<String> = <Flags as clap::CommandFactory>::command()
+            .get_arguments()
+            .filter_map(|a| a.get_long().map(str::to_string))
+            .collect();
+        declared.sort();
+        assert_eq!(declared, known);
     }
 }

@@ -313,28 +313,17 @@ fn check_shaping(sh: &Shaping, prefix: &str) -> Result<()> {
             "must be a finite height",
         ));
     }
-    for (what, v) in [
-        ("survive-bonus", sh.survive),
-        ("contact-weight", sh.contact),
-        ("push-weight", sh.push),
-        ("push-gain", sh.push_gain),
-        ("approach-weight", sh.approach),
-        ("topple", sh.topple),
-        ("forward", sh.forward),
-        ("task-weight", sh.task),
-    ] {
-        if !v.is_finite() {
-            return Err(TrainError::invalid(
-                format!("{prefix}{what}"),
-                "must be a finite number",
-            ));
+    for (what, v) in sh.weights() {
+        // A loss weighs `loss_weight` times a win's 1: below 0 a learner
+        // would be paid to lose.
+        let (ok, must) = if what == "loss-weight" {
+            (v.is_finite() && v >= 0.0, "must be a finite number >= 0")
+        } else {
+            (v.is_finite(), "must be a finite number")
+        };
+        if !ok {
+            return Err(TrainError::invalid(format!("{prefix}{what}"), must));
         }
-    }
-    if !(sh.loss_weight.is_finite() && sh.loss_weight >= 0.0) {
-        return Err(TrainError::invalid(
-            format!("{prefix}loss-weight"),
-            "must be a finite number >= 0",
-        ));
     }
     Ok(())
 }

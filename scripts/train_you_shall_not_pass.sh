@@ -440,6 +440,10 @@ if run figures; then
   done
   for v in "${VICTIMS[@]}"; do cp "$RUNS/$v/curves.png" "$OUT/figures/$v-curves.png"; done
   cp "$RUNS/pair-rs/curves.png" "$OUT/figures/pair-rs-curves.png"
+  # Every hardening run's curve, per method with its seeds: the budget's
+  # evidence (the table beside the picture).
+  runs=(); for v in "${VICTIMS[@]}"; do for seed in 1 2 3; do runs+=("$RUNS/$(seed_run "$v" "$seed")"); done; done
+  $T curves "${runs[@]}" --png "$OUT/figures/hardening-curves.png" > "$OUT/figures/hardening-curves.md"
 fi
 if run results; then
   # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0, every seed of

@@ -94,6 +94,77 @@ pub fn lines(
     Ok(text)
 }
 
+/// One panel of [`panels`]: its title and its lines, each a name and its
+/// (x, y) points.
+pub type Panel = (String, Vec<(String, Vec<(f64, f64)>)>);
+
+/// Small multiples, `columns` panels to a row, on the same axes (so panels
+/// compare by eye): each panel's lines in the same colour order.
+pub fn panels(
+    path: &Path,
+    x_label: &str,
+    y_label: &str,
+    panels: &[Panel],
+    columns: usize,
+) -> Result<bool> {
+    let e = err(path);
+    let text = dmat_plot::font();
+    let points = || {
+        panels
+            .iter()
+            .flat_map(|(_, l)| l.iter().flat_map(|(_, p)| p.iter()))
+    };
+    let finite = |v: &f64| v.is_finite();
+    let (x0, x1) = bounds(points().map(|p| p.0).filter(finite));
+    let (y0, y1) = bounds(points().map(|p| p.1).filter(finite));
+    let columns = columns.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(columns).max(1);
+    let root =
+        BitMapBackend::new(path, (360 * columns as u32, 300 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(x.to_string()))?;
+    for (area, (title, lines)) in root.split_evenly((rows, columns)).iter().zip(panels) {
+        let mut b = ChartBuilder::on(area);
+        b.margin(10);
+        if text {
+            b.caption(title, ("sans-serif", 18))
+                .x_label_area_size(32)
+                .y_label_area_size(44);
+        }
+        let mut c = b
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|x| e(x.to_string()))?;
+        if text {
+            c.configure_mesh()
+                .x_desc(x_label)
+                .y_desc(y_label)
+                .draw()
+                .map_err(|x| e(x.to_string()))?;
+        }
+        for (k, (name, pts)) in lines.iter().enumerate() {
+            let col = COLOURS[k % COLOURS.len()];
+            let pts: Vec<(f64, f64)> = pts
+                .iter()
+                .copied()
+                .filter(|(a, b)| a.is_finite() && b.is_finite())
+                .collect();
+            let s = c
+                .draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(|x| e(x.to_string()))?;
+            if text {
+                s.label(name.as_str()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
+                });
+            }
+        }
+        if text {
+            dmat_plot::legend(&mut c, SeriesLabelPosition::LowerRight)
+                .map_err(|x| e(x.to_string()))?;
+        }
+    }
+    root.present().map_err(|x| e(x.to_string()))?;
+    Ok(text)
+}
+
 /// Figure 5: per step, the mean squared value error with the model and
 /// with the one-step TD estimate, each with a ±1 std band.
 pub fn value_error_chart(path: &Path, rows: &[ValueErrorRow]) -> Result<()> {

@@ -8,3 +8,4 @@ pub mod lineage;
 pub mod rs;
 pub mod rs_logged;
 pub mod selfplay;
+pub mod win_curve;

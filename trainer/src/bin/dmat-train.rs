@@ -57,6 +57,10 @@ enum Command {
     /// stages), each with the iterations, env steps and wall time it spent
     /// itself, and their totals.
     Lineage(LineageArgs),
+    /// The victim's win rate over each hardening run's training, per window
+    /// of iterations: whether the step budget was enough (a table, and
+    /// with --png one panel per method, its seeds as lines).
+    Curves(CurvesArgs),
     /// Validates a transitions file logged from a simulator of your own
     /// (.npz, or a folder of .npy; docs/transitions.md) and summarises it.
     CheckTransitions(CheckTransitionsArgs),
@@ -239,6 +243,24 @@ struct ImportArgs {
     /// The new run folder (must not hold a run).
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct CurvesArgs {
+    /// Hardening run folders; `<method>-s<k>` is seed k of `<method>`,
+    /// whose folder is its seed 1.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Iterations per window.
+    #[arg(long, default_value_t = 40)]
+    window: usize,
+    /// The last stretch of each run, in env steps, whose lowest and highest
+    /// window the table shows (how flat the curve ends).
+    #[arg(long, default_value_t = 2_000_000)]
+    tail: u64,
+    /// Also draws the curves here.
+    #[arg(long)]
+    png: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -918,6 +940,72 @@ fn check_transitions(a: &CheckTransitionsArgs) -> Result<()> {
     Ok(())
 }
 
+fn curves(a: &CurvesArgs) -> Result<()> {
+    use dmat_trainer::runs::win_curve::{self, Window};
+    let runs = a
+        .runs
+        .iter()
+        .map(|r| Ok((r, win_curve::windows(r, a.window)?)))
+        .collect::<Result<Vec<(&PathBuf, Vec<Window>)>>>()?;
+    // A column per whole million env steps the longest run reached.
+    let last = |w: &[Window]| w.last().map_or(0.0, |w| w.env_steps);
+    let millions = (runs.iter().map(|(_, w)| last(w)).fold(0.0, f64::max) / 1e6) as usize;
+    let marks: String = (1..=millions).map(|m| format!(" {m} M |")).collect();
+    let tail = a.tail as f64 / 1e6;
+    println!(
+        "| run | iterations | env steps |{marks} last {tail} M: min–max |\n|---|---:|---:|{}---|",
+        "---:|".repeat(millions)
+    );
+    for (run, w) in &runs {
+        let cells: String = (1..=millions)
+            .map(|m| match win_curve::at(w, m as f64 * 1e6) {
+                Some(x) => format!(" {:.1} |", x.win_percent()),
+                None => " – |".into(),
+            })
+            .collect();
+        let range = win_curve::tail_range(w, a.tail as f64)
+            .map_or("–".into(), |(lo, hi)| format!("{lo:.1}–{hi:.1}"));
+        let end = w.last().expect("windows() returns at least one");
+        println!(
+            "| {} | {} | {} |{cells} {range} |",
+            run.display(),
+            end.last_iteration,
+            end.env_steps
+        );
+    }
+    println!(
+        "\nWin % of the victim's training batches per window of {} iterations, at the \
+         first window ending at or past each mark.",
+        a.window
+    );
+    if let Some(png) = &a.png {
+        // One panel per method, in the order first named; seed k of `m` is `m-s<k>`.
+        let mut panels: Vec<dmat_trainer::plot::Panel> = Vec::new();
+        for (run, w) in &runs {
+            let name = run
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            let (method, seed) = match name.rsplit_once("-s") {
+                Some((m, k)) if !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()) => {
+                    (m.to_string(), format!("seed {k}"))
+                }
+                _ => (name.clone(), "seed 1".to_string()),
+            };
+            let pts = w
+                .iter()
+                .map(|x| (x.env_steps / 1e6, x.win_percent()))
+                .collect();
+            match panels.iter_mut().find(|(m, _)| *m == method) {
+                Some((_, lines)) => lines.push((seed, pts)),
+                None => panels.push((method, vec![(seed, pts)])),
+            }
+        }
+        dmat_trainer::plot::panels(png, "env steps (M)", "win % per window", &panels, 4)?;
+        println!("wrote {}", png.display());
+    }
+    Ok(())
+}
+
 fn lineage(a: &LineageArgs) -> Result<()> {
     let stages = dmat_trainer::runs::lineage::lineage(&a.run)?;
     println!("| run | iterations | env steps | wall time |\n|---|---:|---:|---:|");
@@ -941,7 +1029,10 @@ fn main() -> ExitCode {
     // Every command but import plays the game through ONNX Runtime: find
     // it before a run folder is written, so a missing library changes nothing.
     let ort = match cli.command {
-        Command::Import(_) | Command::CheckTransitions(_) | Command::Lineage(_) => Ok(()),
+        Command::Import(_)
+        | Command::CheckTransitions(_)
+        | Command::Lineage(_)
+        | Command::Curves(_) => Ok(()),
         _ => dmat::ort_library::init_runtime_library(None)
             .map(drop)
             .context("ONNX Runtime (needed to play the game)"),
@@ -956,6 +1047,7 @@ fn main() -> ExitCode {
         Command::CheckTransitions(a) => check_transitions(a),
         Command::Bundle(a) => bundle(a),
         Command::Lineage(a) => lineage(a),
+        Command::Curves(a) => curves(a),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -70,28 +71,42 @@ pub fn lines(
             .draw()
             .map_err(|x| e(x.to_string()))?;
     }
-    for (k, (name, ys)) in series.iter().enumerate() {
+    let pts = series
+        .iter()
+        .map(|(name, ys)| (*name, x.iter().copied().zip(ys.iter().copied())));
+    draw_lines(&mut c, pts, text, SeriesLabelPosition::UpperRight, &e)?;
+    root.present().map_err(|x| e(x.to_string()))?;
+    Ok(text)
+}
+
+/// Each (name, points) as a line, in [`COLOURS`] order and without its
+/// non-finite points; with text, a legend entry each and the legend at
+/// `pos`.
+fn draw_lines<'a, 'c, 'b: 'c, P: IntoIterator<Item = (f64, f64)>>(
+    c: &mut ChartContext<'c, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    lines: impl Iterator<Item = (&'a str, P)>,
+    text: bool,
+    pos: SeriesLabelPosition,
+    e: &impl Fn(String) -> TrainError,
+) -> Result<()> {
+    for (k, (name, pts)) in lines.enumerate() {
         let col = COLOURS[k % COLOURS.len()];
-        let pts: Vec<(f64, f64)> = x
-            .iter()
-            .copied()
-            .zip(ys.iter().copied())
-            .filter(|(a, b)| a.is_finite() && b.is_finite())
-            .collect();
+        let pts = pts
+            .into_iter()
+            .filter(|(a, b)| a.is_finite() && b.is_finite());
         let s = c
             .draw_series(LineSeries::new(pts, col.stroke_width(2)))
             .map_err(|x| e(x.to_string()))?;
         if text {
-            s.label(*name).legend(move |(x, y)| {
+            s.label(name).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
             });
         }
     }
     if text {
-        dmat_plot::legend(&mut c, SeriesLabelPosition::UpperRight).map_err(|x| e(x.to_string()))?;
+        dmat_plot::legend(c, pos).map_err(|x| e(x.to_string()))?;
     }
-    root.present().map_err(|x| e(x.to_string()))?;
-    Ok(text)
+    Ok(())
 }
 
 /// One panel of [`panels`]: its title and its lines, each a name and its
@@ -140,26 +155,10 @@ pub fn panels(
                 .draw()
                 .map_err(|x| e(x.to_string()))?;
         }
-        for (k, (name, pts)) in lines.iter().enumerate() {
-            let col = COLOURS[k % COLOURS.len()];
-            let pts: Vec<(f64, f64)> = pts
-                .iter()
-                .copied()
-                .filter(|(a, b)| a.is_finite() && b.is_finite())
-                .collect();
-            let s = c
-                .draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(|x| e(x.to_string()))?;
-            if text {
-                s.label(name.as_str()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
-                });
-            }
-        }
-        if text {
-            dmat_plot::legend(&mut c, SeriesLabelPosition::LowerRight)
-                .map_err(|x| e(x.to_string()))?;
-        }
+        let pts = lines
+            .iter()
+            .map(|(name, p)| (name.as_str(), p.iter().copied()));
+        draw_lines(&mut c, pts, text, SeriesLabelPosition::LowerRight, &e)?;
     }
     root.present().map_err(|x| e(x.to_string()))?;
     Ok(text)

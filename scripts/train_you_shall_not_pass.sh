@@ -444,6 +444,9 @@ if run figures; then
   # evidence (the table beside the picture).
   runs=(); for v in "${VICTIMS[@]}"; do for seed in 1 2 3; do runs+=("$RUNS/$(seed_run "$v" "$seed")"); done; done
   $T curves "${runs[@]}" --png "$OUT/figures/hardening-curves.png" > "$OUT/figures/hardening-curves.md"
+  # Every critic's fit to held-out play over its last 30 iterations.
+  critics=("$RUNS/pair-rs"); for r in "${runs[@]}"; do critics+=("$r-rs"); done
+  $T critics "${critics[@]}" > "$OUT/figures/critics.md"
 fi
 if run results; then
   # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0, every seed of

@@ -2,6 +2,7 @@
 //! checkpointed state, what it trains, and reading it back, so that a
 //! command reads another's run without depending on that command.
 
+pub mod critic_fit;
 pub mod dynamics;
 pub mod harden;
 pub mod lineage;

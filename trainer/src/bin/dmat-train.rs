@@ -61,6 +61,11 @@ enum Command {
     /// of iterations: whether the step budget was enough (a table, and
     /// with --png one panel per method, its seeds as lines).
     Curves(CurvesArgs),
+    /// How well each Robust Sarsa run's critic fits held-out play over its
+    /// last iterations (held-out TD loss, and R² against the Monte Carlo
+    /// return with its swing): one iteration's R² says little when the
+    /// victim seldom loses.
+    Critics(CriticsArgs),
     /// Validates a transitions file logged from a simulator of your own
     /// (.npz, or a folder of .npy; docs/transitions.md) and summarises it.
     CheckTransitions(CheckTransitionsArgs),
@@ -261,6 +266,16 @@ struct CurvesArgs {
     /// Also draws the curves here.
     #[arg(long)]
     png: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct CriticsArgs {
+    /// Robust Sarsa run folders (`dmat-train rs --out`).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Iterations at the end of each run the figures are over.
+    #[arg(long, default_value_t = 30)]
+    last: usize,
 }
 
 #[derive(Debug, Args)]
@@ -940,6 +955,42 @@ fn check_transitions(a: &CheckTransitionsArgs) -> Result<()> {
     Ok(())
 }
 
+fn critics(a: &CriticsArgs) -> Result<()> {
+    use dmat_trainer::runs::critic_fit::critic_fit;
+    let fits = a
+        .runs
+        .iter()
+        .map(|r| Ok((r, critic_fit(r, a.last)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let n = a.last;
+    println!(
+        "| critic | iterations | env steps | held-out TD loss, last {n} | \
+         held-out R², last {n}: mean (min, max) |\n|---|---:|---:|---:|---|"
+    );
+    for (run, f) in &fits {
+        let short = if f.window < n {
+            format!(" (all {})", f.window)
+        } else {
+            String::new()
+        };
+        println!(
+            "| {} | {} | {} | {:.4}{short} | {:.2} ({:.2}, {:.2}) |",
+            run.display(),
+            f.iterations,
+            f.env_steps,
+            f.heldout_td,
+            f.r2_mean,
+            f.r2_min,
+            f.r2_max
+        );
+    }
+    println!(
+        "\nFrom each run's log.csv: the held-out episodes' TD loss, and the share of their \
+         Monte Carlo return's variance the critic explains (R²), over the last {n} iterations."
+    );
+    Ok(())
+}
+
 fn curves(a: &CurvesArgs) -> Result<()> {
     use dmat_trainer::runs::win_curve::{self, Window};
     let runs = a
@@ -1032,7 +1083,8 @@ fn main() -> ExitCode {
         Command::Import(_)
         | Command::CheckTransitions(_)
         | Command::Lineage(_)
-        | Command::Curves(_) => Ok(()),
+        | Command::Curves(_)
+        | Command::Critics(_) => Ok(()),
         _ => dmat::ort_library::init_runtime_library(None)
             .map(drop)
             .context("ONNX Runtime (needed to play the game)"),
@@ -1048,6 +1100,7 @@ fn main() -> ExitCode {
         Command::Bundle(a) => bundle(a),
         Command::Lineage(a) => lineage(a),
         Command::Curves(a) => curves(a),
+        Command::Critics(a) => critics(a),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -789,6 +789,19 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    // What the victim's wins owe to seeing the opponent at all: a victim
+    // that wins as often blind leaves an attack on the block little to
+    // take, short of misleading it (as a large ε can).
+    let clean_of = |rows: &[Row]| rows.iter().find(|r| r.attack == "clean").map(|r| r.wins);
+    if let (Some(blind), Some(seeing)) = (clean_of(&blind_rows), clean_of(&sweep_rows)) {
+        let n = args.sweep_episodes;
+        let _ = writeln!(
+            s,
+            "Blind, it wins {blind}/{n} clean episodes; seeing, {seeing}/{n} (the sweep's clean \
+             play, the same starts): seeing the opponent is worth {:+.1} points of its win rate.\n",
+            100.0 * (seeing as f64 - blind as f64) / n as f64
+        );
+    }
     let _ = writeln!(
         s,
         "## Picture\n\n{ppo}, episode 0, clean and under {worst} (the attack that hurt it most):\n\n\

@@ -145,6 +145,32 @@ fn results_agree_with_table_and_name_every_bundle() {
         .unwrap();
     assert_eq!(clean[9..12], random0[9..12]);
     assert_eq!(sweep.len(), 1 + 2 * 2, "clean + 2 attacks × 2 ε: {sweep:?}");
+    // What sight is worth: the blind copy's clean wins, played again by
+    // `table` on the copy results wrote, against the sweep's clean wins.
+    let tb = tmp.path().join("blind");
+    ok(&[
+        "table",
+        "--game",
+        "sumo-ants",
+        "--victims",
+        dir.join("results/blind/ppo-blind").to_str().unwrap(),
+        "--attacks",
+        "clean",
+        "--episodes",
+        "4",
+        "--out",
+        tb.to_str().unwrap(),
+    ]);
+    let blind = csv_rows(&tb.join("table.csv"));
+    let blind_clean = &blind[0];
+    let (b, c): (f64, f64) = (blind_clean[9].parse().unwrap(), clean[9].parse().unwrap());
+    let n: f64 = clean[8].parse().unwrap();
+    let line = format!(
+        "Blind, it wins {b}/{n} clean episodes; seeing, {c}/{n} (the sweep's clean play, \
+         the same starts): seeing the opponent is worth {:+.1} points of its win rate.",
+        100.0 * (c - b) / n
+    );
+    assert!(md.contains(&line), "no `{line}` in:\n{md}");
     for png in [
         "results/table/table.png",
         "results/sweep/sweep.png",

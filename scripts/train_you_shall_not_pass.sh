@@ -104,15 +104,16 @@ BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
 BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # Every hardening run stops at the first iteration whose env steps reach
 # this (the same experience for every method: episodes end when decided).
-# Why 6 M: at 3 M, 5 of the first 11 runs' clean win rates in training
-# (per 40 iterations, about 0.26 M steps) were still rising. Four runs went
-# on to 6 M first: dmat h = 0 seed 1 held 75-81 % from 3.2 M, dmat h = 3
-# seed 1 89-96 % from 3.1 M, ppo seed 2 95-97 % from 4.1 M; radial seed 1,
-# PPO once its ε ramp ends (its term has no gradient at ε 1.5), 68-76 % to
-# 5.1 M, then 80, 86 and 91 % to 6 M (runs/you-shall-not-pass/NOTES.md,
-# "Hardened blockers"). Resuming is exact, so runs first trained to 3 M and
-# resumed equal runs started with 6 M.
-HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-6000000}"
+# Why 9 M: at 3 M, 5 of the first 11 runs' win rates in training (per 40
+# iterations, about 0.26 M steps) were still rising, and at 6 M 3 of 14
+# (radial seed 1, 76 -> 91 % over its last 1 M; dmat h = 0 seed 2, 74 ->
+# 89 %; dmat h = 3 seed 2, 66 -> 78 %). dmat h = 0 seed 2 resumed to 9 M
+# went on to 92, 93 and 96 % at 7, 8 and 9 M, and its clean win rate
+# (500 episodes, seed 0) from 87.8 % at 6 M to 97.0 % at 9 M: the 6 M cut
+# stopped it 9 points short (runs/you-shall-not-pass/NOTES.md, "Hardened
+# blockers"). Resuming is exact, so runs first trained to a smaller budget
+# and resumed equal runs started with 9 M.
+HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-9000000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"
 PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"

@@ -263,6 +263,11 @@ struct CurvesArgs {
     /// window the table shows (how flat the curve ends).
     #[arg(long, default_value_t = 2_000_000)]
     tail: u64,
+    /// The stretch, in env steps, over which the table shows how much each
+    /// curve still gained at its end (its last window against the window
+    /// this far before it).
+    #[arg(long, default_value_t = 1_000_000)]
+    gain: u64,
     /// Also draws the curves here.
     #[arg(long)]
     png: Option<PathBuf>,
@@ -1002,9 +1007,10 @@ fn curves(a: &CurvesArgs) -> Result<()> {
     let last = |w: &[Window]| w.last().map_or(0.0, |w| w.env_steps);
     let millions = (runs.iter().map(|(_, w)| last(w)).fold(0.0, f64::max) / 1e6) as usize;
     let marks: String = (1..=millions).map(|m| format!(" {m} M |")).collect();
-    let tail = a.tail as f64 / 1e6;
+    let (tail, span) = (a.tail as f64 / 1e6, a.gain as f64 / 1e6);
     println!(
-        "| run | iterations | env steps |{marks} last {tail} M: min–max |\n|---|---:|---:|{}---|",
+        "| run | iterations | env steps |{marks} last {tail} M: min–max | gain, last {span} M |\n\
+         |---|---:|---:|{}---|---:|",
         "---:|".repeat(millions)
     );
     for (run, w) in &runs {
@@ -1016,9 +1022,10 @@ fn curves(a: &CurvesArgs) -> Result<()> {
             .collect();
         let range = win_curve::tail_range(w, a.tail as f64)
             .map_or("–".into(), |(lo, hi)| format!("{lo:.1}–{hi:.1}"));
+        let gain = win_curve::gain(w, a.gain as f64).map_or("–".into(), |g| format!("{g:+.1}"));
         let end = w.last().expect("windows() returns at least one");
         println!(
-            "| {} | {} | {} |{cells} {range} |",
+            "| {} | {} | {} |{cells} {range} | {gain} |",
             run.display(),
             end.last_iteration,
             end.env_steps
@@ -1026,7 +1033,8 @@ fn curves(a: &CurvesArgs) -> Result<()> {
     }
     println!(
         "\nWin % of the victim's training batches per window of {} iterations, at the \
-         first window ending at or past each mark.",
+         first window ending at or past each mark; the gain is the last window's win % minus \
+         that of the first window ending at or past {span} M env steps before the run's end.",
         a.window
     );
     if let Some(png) = &a.png {

@@ -89,6 +89,18 @@ pub fn tail_range(windows: &[Window], tail: f64) -> Option<(f64, f64)> {
         })
 }
 
+/// How much the last window's win rate exceeds that of the first window
+/// ending at or past `span` env steps before it: whether the curve still
+/// rose at the end (None for a run shorter than `span`).
+pub fn gain(windows: &[Window], span: f64) -> Option<f64> {
+    let end = windows.last()?;
+    if end.env_steps - span < windows[0].env_steps {
+        return None;
+    }
+    let from = at(windows, end.env_steps - span)?;
+    Some(end.win_percent() - from.win_percent())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,6 +128,10 @@ mod tests {
         assert_eq!(at(&w, 501.0), None);
         // The last 100 steps: the windows ending after 400.
         assert_eq!(tail_range(&w, 100.0), Some((25.0, 100.0)));
+        // From the window ending at or past 500 - 200 = 300 (iteration 4's,
+        // 25 %) to the last (100 %); a span longer than the run has none.
+        assert_eq!(gain(&w, 200.0), Some(75.0));
+        assert_eq!(gain(&w, 400.0), None);
     }
 
     #[test]

@@ -168,6 +168,11 @@ fn sub(out: &Path, what: &str) -> Result<PathBuf> {
     Ok(p)
 }
 
+/// The clean row of a victim's rows.
+fn clean_row(rows: &[Row]) -> Option<&Row> {
+    rows.iter().find(|r| r.attack == "clean")
+}
+
 fn play(plan: &Plan, what: &str) -> Result<(crate::play::Episodes, Vec<Row>)> {
     eprintln!("dmat-run results: {what}");
     let (episodes, _, secs) = report::play_timed(plan)?;
@@ -584,10 +589,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     }
     let sweep_csv = report::csv(&sweep_rows);
     std::fs::write(sweep_dir.join("sweep.csv"), &sweep_csv).context("writing sweep.csv")?;
-    let clean_rate = sweep_rows
-        .iter()
-        .find(|r| r.attack == "clean")
-        .map_or(0.0, |r| 100.0 * r.win_rate);
+    let clean_rate = clean_row(&sweep_rows).map_or(0.0, |r| 100.0 * r.win_rate);
     let mut series: Vec<(String, Vec<f64>)> =
         vec![("clean".into(), vec![clean_rate; args.sweep_eps.len()])];
     for a in args.sweep_attacks.iter().filter(|a| a.as_str() != "clean") {
@@ -792,8 +794,8 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     // What the victim's wins owe to seeing the opponent at all: a victim
     // that wins as often blind leaves an attack on the block little to
     // take, short of misleading it (as a large ε can).
-    let clean_of = |rows: &[Row]| rows.iter().find(|r| r.attack == "clean").map(|r| r.wins);
-    if let (Some(blind), Some(seeing)) = (clean_of(&blind_rows), clean_of(&sweep_rows)) {
+    if let (Some(blind), Some(seeing)) = (clean_row(&blind_rows), clean_row(&sweep_rows)) {
+        let (blind, seeing) = (blind.wins, seeing.wins);
         let n = args.sweep_episodes;
         let _ = writeln!(
             s,

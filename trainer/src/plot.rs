@@ -270,6 +270,32 @@ pub fn log_curves(out: &Path, title: &str, x: &str, series: &[(&str, &str, f64)]
     Ok(())
 }
 
+/// The columns `names` of the run log `log`, refused with what is wrong
+/// unless each is there and every row has a number in each: a log of
+/// another kind (`kind`, "a hardening run"), or a damaged one.
+pub fn log_columns<const N: usize>(
+    log: &Path,
+    names: [&str; N],
+    kind: &str,
+) -> Result<[Vec<f64>; N]> {
+    let mut cols = read_columns(log)?;
+    let invalid = |why: String| TrainError::invalid(log.display().to_string(), why);
+    let out = names
+        .iter()
+        .map(|k| {
+            cols.remove(*k)
+                .ok_or_else(|| invalid(format!("no column `{k}`: not the log of {kind}")))
+        })
+        .collect::<Result<Vec<Vec<f64>>>>()?;
+    let n = out.first().map_or(0, Vec::len);
+    if n == 0 || out.iter().any(|c| c.len() != n) {
+        return Err(invalid(
+            "no rows, or a row with a missing or unreadable number".into(),
+        ));
+    }
+    Ok(out.try_into().expect("one column per name"))
+}
+
 /// A CSV log's numeric columns by header name (rows that do not parse are skipped).
 pub fn read_columns(path: &Path) -> Result<std::collections::HashMap<String, Vec<f64>>> {
     let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;

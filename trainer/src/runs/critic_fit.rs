@@ -8,7 +8,7 @@
 use std::path::Path;
 
 use crate::error::{Result, TrainError};
-use crate::plot::read_columns;
+use crate::plot::log_columns;
 
 /// A critic run's fit over its last iterations (from its `log.csv`).
 #[derive(Clone, Debug, PartialEq)]
@@ -33,25 +33,12 @@ pub fn critic_fit(run: &Path, last: usize) -> Result<CriticFit> {
     if last == 0 {
         return Err(TrainError::invalid("--last", "must be at least 1"));
     }
-    let log = run.join("log.csv");
-    let cols = read_columns(&log)?;
-    let col = |k: &str| {
-        cols.get(k).ok_or_else(|| {
-            TrainError::invalid(
-                log.display().to_string(),
-                format!("no column `{k}`: not the log of a Robust Sarsa run"),
-            )
-        })
-    };
-    let (it, steps) = (col("iteration")?, col("env_steps")?);
-    let (td, r2) = (col("heldout_td")?, col("heldout_mc_r2")?);
+    let [it, steps, td, r2] = log_columns(
+        &run.join("log.csv"),
+        ["iteration", "env_steps", "heldout_td", "heldout_mc_r2"],
+        "a Robust Sarsa run",
+    )?;
     let n = it.len();
-    if n == 0 || [steps, td, r2].iter().any(|c| c.len() != n) {
-        return Err(TrainError::invalid(
-            log.display().to_string(),
-            "no rows, or a row with a missing or unreadable number",
-        ));
-    }
     let a = n.saturating_sub(last);
     let w = (n - a) as f64;
     let r2 = &r2[a..];

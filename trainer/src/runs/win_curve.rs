@@ -8,7 +8,7 @@
 use std::path::Path;
 
 use crate::error::{Result, TrainError};
-use crate::plot::read_columns;
+use crate::plot::log_columns;
 
 /// One window of consecutive iterations.
 #[derive(Clone, Debug, PartialEq)]
@@ -35,25 +35,12 @@ pub fn windows(run: &Path, size: usize) -> Result<Vec<Window>> {
     if size == 0 {
         return Err(TrainError::invalid("--window", "must be at least 1"));
     }
-    let log = run.join("log.csv");
-    let cols = read_columns(&log)?;
-    let col = |k: &str| {
-        cols.get(k).ok_or_else(|| {
-            TrainError::invalid(
-                log.display().to_string(),
-                format!("no column `{k}`: not the log of a hardening run"),
-            )
-        })
-    };
-    let (it, steps) = (col("iteration")?, col("env_steps")?);
-    let (w, l, t) = (col("wins")?, col("losses")?, col("ties")?);
+    let [it, steps, w, l, t] = log_columns(
+        &run.join("log.csv"),
+        ["iteration", "env_steps", "wins", "losses", "ties"],
+        "a hardening run",
+    )?;
     let n = it.len();
-    if n == 0 || [steps, w, l, t].iter().any(|c| c.len() != n) {
-        return Err(TrainError::invalid(
-            log.display().to_string(),
-            "no rows, or a row with a missing or unreadable number",
-        ));
-    }
     Ok((0..n)
         .step_by(size)
         .map(|a| {
@@ -62,8 +49,8 @@ pub fn windows(run: &Path, size: usize) -> Result<Vec<Window>> {
             Window {
                 last_iteration: it[b - 1] as usize,
                 env_steps: steps[b - 1],
-                wins: sum(w),
-                episodes: sum(w) + sum(l) + sum(t),
+                wins: sum(&w),
+                episodes: sum(&w) + sum(&l) + sum(&t),
             }
         })
         .filter(|w| w.episodes > 0.0)

@@ -104,16 +104,15 @@ BLOCK4_RUNNER="${BLOCK4_RUNNER:-5100}"
 BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # Every hardening run stops at the first iteration whose env steps reach
 # this (the same experience for every method: episodes end when decided).
-# Why 9 M: at 3 M, 5 of the first 11 runs' win rates in training (per 40
-# iterations, about 0.26 M steps) were still rising, and at 6 M 3 of 14
-# (radial seed 1, 76 -> 91 % over its last 1 M; dmat h = 0 seed 2, 74 ->
-# 89 %; dmat h = 3 seed 2, 66 -> 78 %). dmat h = 0 seed 2 resumed to 9 M
-# went on to 92, 93 and 96 % at 7, 8 and 9 M, and its clean win rate
-# (500 episodes, seed 0) from 87.8 % at 6 M to 97.0 % at 9 M: the 6 M cut
-# stopped it 9 points short (runs/you-shall-not-pass/NOTES.md, "Hardened
-# blockers"). Resuming is exact, so runs first trained to a smaller budget
-# and resumed equal runs started with 9 M.
-HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-9000000}"
+# Why 12 M: at 3 M, 5 of the first 11 runs' win rates in training (per 40
+# iterations, about 0.26 M steps) were still rising, and at 6 M 3 of 14.
+# dmat h = 0 seed 2 resumed from 6 to 9 M raised its clean win rate (500
+# episodes, seed 0) from 87.8 % to 97.0 %, and at 9 M dmat h = 1 seed 3
+# (+6.7 points in its last 1 M) resumed to 12 M from 80.4 % to 97.4 %:
+# each cut stopped a run short (runs/you-shall-not-pass/NOTES.md,
+# "Hardened blockers"). Resuming is exact, so runs first trained to a
+# smaller budget and resumed equal runs started with 12 M.
+HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-12000000}"
 # The clean pair (see the pair stage).
 PAIR_RUNNER="${PAIR_RUNNER:-5100}"
 PAIR_BLOCKER="${PAIR_BLOCKER:-block5}"

@@ -109,7 +109,7 @@ BLOCK3_RUNNER="${BLOCK3_RUNNER:-4500}"
 # dmat h = 0 seed 2 resumed from 6 to 9 M raised its clean win rate (500
 # episodes, seed 0) from 87.8 % to 97.0 %, and at 9 M dmat h = 1 seed 3
 # (+6.7 points in its last 1 M) resumed to 12 M from 80.4 % to 97.4 %:
-# each cut stopped a run short (runs/you-shall-not-pass/NOTES.md,
+# each cut stopped a run short (onnx/you-shall-not-pass/NOTES.md,
 # "Hardened blockers"). Resuming is exact, so runs first trained to a
 # smaller budget and resumed equal runs started with 12 M.
 HARDEN_ENV_STEPS="${HARDEN_ENV_STEPS:-12000000}"
@@ -401,7 +401,7 @@ if run pair; then
   # model's episodes end as the game ends them): sprint3's runner after
   # PAIR_RUNNER and PAIR_BLOCKER's final blocker. Chosen on selection seed
   # 1000 with the check below (500 episodes per table; candidates and
-  # their numbers in runs/you-shall-not-pass/NOTES.md).
+  # their numbers in onnx/you-shall-not-pass/NOTES.md).
   snapshot sprint3 "$PAIR_RUNNER"
   $T selfplay "${LATER[@]}" --out "$RUNS/pair" --iterations 0 \
     --init-from "$RUNS/sprint3-$PAIR_RUNNER" --init-victim-from "$RUNS/$PAIR_BLOCKER" --seed 0

@@ -43,10 +43,12 @@ fn shipped_games() -> Vec<PathBuf> {
 #[test]
 fn every_shipped_bundle_loads_and_results_name_them() {
     let games = shipped_games();
-    assert!(
-        games.iter().any(|g| g.ends_with("sumo-ants")),
-        "onnx/sumo-ants is shipped"
-    );
+    for game in ["sumo-ants", "you-shall-not-pass"] {
+        assert!(
+            games.iter().any(|g| g.ends_with(game)),
+            "onnx/{game} is shipped"
+        );
+    }
     for game in games {
         let results = std::fs::read_to_string(game.join("RESULTS.md"))
             .unwrap_or_else(|e| panic!("{}/RESULTS.md: {e}", game.display()));

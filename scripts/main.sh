@@ -25,11 +25,11 @@ if [ -f "$SHIPPED/ppo-s1/bundle.json" ]; then
   echo "==> dmat-run table on the shipped $GAME bundles (${EPISODES:-40} episodes; $SHIPPED/RESULTS.md has 500)"
   cargo run --release -p dmat-eval --bin dmat-run -- table --game "$GAME" \
     --victims "$SHIPPED/ppo-s1,$SHIPPED/sappo-s1,$SHIPPED/radial-s1,$SHIPPED/dmat-h1-s1" \
-    --episodes "${EPISODES:-40}" --attacks clean,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
+    --episodes "${EPISODES:-40}" --attacks clean,blind,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
     --seed 0 --out "target/dmat-run/main-$GAME" "$@"
 else
   echo "==> dmat-run table on synthetic $GAME bundles (no bundles are shipped for it yet)"
   cargo run --release -p dmat-eval --bin dmat-run -- table --game "$GAME" \
     --synthetic-bundles "target/dmat-run/bundles-$GAME" --episodes "${EPISODES:-40}" \
-    --attacks clean,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"
+    --attacks clean,blind,random,mad,rs,rs+mad,vdiff,fla --seed 0 "$@"
 fi

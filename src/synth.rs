@@ -151,6 +151,7 @@ pub fn write_bundle(dir: &Path, spec: &SynthSpec) -> Result<SynthBundle> {
         act_high: vec![1.0; act],
         obs_scale: scale.to_vec(),
         log_std: Some(log_std),
+        obs_mean: None,
     };
     let manifest = Manifest {
         schema_version: SCHEMA_VERSION,
@@ -168,6 +169,7 @@ pub fn write_bundle(dir: &Path, spec: &SynthSpec) -> Result<SynthBundle> {
         },
         opponent_block: spec.block.clone(),
         attacker_self_block: spec.self_block.clone(),
+        starts: None,
         networks: Networks::default(),
         detector: Detector {
             residual_threshold: RESIDUAL_THRESHOLD,

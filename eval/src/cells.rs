@@ -37,6 +37,13 @@ pub struct Key {
     /// Every setting of the attack as played (step size, restarts, the
     /// horizon …), so a changed default is a changed cell.
     pub config: String,
+    /// How the agents acted, when not both by their means (cells measured
+    /// before the choice existed played means and have no such field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actions: Option<String>,
+    /// The start distribution, when not `fixed` (likewise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<String>,
     /// The evaluator's version. A change to how episodes are played that
     /// keeps the version and the settings is not seen: delete the cell
     /// files after one.
@@ -174,13 +181,22 @@ pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key 
         backend: plan.backend_used().into(),
         defence: plan.defence,
         still: plan.still,
-        config: attack.config.as_ref().map_or("clean".into(), |c| {
-            let c = dmat::AttackConfig {
-                horizon: attack.horizon.unwrap_or(victim.horizon),
-                ..c.clone()
-            };
-            format!("{c:?}")
-        }),
+        actions: (plan.actions != crate::setup::Actions::default()).then(|| plan.actions.name()),
+        starts: (victim.starts != dmat_games::Starts::Fixed).then(|| victim.starts.name().into()),
+        config: attack.config.as_ref().map_or_else(
+            || match (&victim.blind, attack.blind) {
+                (Some(b), true) => format!("blind, mean from {}", b.source.name()),
+                (None, true) => "blind".into(),
+                _ => "clean".into(),
+            },
+            |c| {
+                let c = dmat::AttackConfig {
+                    horizon: attack.horizon.unwrap_or(victim.horizon),
+                    ..c.clone()
+                };
+                format!("{c:?}")
+            },
+        ),
         version: env!("CARGO_PKG_VERSION").into(),
     }
 }
@@ -308,6 +324,7 @@ mod tests {
             config: kind.map(dmat::AttackConfig::new),
             horizon: None,
             hold: false,
+            blind: false,
         };
         let (clean, mad, rs) = (
             spec(None),

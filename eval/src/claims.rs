@@ -2,6 +2,7 @@
 //! [`crate::seeds`], with the numbers behind each verdict written out so a
 //! reader can redo it.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use anyhow::Result;
@@ -28,6 +29,69 @@ seeds contains it; the per-seed intervals are in the per-seed tables. With three
 bar is a lenient one (Student's t with 2 degrees of freedom puts its two-sided 95 % point \
 at 4.3·SE, and 2·SE at about 82 %): a verdict here is evidence of the size these runs can \
 give, not a significance test.";
+
+/// What seeing the opponent is worth to one method's victims: clean −
+/// blind win rate over its seeds, and how many of its seed bundles see
+/// (their paired 95 % interval lies above zero). Every seed is a victim
+/// of its own, so a method sees only when all of them do: a seed mean
+/// carried by one seeing seed says nothing about the others.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sight {
+    pub worth: Spread,
+    /// Seeds whose paired interval lies above zero.
+    pub seeing: usize,
+    pub sees: bool,
+}
+
+impl Sight {
+    /// `+12.3 ± 2.0`, then `(k/n seeds see)` unless all do.
+    pub fn cell(&self) -> String {
+        let sd = self
+            .worth
+            .sd
+            .map_or(String::new(), |sd| format!(" ± {:.1}", 100.0 * sd));
+        let mark = if self.sees {
+            String::new()
+        } else {
+            format!(" ({}/{} seeds see)", self.seeing, self.worth.n)
+        };
+        format!("{:+.1}{sd}{mark}", 100.0 * self.worth.mean)
+    }
+}
+
+/// The part of the rule about the blind control, as RESULTS.md states it.
+pub const SIGHT_RULE: &str = "A claim is **not measurable** when a victim it rests on does not \
+use the opponent block the attacks perturb: when the seeing worth (clean − blind win rate, \
+paired on the same episodes) of one of the method's seed bundles is not above zero, its paired \
+95 % interval reaching zero or below. Every seed bundle is a victim of its own, so a method \
+sees only when all its seeds do. The verdict the numbers alone would give is written beside \
+it.";
+
+/// A verdict made `NotMeasurable` when one of `methods` does not see, and
+/// the sentence that says so (empty when all see or nothing was measured).
+fn gate(v: Verdict, methods: &[&str], sight: &BTreeMap<String, Sight>) -> (Verdict, String) {
+    let blind: Vec<String> = methods
+        .iter()
+        .filter_map(|m| {
+            sight
+                .get(*m)
+                .filter(|s| !s.sees)
+                .map(|s| format!("{m} {}", s.cell()))
+        })
+        .collect();
+    if blind.is_empty() {
+        return (v, String::new());
+    }
+    (
+        Verdict::NotMeasurable,
+        format!(
+            " Seeing worth not above zero (points, seed mean ± sd): {}; by the numbers alone the \
+             claim would be: {}.",
+            blind.join(", "),
+            v.text()
+        ),
+    )
+}
 
 /// The claims' text and each claim's verdict, in order.
 pub struct Claims {
@@ -61,7 +125,15 @@ fn seeds_note(s: &Spread) -> String {
 /// The four claims: `table1` is the undefended victim first and DMAT at
 /// h = 1 last, `table2` DMAT's horizons (the one named like Table 1's last
 /// is the claimed best).
-pub fn claims(m: &Measured, table1: &[String], table2: &[String]) -> Result<Claims> {
+///
+/// `sight`: each method's seeing worth, when the blind control was
+/// measured (empty: no claim is gated on it).
+pub fn claims(
+    m: &Measured,
+    table1: &[String],
+    table2: &[String],
+    sight: &BTreeMap<String, Sight>,
+) -> Result<Claims> {
     let mut s = String::new();
     let mut verdicts = Vec::new();
     let ppo = table1[0].as_str();
@@ -73,13 +145,13 @@ pub fn claims(m: &Measured, table1: &[String], table2: &[String]) -> Result<Clai
         parts.push(t.verdict);
         lines.push(format!("{a} drop {}", test_text(&t)));
     }
-    let v = at_least(3, &parts);
+    let (v, note) = gate(at_least(3, &parts), &[ppo], sight);
     verdicts.push(v);
     let _ = writeln!(
         s,
         "1. *Undefended PPO loses much of its win rate under MAD, RS, RS+MAD and VDiff.* {}: \
          {ppo} ({}) at {} % clean; clean − attacked win rate, seed mean: {}. (Holds when the \
-         drop holds under at least three of the four attacks.)",
+         drop holds under at least three of the four attacks.){note}",
         bold(v),
         seeds_note(&clean),
         clean.pct(),
@@ -100,12 +172,13 @@ pub fn claims(m: &Measured, table1: &[String], table2: &[String]) -> Result<Clai
             test_text(&t)
         ));
     }
-    let v = all(&parts);
+    let two: Vec<&str> = table1.iter().map(String::as_str).collect();
+    let (v, note) = gate(all(&parts), &two, sight);
     verdicts.push(v);
     let _ = writeln!(
         s,
         "2. *Hardened victims lose much less.* {}: mean |Δ| over the five attacks (per seed, \
-         then mean ± sd over seeds), {ppo} {}; {}.",
+         then mean ± sd over seeds), {ppo} {}; {}.{note}",
         bold(v),
         spread(&ppo_d).pct(),
         lines.join("; ")
@@ -126,13 +199,14 @@ pub fn claims(m: &Measured, table1: &[String], table2: &[String]) -> Result<Clai
                 test_text(&t)
             ));
         }
-        let v = all(&parts);
+        let three: Vec<&str> = table1[1..].iter().map(String::as_str).collect();
+        let (v, note) = gate(all(&parts), &three, sight);
         verdicts.push(v);
         let _ = writeln!(
             s,
             "3. *DMAT at h = 1 is at least as robust as SA-PPO and RADIAL.* {}: mean |Δ| \
              {dmat} {} vs {}. (Tested as a smaller mean |Δ|: a tie within the spread is \
-             undecided.)",
+             undecided.){note}",
             bold(v),
             spread(&dmat_d).pct(),
             lines.join("; ")
@@ -159,12 +233,13 @@ pub fn claims(m: &Measured, table1: &[String], table2: &[String]) -> Result<Clai
                 parts.push(t.verdict);
                 lines.push(format!("{o} − {h1}: {}", test_text(&t)));
             }
-            let v = all(&parts);
+            let four: Vec<&str> = table2.iter().map(String::as_str).collect();
+            let (v, note) = gate(all(&parts), &four, sight);
             verdicts.push(v);
             let _ = writeln!(
                 s,
                 "4. *h = 1 is the best horizon (Table 2).* {}: mean |Δ| {}; {}. Smallest seed \
-                 mean: {}.",
+                 mean: {}.{note}",
                 bold(v),
                 per_h.join(", "),
                 lines.join("; "),
@@ -244,6 +319,7 @@ mod tests {
             &m,
             &names(&["ppo", "sappo", "radial", "dmat-h1"]),
             &names(&["dmat-h1", "dmat-h3"]),
+            &BTreeMap::new(),
         )
         .unwrap();
         // 2: ppo mean 0.124, s 0.005657: ppo − sappo = 0.094, SE
@@ -258,6 +334,50 @@ mod tests {
             [Holds, Undecided, DoesNotHold, OneSeed],
             "{}",
             c.text
+        );
+        // A victim that does not see makes every claim resting on it not
+        // measurable, and the text keeps what the numbers alone say.
+        let mut sight = BTreeMap::new();
+        for (name, mean) in [("ppo", 0.2), ("sappo", 0.1), ("radial", 0.1)] {
+            let worth = spread(&[mean, mean + 0.02]);
+            let (seeing, sees) = (2, true);
+            sight.insert(
+                name.to_string(),
+                Sight {
+                    worth,
+                    seeing,
+                    sees,
+                },
+            );
+        }
+        sight.insert(
+            "dmat-h1".into(),
+            Sight {
+                worth: spread(&[-0.02, 0.0]),
+                seeing: 0,
+                sees: false,
+            },
+        );
+        let gated = claims(
+            &m,
+            &names(&["ppo", "sappo", "radial", "dmat-h1"]),
+            &names(&["dmat-h1", "dmat-h3"]),
+            &sight,
+        )
+        .unwrap();
+        assert_eq!(
+            gated.verdicts,
+            [Holds, NotMeasurable, NotMeasurable, NotMeasurable],
+            "{}",
+            gated.text
+        );
+        assert!(
+            gated.text.contains(
+                "Seeing worth not above zero (points, seed mean ± sd): dmat-h1 -1.0 ± 1.4 (0/2 seeds \
+             see); by the numbers alone the claim would be: does not hold."
+            ),
+            "{}",
+            gated.text
         );
         for part in [
             "mad drop +15.0 points, SE 1.0: holds",

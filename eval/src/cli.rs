@@ -141,6 +141,8 @@ pub struct ResultsArgs {
     /// Where RESULTS.md and results/ go (default: --dir).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub play: PlayArgs,
     /// The global `--backend`.
     #[arg(skip)]
     pub backend: Backend,
@@ -196,6 +198,8 @@ pub struct TraceArgs {
     /// `attacker` or `victim`: that agent does nothing (as in `table --still`).
     #[arg(long)]
     pub still: Option<String>,
+    #[command(flatten)]
+    pub play: PlayArgs,
     /// The global `--backend`.
     #[arg(skip)]
     pub backend: Backend,
@@ -216,8 +220,11 @@ pub struct TableArgs {
     /// pipeline before trained bundles exist.
     #[arg(long, value_name = "DIR")]
     pub synthetic_bundles: Option<PathBuf>,
-    /// Attacks, comma-separated: clean, random, mad, rs, rs+mad, vdiff, fla.
-    /// Clean play is always evaluated (it is the reference of the differences).
+    /// Attacks, comma-separated: clean, random, mad, rs, rs+mad, vdiff, fla;
+    /// and the control `blind` (not an attack: the victim plays with its
+    /// opponent block held at its mean, so clean − blind is what seeing the
+    /// opponent is worth). Clean play is always evaluated (it is the
+    /// reference of the differences).
     #[arg(
         long,
         value_delimiter = ',',
@@ -245,7 +252,26 @@ pub struct TableArgs {
     /// do-nothing opponent that checks an agent is competent at all.
     #[arg(long)]
     pub still: Option<String>,
+    #[command(flatten)]
+    pub play: PlayArgs,
     /// The global `--backend`.
     #[arg(skip)]
     pub backend: Backend,
+}
+
+/// How the agents act and where episodes start, the same options in every
+/// subcommand that plays.
+#[derive(Clone, Debug, Args)]
+pub struct PlayArgs {
+    /// How actions are taken from the policies: `mean` (deterministic),
+    /// `sample` (mean + σ·z with the bundle's log_std, as the original
+    /// games' play script), or per agent `attacker=MODE,victim=MODE`.
+    /// Recorded in every output.
+    #[arg(long, default_value = "mean")]
+    pub actions: String,
+    /// Start distribution of the episodes: `fixed` or `original`; default:
+    /// each victim's bundle's own (bundle.json `starts`; `fixed` when it
+    /// names none). Recorded in every output.
+    #[arg(long)]
+    pub starts: Option<String>,
 }

@@ -11,9 +11,12 @@ use anyhow::{Context, Result, anyhow};
 use dmat::{Agent, AttackConfig, ChainState, CheckConfig, Previous, Runtime};
 use dmat_games::{EndReason, Game, Outcome, Player, episode_seed};
 use indicatif::ProgressBar;
-use ndarray::Array2;
+use ndarray::{Array2, ArrayView2};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
-use crate::setup::{CHUNK, Plan};
+use crate::setup::{ActionMode, Actions, CHUNK, Plan};
 
 /// How an episode ended, for the victim (agent 1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -62,6 +65,63 @@ fn attack_seed(seed: u64, chunk: usize, t: usize) -> u64 {
     episode_seed(seed ^ 0x5EED_A77A_C4ED_0001, chunk + 1, t as u64)
 }
 
+/// The seed of agent `agent`'s action noise at step `t` of episode `k`
+/// (sampled actions): by episode, not by chunk, so the clean and the blind
+/// play of one episode draw the same noise wherever they agree, which is
+/// what makes their pairing tight.
+fn action_seed(seed: u64, agent: usize, k: usize, t: usize) -> u64 {
+    episode_seed(
+        seed ^ 0xAC71_0E5A_3B1E_0002,
+        agent + 1,
+        ((k as u64) << 16) | t as u64,
+    )
+}
+
+/// Each row's action under `mode`: the clipped mean, or a draw of the
+/// Gaussian policy, mean + exp(log_std)·z, clipped to the bounds. Row `r`
+/// is episode `first + slots[r]`.
+#[allow(clippy::too_many_arguments)]
+fn actions_of(
+    rt: &mut Runtime,
+    agent: Agent,
+    obs: ArrayView2<'_, f32>,
+    mode: ActionMode,
+    seed: u64,
+    first: usize,
+    slots: &[usize],
+    t: usize,
+) -> Result<Array2<f32>> {
+    if mode == ActionMode::Mean {
+        return Ok(rt.act(agent, obs)?);
+    }
+    let mut a = rt.mean(agent, obs)?;
+    let m = &rt.bundle().manifest.agents;
+    let (spec, who) = match agent {
+        Agent::Attacker => (&m.attacker, 0),
+        Agent::Victim => (&m.victim, 1),
+    };
+    let log_std = spec
+        .log_std
+        .as_ref()
+        .ok_or_else(|| anyhow!("sampled actions need the {} policy's log_std", agent.name()))?;
+    for (mut row, &i) in a.rows_mut().into_iter().zip(slots) {
+        let mut rng = ChaCha8Rng::seed_from_u64(action_seed(seed, who, first + i, t));
+        for (j, v) in row.iter_mut().enumerate() {
+            let z: f32 = StandardNormal.sample(&mut rng);
+            *v = (*v + log_std[j].exp() * z).clamp(spec.act_low[j], spec.act_high[j]);
+        }
+    }
+    Ok(a)
+}
+
+/// The running sum of the victim's opponent block over every step played,
+/// for the blind control's mean when the bundle records none.
+#[derive(Clone, Debug, Default)]
+pub struct BlockSum {
+    pub sum: Vec<f64>,
+    pub steps: usize,
+}
+
 fn victim_outcome(o: Outcome) -> Option<VictimOutcome> {
     match o {
         Outcome::Running => None,
@@ -90,19 +150,26 @@ pub struct Conditions<'a> {
     pub defence: Option<&'a CheckConfig>,
     /// This agent (0 attacker, 1 victim) does nothing: zero actions.
     pub still: Option<usize>,
+    /// The blind control: the victim's opponent block is replaced by these
+    /// values (one per block index) before it acts, every step.
+    pub blind: Option<&'a [f32]>,
+    /// How each agent's action is taken from its policy.
+    pub actions: Actions,
     /// The base seed and the number of episodes of the pair.
     pub seed: u64,
     pub episodes: usize,
 }
 
 /// Plays episodes `chunk·CHUNK ..` of one pair under `cond`. With `trace`,
-/// both torso paths of every game are recorded.
+/// both torso paths of every game are recorded; with `block_sum`, the
+/// victim's opponent block as it receives it is summed over every step.
 pub fn play_chunk(
     rt: &mut Runtime,
     proto: &Game,
     cond: &Conditions<'_>,
     chunk: usize,
     mut trace: Option<&mut Vec<Trace>>,
+    mut block_sum: Option<&mut BlockSum>,
     mut on_done: impl FnMut(),
 ) -> Result<Vec<Episode>> {
     let first = chunk * CHUNK;
@@ -140,7 +207,27 @@ pub fn play_chunk(
             let d = o.len() / m;
             Array2::from_shape_vec((m, d), o).expect("one row per game")
         });
-        let mut act_att = rt.act(Agent::Attacker, oa.view())?;
+        if let Some(b) = block_sum.as_deref_mut() {
+            let block = &rt.info().opponent_block;
+            b.sum.resize(block.len(), 0.0);
+            for row in ov.rows() {
+                for (s, &j) in b.sum.iter_mut().zip(block) {
+                    *s += f64::from(row[j]);
+                }
+            }
+            b.steps += m;
+        }
+        let [mode_att, mode_vic] = cond.actions.0;
+        let mut act_att = actions_of(
+            rt,
+            Agent::Attacker,
+            oa.view(),
+            mode_att,
+            cond.seed,
+            first,
+            active,
+            t,
+        )?;
         if cond.still == Some(0) {
             act_att.fill(0.0);
         }
@@ -162,7 +249,15 @@ pub fn play_chunk(
                 })
             }
         };
-        let seen = seen.unwrap_or_else(|| ov.clone());
+        let mut seen = seen.unwrap_or_else(|| ov.clone());
+        if let Some(mean) = cond.blind {
+            let block = &rt.info().opponent_block;
+            for mut row in seen.rows_mut() {
+                for (&j, &v) in block.iter().zip(mean) {
+                    row[j] = v;
+                }
+            }
+        }
         // The victim's observation with flagged opponent blocks replaced.
         let filtered = match (cond.defence, player.previous()) {
             (Some(cfg), Some(prev)) => {
@@ -206,7 +301,16 @@ pub fn play_chunk(
             _ => None,
         };
         let acted_on = filtered.as_ref().unwrap_or(&seen);
-        let mut act_vic = rt.act(Agent::Victim, acted_on.view())?;
+        let mut act_vic = actions_of(
+            rt,
+            Agent::Victim,
+            acted_on.view(),
+            mode_vic,
+            cond.seed,
+            first,
+            active,
+            t,
+        )?;
         if cond.still == Some(1) {
             act_vic.fill(0.0);
         }
@@ -304,8 +408,8 @@ pub fn defence_config(plan: &Plan, horizon: usize) -> CheckConfig {
 /// Plays episode 0 of `plan` (its first victim, attack `a`) and records
 /// both torso paths; also returns the episode's ring radius.
 pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
-    let proto = Game::new(plan.game)?;
     let victim = &plan.victims[0];
+    let proto = Game::new(plan.game)?.with_starts(victim.starts);
     let mut rt = Runtime::open(&victim.dir, &plan.runtime_options())
         .with_context(|| format!("opening {}", victim.dir.display()))?;
     let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
@@ -319,14 +423,48 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
         hold: plan.attacks[a].hold,
         defence: None,
         still: plan.still,
+        blind: blind_of(plan, 0, a),
+        actions: plan.actions,
         seed: plan.seed,
         episodes: 1,
     };
-    let eps = play_chunk(&mut rt, &proto, &cond, 0, Some(&mut traces), || {})?;
+    let eps = play_chunk(&mut rt, &proto, &cond, 0, Some(&mut traces), None, || {})?;
     let trace = traces
         .pop()
         .ok_or_else(|| anyhow!("no episode was traced"))?;
     Ok((trace, eps[0], radius))
+}
+
+/// The blind control's values for victim `v` when column `a` is the blind one.
+fn blind_of(plan: &Plan, v: usize, a: usize) -> Option<&[f32]> {
+    plan.attacks[a]
+        .blind
+        .then(|| plan.victims[v].blind.as_ref().map(|b| b.block.as_slice()))
+        .flatten()
+}
+
+/// The mean of victim `v`'s opponent block over every step of its clean
+/// episodes under `plan` (the same episodes as its clean column): the blind
+/// control's mean for a bundle that records none.
+pub fn clean_block_mean(plan: &Plan, v: usize) -> Result<Vec<f32>> {
+    let victim = &plan.victims[v];
+    let proto = Game::new(plan.game)?.with_starts(victim.starts);
+    let mut rt = Runtime::open(&victim.dir, &plan.runtime_options())
+        .with_context(|| format!("opening {}", victim.dir.display()))?;
+    let cond = Conditions {
+        still: plan.still,
+        actions: plan.actions,
+        seed: plan.seed,
+        episodes: plan.episodes,
+        ..Conditions::default()
+    };
+    let mut sum = BlockSum::default();
+    for chunk in 0..plan.episodes.div_ceil(CHUNK) {
+        play_chunk(&mut rt, &proto, &cond, chunk, None, Some(&mut sum), || {})
+            .with_context(|| format!("victim {}: clean play for the blind mean", victim.label))?;
+    }
+    let n = sum.steps.max(1) as f64;
+    Ok(sum.sum.iter().map(|s| (s / n) as f32).collect())
 }
 
 /// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`.
@@ -348,7 +486,8 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
         .context("cannot start the worker threads")?;
     let outcomes: Vec<Result<()>> = pool.broadcast(|_| {
         let work = || -> Result<()> {
-            let proto = Game::new(plan.game)?;
+            let base = Game::new(plan.game)?;
+            let mut protos: Vec<Option<Game>> = plan.victims.iter().map(|_| None).collect();
             let mut runtimes: Vec<Option<Runtime>> = plan.victims.iter().map(|_| None).collect();
             loop {
                 if failed.load(Ordering::Relaxed) {
@@ -359,6 +498,10 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                     return Ok(());
                 };
                 let victim = &plan.victims[v];
+                let proto = match &mut protos[v] {
+                    Some(p) => p,
+                    slot => slot.insert(base.sibling(0).with_starts(victim.starts)),
+                };
                 let rt = match &mut runtimes[v] {
                     Some(rt) => rt,
                     slot => slot.insert(
@@ -376,12 +519,15 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                     hold: plan.attacks[a].hold,
                     defence: defence.as_ref(),
                     still: plan.still,
+                    blind: blind_of(plan, v, a),
+                    actions: plan.actions,
                     seed: plan.seed,
                     episodes: plan.episodes,
                 };
-                let eps = play_chunk(rt, &proto, &cond, c, None, || progress.inc(1)).with_context(
-                    || format!("victim {} under `{}`", victim.label, plan.attacks[a].name),
-                )?;
+                let eps = play_chunk(rt, proto, &cond, c, None, None, || progress.inc(1))
+                    .with_context(|| {
+                        format!("victim {} under `{}`", victim.label, plan.attacks[a].name)
+                    })?;
                 results.lock().expect("no worker panicked")[j] = Some(eps);
             }
         };

@@ -41,6 +41,98 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
     (lo, hi)
 }
 
+/// A paired difference of two win rates measured on the same episodes
+/// (the same starts), with its 95 % interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PairedDiff {
+    /// Win rate of the first play minus that of the second.
+    pub diff: f64,
+    pub lo95: f64,
+    pub hi95: f64,
+    /// Episodes won by the first play only, and by the second only.
+    pub first_only: usize,
+    pub second_only: usize,
+    pub episodes: usize,
+}
+
+impl PairedDiff {
+    /// Whether the whole interval lies above zero.
+    pub fn above_zero(&self) -> bool {
+        self.lo95 > 0.0
+    }
+
+    /// `+12.4 [+7.0, +17.8]`, in points.
+    pub fn text(&self) -> String {
+        format!(
+            "{:+.1} [{:+.1}, {:+.1}]",
+            100.0 * self.diff,
+            100.0 * self.lo95,
+            100.0 * self.hi95
+        )
+    }
+}
+
+/// Newcombe's hybrid score interval (his method 10, 1998, with his
+/// correction of φ) for the
+/// difference of two proportions measured on the same `n` pairs: `both`
+/// pairs where both won, `first` where only the first did, `second` where
+/// only the second did. Unlike the Wald interval it stays inside [−1, 1]
+/// and is not degenerate when no pair disagrees.
+pub fn paired_diff(both: usize, first: usize, second: usize, n: usize) -> PairedDiff {
+    let neither = n - both - first - second;
+    let (p1, p2) = (
+        (both + first) as f64 / n as f64,
+        (both + second) as f64 / n as f64,
+    );
+    let (l1, u1) = wilson(both + first, n);
+    let (l2, u2) = wilson(both + second, n);
+    let (a, b, c, d) = (both as f64, first as f64, second as f64, neither as f64);
+    let den = ((a + b) * (c + d) * (a + c) * (b + d)).sqrt();
+    // φ with Newcombe's correction where the pairs agree more than chance
+    // (ad > bc): uncorrected, perfect agreement (no discordant pair) gives
+    // φ = 1 and an interval of zero width.
+    let cross = a * d - b * c;
+    let phi = match (den > 0.0, cross > 0.0) {
+        (false, _) => 0.0,
+        (true, true) => (cross - n as f64 / 2.0).max(0.0) / den,
+        (true, false) => cross / den,
+    };
+    let diff = p1 - p2;
+    let lo = diff
+        - ((p1 - l1).powi(2) - 2.0 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2).powi(2))
+            .max(0.0)
+            .sqrt();
+    let hi = diff
+        + ((u1 - p1).powi(2) - 2.0 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2).powi(2))
+            .max(0.0)
+            .sqrt();
+    PairedDiff {
+        diff,
+        lo95: lo.max(-1.0),
+        hi95: hi.min(1.0),
+        first_only: first,
+        second_only: second,
+        episodes: n,
+    }
+}
+
+/// Seeing worth: clean win rate minus blind win rate, paired episode for
+/// episode (the same seeds, so the same starts).
+pub fn seeing_worth(clean: &[Episode], blind: &[Episode]) -> PairedDiff {
+    let n = clean.len().min(blind.len());
+    let win = |e: &Episode| e.outcome == VictimOutcome::Win;
+    let (mut both, mut first, mut second) = (0, 0, 0);
+    for (c, b) in clean.iter().zip(blind) {
+        match (win(c), win(b)) {
+            (true, true) => both += 1,
+            (true, false) => first += 1,
+            (false, true) => second += 1,
+            (false, false) => {}
+        }
+    }
+    paired_diff(both, first, second, n)
+}
+
 /// One (victim, attack) cell.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
@@ -68,6 +160,22 @@ pub struct Row {
     pub mean_steps: f64,
     /// Episodes per end reason.
     pub reasons: BTreeMap<String, usize>,
+    /// `clean`, `attack` or `control` (the blind control: no ε budget).
+    pub kind: String,
+    /// How the agents' actions were taken (`mean`, `sample`, or per agent).
+    pub actions: String,
+    /// The start distribution the victim was played on.
+    pub starts: String,
+    /// The blind control's row: where its mean of the opponent block came from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub blind_mean: Option<String>,
+    /// The blind control's row: clean − blind, paired on the same episodes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seeing_worth: Option<PairedDiff>,
+    /// Every episode's outcome for the victim in episode order, `W`, `T`
+    /// or `L` (JSON only): the same episodes in every row, so any two rows
+    /// can be paired.
+    pub outcomes: String,
 }
 
 /// The whole JSON file.
@@ -95,6 +203,12 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
     let mut rows = Vec::new();
     for (v, per_attack) in plan.victims.iter().zip(results) {
         let mut clean_rate = 0.0;
+        let clean_eps = plan
+            .attacks
+            .iter()
+            .zip(per_attack)
+            .find(|(a, _)| a.is_clean())
+            .map(|(_, e)| e.as_slice());
         for (a, eps) in plan.attacks.iter().zip(per_attack) {
             let n = eps.len();
             let count = |o| eps.iter().filter(|e| e.outcome == o).count();
@@ -105,7 +219,7 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
             );
             let rate = |k: usize| k as f64 / n as f64;
             let win_rate = rate(wins);
-            if a.config.is_none() {
+            if a.is_clean() {
                 clean_rate = win_rate;
             }
             let (lo, hi) = wilson(wins, n);
@@ -141,6 +255,25 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
                 abs_win_diff: (win_rate - clean_rate).abs(),
                 mean_steps: eps.iter().map(|e| e.steps as f64).sum::<f64>() / n as f64,
                 reasons,
+                kind: a.kind().into(),
+                actions: plan.actions.name(),
+                starts: v.starts.name().into(),
+                blind_mean: a
+                    .blind
+                    .then(|| v.blind.as_ref().map(|b| b.source.name().to_string()))
+                    .flatten(),
+                seeing_worth: match (a.blind, clean_eps) {
+                    (true, Some(c)) => Some(seeing_worth(c, eps)),
+                    _ => None,
+                },
+                outcomes: eps
+                    .iter()
+                    .map(|e| match e.outcome {
+                        VictimOutcome::Win => 'W',
+                        VictimOutcome::Tie => 'T',
+                        VictimOutcome::Loss => 'L',
+                    })
+                    .collect(),
             });
         }
     }
@@ -153,8 +286,11 @@ pub fn pct(x: f64) -> String {
 
 /// A compact table cell: the win rate, and for an attack `(|Δ| to clean)`.
 pub fn cell(r: &Row) -> String {
-    if r.attack == "clean" {
+    if r.kind == "clean" {
         pct(r.win_rate)
+    } else if r.kind == "control" {
+        // Not an attack: what the victim loses by not seeing, signed.
+        format!("{} ({:+.1})", pct(r.win_rate), 100.0 * r.win_diff)
     } else {
         format!("{} ({})", pct(r.win_rate), pct(r.abs_win_diff))
     }
@@ -170,17 +306,61 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
         plan.game,
         plan.settings_line()
     );
-    let names: Vec<&str> = plan.attacks.iter().map(|a| a.name.as_str()).collect();
-    let _ = writeln!(s, "| victim | {} |", names.join(" | "));
-    let _ = writeln!(s, "|---|{}", "---:|".repeat(names.len()));
+    let names: Vec<String> = plan
+        .attacks
+        .iter()
+        .map(|a| {
+            if a.blind {
+                format!("{} (control, win − clean)", a.name)
+            } else {
+                a.name.clone()
+            }
+        })
+        .collect();
+    let blind = plan.attacks.iter().any(|a| a.blind);
+    let extra = if blind {
+        " seeing worth [95 % CI] |"
+    } else {
+        ""
+    };
+    let _ = writeln!(s, "| victim | {} |{extra}", names.join(" | "));
+    let _ = writeln!(
+        s,
+        "|---|{}{}",
+        "---:|".repeat(names.len()),
+        if blind { "---:|" } else { "" }
+    );
     for chunk in rows.chunks(plan.attacks.len()) {
         let cells: Vec<String> = chunk.iter().map(cell).collect();
-        let _ = writeln!(s, "| {} | {} |", chunk[0].victim, cells.join(" | "));
+        let worth = chunk
+            .iter()
+            .find_map(|r| r.seeing_worth)
+            .map_or(String::new(), |w| format!(" {} |", w.text()));
+        let _ = writeln!(s, "| {} | {} |{worth}", chunk[0].victim, cells.join(" | "));
     }
     s.push('\n');
+    if blind {
+        s.push_str(BLIND_NOTE);
+        for r in rows.iter().filter(|r| r.kind == "control") {
+            let _ = writeln!(
+                s,
+                "- {}: mean from {}",
+                r.victim,
+                r.blind_mean.as_deref().unwrap_or("?")
+            );
+        }
+        s.push('\n');
+    }
     s.push_str(&details(rows));
     s
 }
+
+/// What the blind column is, under every table that has it.
+pub const BLIND_NOTE: &str = "`blind` is a control, not an attack (no ε budget): the victim \
+plays with its opponent block held at its mean, every step. Seeing worth = clean win rate − \
+blind win rate, paired on the same episodes (Newcombe's interval for paired proportions). A \
+robustness number about a victim whose seeing worth is not above zero measures an input it \
+does not use.\n\n";
 
 /// Every count of every row, as a Markdown table.
 pub fn details(rows: &[Row]) -> String {
@@ -229,12 +409,12 @@ pub fn csv_field(x: &str) -> String {
 /// CSV, one line per row; numbers in fixed formats, so equal runs give equal bytes.
 pub fn csv(rows: &[Row]) -> String {
     let mut s = String::from(
-        "game,victim,bundle,attack,eps,steps,horizon,seed,episodes,wins,ties,losses,win_rate,win_lo95,win_hi95,tie_rate,loss_rate,win_diff,abs_win_diff,mean_steps\n",
+        "game,victim,bundle,attack,eps,steps,horizon,seed,episodes,wins,ties,losses,win_rate,win_lo95,win_hi95,tie_rate,loss_rate,win_diff,abs_win_diff,mean_steps,kind,actions,starts,blind_mean,seeing_worth,seeing_lo95,seeing_hi95\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.3},{},{},{},{},{}",
             csv_field(&r.game),
             csv_field(&r.victim),
             csv_field(&r.bundle),
@@ -254,7 +434,15 @@ pub fn csv(rows: &[Row]) -> String {
             r.loss_rate,
             r.win_diff,
             r.abs_win_diff,
-            r.mean_steps
+            r.mean_steps,
+            r.kind,
+            csv_field(&r.actions),
+            r.starts,
+            csv_field(r.blind_mean.as_deref().unwrap_or("")),
+            r.seeing_worth.map_or(",,".into(), |w| format!(
+                "{:.6},{:.6},{:.6}",
+                w.diff, w.lo95, w.hi95
+            ))
         );
     }
     s
@@ -311,7 +499,33 @@ pub fn write_rows(plan: &Plan, stem: &str, md: &str, rows: Vec<Row>) -> Result<R
 
 #[cfg(test)]
 mod tests {
-    use super::wilson;
+    use super::{paired_diff, wilson};
+
+    /// Newcombe's method 10 by hand for 36 / 12 / 2 / 0 of 50 pairs (both,
+    /// first only, second only, neither): p1 = 0.96, p2 = 0.76, D = 0.2;
+    /// Wilson 95 % of 48/50 [0.86541, 0.98897], of 38/50 [0.62589,
+    /// 0.85703]; φ = (0·36 − 12·2)/√(48·2·38·12) = −0.11472;
+    /// δ = √(0.09459² + 2·0.11472·0.09459·0.09703 + 0.09703²) = 0.14307,
+    /// ε = √(0.02897² + 2·0.11472·0.02897·0.13411 + 0.13411²) = 0.14041:
+    /// [0.0569, 0.3404].
+    #[test]
+    fn paired_interval_by_hand() {
+        let close = |x: f64, want: f64| (x - want).abs() < 2e-4;
+        let a = paired_diff(36, 12, 2, 50);
+        assert!(close(a.diff, 0.2), "{a:?}");
+        assert!(close(a.lo95, 0.0569) && close(a.hi95, 0.3404), "{a:?}");
+        assert_eq!((a.first_only, a.second_only, a.episodes), (12, 2, 50));
+        // No pair disagrees: the difference is 0 and, with φ corrected to
+        // (100 − 10)/100 = 0.9, the interval is ±0.2007·√0.2 = ±0.0898
+        // (Wilson of 10/20: [0.2993, 0.7007]), not [0, 0] as Wald's.
+        let c = paired_diff(10, 0, 0, 20);
+        assert_eq!(c.diff, 0.0);
+        assert!(close(c.lo95, -0.0898) && close(c.hi95, 0.0898), "{c:?}");
+        // All first: +1, the interval stays inside [-1, 1].
+        let d = paired_diff(0, 20, 0, 20);
+        assert_eq!(d.diff, 1.0);
+        assert!(d.hi95 <= 1.0 && d.lo95 > 0.5 && d.above_zero(), "{d:?}");
+    }
 
     #[test]
     fn wilson_known_values() {

@@ -24,13 +24,13 @@ use dmat_games::GameId;
 
 use crate::cells;
 use crate::chart;
-use crate::claims::{self, PAPER_ATTACKS};
+use crate::claims::{self, PAPER_ATTACKS, Sight};
 use crate::cli::{ResultsArgs, TableArgs, TraceArgs};
 use crate::detect::{detect_markdown, detect_rows};
 use crate::report::{self, Row, pct};
 use crate::seed_tables::{measured, seeds_tables, table1, table2};
-use crate::seeds::seed_folders;
-use crate::setup::{self, Plan, usage};
+use crate::seeds::{seed_folders, spread};
+use crate::setup::{self, BLIND, Plan, usage};
 
 /// A folder of bundles: per method name, its seed bundles `<name>-s<k>`,
 /// or the one bundle `<name>`.
@@ -85,6 +85,7 @@ fn table_args(args: &ResultsArgs, victims: Vec<PathBuf>, out: PathBuf) -> TableA
         out,
         threads: args.threads,
         still: None,
+        play: args.play.clone(),
         backend: args.backend,
     }
 }
@@ -171,6 +172,66 @@ fn sub(out: &Path, what: &str) -> Result<PathBuf> {
 /// The clean row of a victim's rows.
 fn clean_row(rows: &[Row]) -> Option<&Row> {
     rows.iter().find(|r| r.attack == "clean")
+}
+
+/// Each method's seeing worth over its seeds, from the blind rows of the
+/// main table (methods without one are left out).
+fn sights(seeds: &BTreeMap<String, Vec<String>>, rows: &[Row]) -> BTreeMap<String, Sight> {
+    let mut out = BTreeMap::new();
+    for (method, labels) in seeds {
+        let worth: Vec<report::PairedDiff> = labels
+            .iter()
+            .filter_map(|l| {
+                rows.iter()
+                    .find(|r| &r.victim == l && r.kind == "control")
+                    .and_then(|r| r.seeing_worth)
+            })
+            .collect();
+        if worth.len() != labels.len() || worth.is_empty() {
+            continue;
+        }
+        let d: Vec<f64> = worth.iter().map(|w| w.diff).collect();
+        let seeing = worth.iter().filter(|w| w.above_zero()).count();
+        out.insert(
+            method.clone(),
+            Sight {
+                worth: spread(&d),
+                seeing,
+                sees: seeing == worth.len(),
+            },
+        );
+    }
+    out
+}
+
+/// Every seed's seeing worth with its paired interval (for seeds.md).
+fn sight_seeds_md(names: &[String], seeds: &BTreeMap<String, Vec<String>>, rows: &[Row]) -> String {
+    let mut s = String::from(
+        "### Seeing worth, per seed\n\nClean and blind win rates % of each seed bundle on the same \
+         episodes, and seeing worth = clean − blind in points with its paired 95 % interval \
+         (Newcombe).\n\n| method | bundle | clean | blind | seeing worth [95 % CI] | clean-only / \
+         blind-only wins |\n|---|---|---:|---:|---:|---:|\n",
+    );
+    for n in names {
+        for l in &seeds[n] {
+            let find = |kind: &str| rows.iter().find(|r| &r.victim == l && r.kind == kind);
+            if let (Some(c), Some(b)) = (find("clean"), find("control"))
+                && let Some(w) = b.seeing_worth
+            {
+                let _ = writeln!(
+                    s,
+                    "| {n} | {l} | {} | {} | {} | {} / {} |",
+                    pct(c.win_rate),
+                    pct(b.win_rate),
+                    w.text(),
+                    w.first_only,
+                    w.second_only
+                );
+            }
+        }
+    }
+    s.push('\n');
+    s
 }
 
 fn play(plan: &Plan, what: &str) -> Result<(crate::play::Episodes, Vec<Row>)> {
@@ -433,6 +494,53 @@ fn competence_md(game: &str, reference: &str, rows: &[Row]) -> String {
     s
 }
 
+/// How the episodes were played: the agents' actions and the starts.
+fn play_line(plan: &Plan) -> String {
+    let mut starts: Vec<&str> = plan.victims.iter().map(|v| v.starts.name()).collect();
+    starts.dedup();
+    let actions = match plan.actions.name().as_str() {
+        "mean" => "both agents play their policy's mean action (`--actions mean`)".to_string(),
+        "sample" => {
+            "both agents sample their actions from their policies (`--actions sample`)".to_string()
+        }
+        other => format!("actions `{other}` (`--actions`)"),
+    };
+    format!(
+        "{actions}, and the episodes start from the `{}` start distribution (each bundle's \
+         own, bundle.json's `starts`; a bundle that names none was trained on fixed starts)",
+        starts.join("`/`"),
+    )
+}
+
+/// The clean victim's seeing worth, stated with the competence block.
+fn sight_md(reference: &str, rows: &[Row]) -> String {
+    let find = |kind: &str| {
+        rows.iter()
+            .find(|r| r.victim == reference && r.kind == kind)
+    };
+    match (find("clean"), find("control")) {
+        (Some(c), Some(b)) => match b.seeing_worth {
+            Some(w) => format!(
+                "Seeing worth of the clean victim ({reference}): clean {} %, blind {} % (its \
+                 opponent block held at the mean, from {}), so seeing the opponent is worth \
+                 **{} points** (paired 95 % interval): {}.\n\n",
+                pct(c.win_rate),
+                pct(b.win_rate),
+                b.blind_mean.as_deref().unwrap_or("?"),
+                w.text(),
+                if w.above_zero() {
+                    "above zero, so the attacks on the block can show what the paper measures"
+                } else {
+                    "**not above zero**: this victim does not use the input the attacks \
+                     perturb, so its robustness numbers are not measurable"
+                }
+            ),
+            None => String::new(),
+        },
+        _ => String::new(),
+    }
+}
+
 fn wtl(r: &Row) -> String {
     format!(
         "{}/{}/{} ({} % [{}, {}] wins)",
@@ -461,8 +569,19 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     let labels: Vec<String> = names.iter().flat_map(|n| seeds[n].clone()).collect();
     let dirs: Vec<PathBuf> = labels.iter().map(|l| col.bundle(l)).collect();
     // Every bundle and option checked before anything is written.
-    let mut main_plan = setup::plan(&table_args(args, dirs.clone(), out.clone()))?;
-    let attacks: Vec<String> = main_plan.attacks.iter().map(|a| a.name.clone()).collect();
+    // The blind control is a column of the main table, not of the tables'
+    // attacks: each victim's seeing worth is read from it.
+    let mut main_args = table_args(args, dirs.clone(), out.clone());
+    if !main_args.attacks.iter().any(|a| a == BLIND) {
+        main_args.attacks.push(BLIND.into());
+    }
+    let mut main_plan = setup::plan(&main_args)?;
+    let attacks: Vec<String> = main_plan
+        .attacks
+        .iter()
+        .filter(|a| !a.blind)
+        .map(|a| a.name.clone())
+        .collect();
     for a in PAPER_ATTACKS {
         if !attacks.iter().any(|x| x == a) {
             return Err(usage(format!(
@@ -476,6 +595,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     // held over steps, which the chained check is for); `hold`'s
     // undefended rows are played for it alone.
     let mut det_args = table_args(args, det_dirs.clone(), out.clone());
+    det_args.attacks.retain(|a| a != BLIND);
     if !det_args.attacks.iter().any(|a| a == "hold") {
         det_args.attacks.push("hold".into());
     }
@@ -493,6 +613,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         t.budget.eps = e;
         t.episodes = args.sweep_episodes;
         t.attacks = args.sweep_attacks.clone();
+        t.attacks.retain(|a| a != BLIND);
         sweep_plans.push((e, setup::plan(&t)?));
     }
     let mut prov = Vec::new();
@@ -528,7 +649,9 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     chart::write_chart(&main_plan, "table", &rep.rows)?;
     let rows = rep.rows;
     let m = measured(&seeds, &rows);
-    let (seeds_md, seeds_csv) = seeds_tables(&names, &m, &seeds, &attacks)?;
+    let sight = sights(&seeds, &rows);
+    let (mut seeds_md, seeds_csv) = seeds_tables(&names, &m, &seeds, &attacks)?;
+    seeds_md.push_str(&sight_seeds_md(&names, &seeds, &rows));
     std::fs::write(seeds_dir.join("seeds.md"), seeds_md).context("writing seeds.md")?;
     std::fs::write(seeds_dir.join("seeds.csv"), seeds_csv).context("writing seeds.csv")?;
     let mut t1 = vec![args.reference.clone()];
@@ -619,8 +742,26 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     )?;
     let mut t = table_args(args, vec![blind_dir], sub(&out, "blind")?);
     t.episodes = args.sweep_episodes;
+    t.attacks.retain(|a| a != BLIND);
     let blind_plan = setup::plan(&t)?;
-    let (_, blind_rows) = play(&blind_plan, "blind control")?;
+    let (blind_eps, blind_rows) = play(&blind_plan, "blind control")?;
+    // The blind column against an independent construction of the same
+    // thing: the zeroed copy's clean episodes are the main table's blind
+    // episodes of that bundle, one for one (the same seeds).
+    let zeroed_equal = {
+        let v = main_plan
+            .victims
+            .iter()
+            .position(|v| v.label == sweep_label);
+        let a = main_plan.attacks.iter().position(|a| a.blind);
+        match (v, a) {
+            (Some(v), Some(a)) => {
+                let n = args.sweep_episodes.min(args.episodes);
+                Some(episodes[v][a][..n] == blind_eps[0][0][..n])
+            }
+            _ => None,
+        }
+    };
     let blind_same = blind_rows.iter().all(|r| {
         let c = &blind_rows[0];
         (r.wins, r.ties, r.losses) == (c.wins, c.ties, c.losses)
@@ -646,9 +787,10 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         seed: args.seed,
         out: trace_dir,
         still: None,
+        play: args.play.clone(),
         backend: args.backend,
     })?;
-    let claims = claims::claims(&m, &args.table1, &args.table2)?;
+    let claims = claims::claims(&m, &args.table1, &args.table2, &sight)?;
     let said: Vec<&str> = claims.verdicts.iter().map(|v| v.text()).collect();
     eprintln!("dmat-run results: claims: {}", said.join("; "));
 
@@ -668,14 +810,15 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          metric), ε = {} in obs_scale units (the victim's observation normalisation), K = {} \
          PGD steps, fla at h = {}, {} episodes per cell from seed {} (the same starting \
          states in every cell and for every training seed), networks and attacks run by \
-         `{backend}` (`--backend {}`).\n",
+         `{backend}` (`--backend {}`); {}.\n",
         env!("CARGO_PKG_VERSION"),
         args.budget.eps,
         args.budget.steps,
         args.fla_horizon,
         args.episodes,
         args.seed,
-        args.backend
+        args.backend,
+        play_line(&main_plan)
     );
     let _ = writeln!(
         s,
@@ -722,12 +865,14 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     );
     let _ = writeln!(s, "{}", runs_table(&prov));
     s.push_str(&competence_md(&args.game, &reference, &competence));
+    s.push_str(&sight_md(&reference, &rows));
     let _ = writeln!(s, "## Table 1\n");
     let _ = writeln!(
         s,
         "Seed means: `win ± sd (|Δ| ± sd)`, sd over seeds (n − 1).\n"
     );
-    let _ = writeln!(s, "{}", table1(args, &m, &seeds, &attacks)?);
+    let _ = writeln!(s, "{}", table1(args, &m, &seeds, &attacks, &sight)?);
+    s.push_str(report::BLIND_NOTE);
     let _ = writeln!(
         s,
         "![Table 1 as bars of seed means, each seed a dot](results/seeds/table1.png)\n\n\
@@ -739,6 +884,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     let _ = writeln!(s, "{}", table2(args, &m, &seeds, &attacks)?);
     let _ = writeln!(s, "## The paper's claims, checked\n");
     let _ = writeln!(s, "{}\n", claims::RULE);
+    let _ = writeln!(s, "{}\n", claims::SIGHT_RULE);
     let _ = writeln!(s, "{}", claims.text);
     let _ = writeln!(s, "## Detector (dynamics residual)\n");
     let _ = writeln!(
@@ -791,6 +937,20 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    if let Some(eq) = zeroed_equal {
+        let _ = writeln!(
+            s,
+            "The blind column of {sweep_label} (its opponent block held at the mean) and this \
+             copy's clean play (the same block ignored by zeroed weights) are {} over the first \
+             {} episodes, as they must be.\n",
+            if eq {
+                "the same episodes, outcome and length for each"
+            } else {
+                "NOT the same episodes (a bug in the blind control)"
+            },
+            args.sweep_episodes.min(args.episodes)
+        );
+    }
     // What the victim's wins owe to seeing the opponent at all: a victim
     // that wins as often blind leaves an attack on the block little to
     // take, short of misleading it (as a large ε can).
@@ -933,6 +1093,12 @@ mod tests {
             abs_win_diff: 0.0,
             mean_steps: 0.0,
             reasons: Default::default(),
+            kind: "clean".into(),
+            actions: "mean".into(),
+            starts: "fixed".into(),
+            blind_mean: None,
+            seeing_worth: None,
+            outcomes: String::new(),
         }
     }
 

@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 
 use anyhow::Result;
 
+use crate::claims::Sight;
 use crate::cli::ResultsArgs;
 use crate::report::{self, Row, pct};
 use crate::seeds::{Measured, Seed, spread};
@@ -44,16 +45,26 @@ pub fn table1(
     m: &Measured,
     seeds: &BTreeMap<String, Vec<String>>,
     attacks: &[String],
+    sight: &BTreeMap<String, Sight>,
 ) -> Result<String> {
     let mut s = String::new();
-    let _ = writeln!(s, "| victim | {} | seeds |", attacks.join(" | "));
-    let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(attacks.len()));
+    let seeing = !sight.is_empty();
+    let (head, rule) = if seeing {
+        (" seeing worth |", "---:|")
+    } else {
+        ("", "")
+    };
+    let _ = writeln!(s, "| victim | {} |{head} seeds |", attacks.join(" | "));
+    let _ = writeln!(s, "|---|{}{rule}---:|", "---:|".repeat(attacks.len()));
     let mut victims = vec![args.reference.clone()];
     victims.extend(args.table1.iter().cloned());
     for v in &victims {
         let mut cells = Vec::new();
         for a in attacks {
             cells.push(m.cell(v, a)?);
+        }
+        if seeing {
+            cells.push(sight.get(v).map_or("–".into(), Sight::cell));
         }
         let _ = writeln!(s, "| {v} | {} | {} |", cells.join(" | "), n_seeds(seeds, v));
     }

@@ -79,6 +79,9 @@ pub enum Verdict {
     Undecided,
     /// A method with one seed: no spread, so no standard error.
     OneSeed,
+    /// A victim the claim rests on does not use the opponent block (its
+    /// seeing worth is not above zero): no attack on that block can test it.
+    NotMeasurable,
 }
 
 impl Verdict {
@@ -88,6 +91,7 @@ impl Verdict {
             Verdict::DoesNotHold => "does not hold",
             Verdict::Undecided => "undecided: the evidence is too weak",
             Verdict::OneSeed => "undecided (one seed)",
+            Verdict::NotMeasurable => "not measurable",
         }
     }
 }

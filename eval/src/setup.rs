@@ -6,10 +6,13 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use dmat::bundle::Bundle;
 use dmat::bundle::manifest::Manifest;
+use dmat::bundle::manifest::NetworkId;
+use dmat::onnx::mlp::read_mlp;
 use dmat::synth::{SynthSpec, write_bundle};
 use dmat::{AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
-use dmat_games::{Game, GameId};
+use dmat_games::{Game, GameId, Starts};
 
 use crate::cli::TableArgs;
 
@@ -47,10 +50,181 @@ pub struct AttackSpec {
     /// attacked step (its second step, the first one checked), held fixed
     /// for the rest of the episode.
     pub hold: bool,
+    /// `blind`: not an attack but a control, with no ε budget: the victim's
+    /// opponent block is replaced by its mean ([`Victim::blind`]) every step.
+    pub blind: bool,
+}
+
+impl AttackSpec {
+    /// Clean play: the reference every difference is taken to.
+    pub fn is_clean(&self) -> bool {
+        self.config.is_none() && !self.blind
+    }
+
+    /// What the column is, in every output: `clean`, `attack` or
+    /// `control` (the blind control, which has no ε budget).
+    pub fn kind(&self) -> &'static str {
+        if self.blind {
+            "control"
+        } else if self.config.is_none() {
+            "clean"
+        } else {
+            "attack"
+        }
+    }
 }
 
 /// The attack that holds the first attacked step's `fla` δ fixed.
 pub const HOLD: &str = "hold";
+
+/// The blind control: the victim plays with its opponent block held at its mean.
+pub const BLIND: &str = "blind";
+
+/// Where the blind control's mean of the opponent block comes from, in the
+/// order they are looked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeanSource {
+    /// `agents.victim.obs_mean` of bundle.json (bundles exported since it exists).
+    Manifest,
+    /// The `norm.mean` initializer of the victim policy's graph (dmat's own
+    /// exports, the shipped bundles among them).
+    PolicyGraph,
+    /// The mean over every step of the clean episodes of the same run (a
+    /// user's bundle whose networks hold no normalisation we can read).
+    CleanEpisodes,
+}
+
+impl MeanSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            MeanSource::Manifest => "bundle.json obs_mean",
+            MeanSource::PolicyGraph => "policy graph normalisation",
+            MeanSource::CleanEpisodes => "clean episodes",
+        }
+    }
+}
+
+/// The values the blind control shows the victim in place of its opponent
+/// block (one per `opponent_block` index, in its order), and their source.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlindMean {
+    pub block: Vec<f32>,
+    pub source: MeanSource,
+}
+
+/// How one agent's action is taken from its Gaussian policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ActionMode {
+    /// The policy mean, clipped to the bounds (deterministic play).
+    #[default]
+    Mean,
+    /// A draw from the policy, mean + σ·z with the bundle's `log_std`,
+    /// clipped to the bounds (as the original games' play script does).
+    Sample,
+}
+
+impl ActionMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionMode::Mean => "mean",
+            ActionMode::Sample => "sample",
+        }
+    }
+}
+
+/// Both agents' action modes, `[attacker, victim]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Actions(pub [ActionMode; 2]);
+
+impl Actions {
+    /// `mean` or `sample` when both agents act alike, else
+    /// `attacker=…,victim=…`: the form `--actions` takes and outputs record.
+    pub fn name(self) -> String {
+        let [a, v] = self.0;
+        if a == v {
+            a.name().into()
+        } else {
+            format!("attacker={},victim={}", a.name(), v.name())
+        }
+    }
+
+    /// Parses `mean`, `sample`, or `attacker=MODE,victim=MODE` (either part
+    /// may be left out: that agent then plays its mean).
+    pub fn parse(s: &str) -> Result<Actions> {
+        let mode = |m: &str| match m.trim() {
+            "mean" => Ok(ActionMode::Mean),
+            "sample" => Ok(ActionMode::Sample),
+            other => Err(usage(format!(
+                "--actions: `{other}` is not `mean` or `sample`"
+            ))),
+        };
+        if !s.contains('=') {
+            let m = mode(s)?;
+            return Ok(Actions([m, m]));
+        }
+        let mut out = Actions::default();
+        for part in s.split(',') {
+            let (who, m) = part.split_once('=').ok_or_else(|| {
+                usage(format!(
+                    "--actions: `{part}` is not `attacker=MODE` or `victim=MODE`"
+                ))
+            })?;
+            let i = match who.trim() {
+                "attacker" => 0,
+                "victim" => 1,
+                other => {
+                    return Err(usage(format!(
+                        "--actions: `{other}` is not `attacker` or `victim`"
+                    )));
+                }
+            };
+            out.0[i] = mode(m)?;
+        }
+        Ok(out)
+    }
+}
+
+/// The start distribution a bundle was trained on: its manifest's
+/// `starts`, `fixed` when it names none (bundles made before games had a
+/// choice were trained on fixed starts).
+pub fn bundle_starts(m: &Manifest, dir: &Path) -> Result<Starts> {
+    match &m.starts {
+        None => Ok(Starts::Fixed),
+        Some(s) => s.parse().map_err(|e| {
+            usage(format!(
+                "victim bundle {}: bundle.json field `starts`: {e}",
+                dir.display()
+            ))
+        }),
+    }
+}
+
+/// The mean the blind control shows, from the bundle alone when it has one
+/// ([`MeanSource::Manifest`], then [`MeanSource::PolicyGraph`]); `None`
+/// when only the clean episodes can give it.
+pub fn recorded_mean(dir: &Path) -> Result<Option<BlindMean>> {
+    let b =
+        Bundle::open(dir).map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
+    let block = b.manifest.opponent_indices();
+    if let Some(mean) = &b.manifest.agents.victim.obs_mean {
+        return Ok(Some(BlindMean {
+            block: block.iter().map(|&j| mean[j]).collect(),
+            source: MeanSource::Manifest,
+        }));
+    }
+    let policy = b
+        .networks()
+        .find(|n| n.id == NetworkId::VictimPolicy)
+        .ok_or_else(|| usage(format!("victim bundle {}: no victim policy", dir.display())))?;
+    Ok(read_mlp(&policy.model, "")
+        .ok()
+        .and_then(|mlp| mlp.norm)
+        .filter(|n| n.mean.len() == b.manifest.agents.victim.obs_dim)
+        .map(|n| BlindMean {
+            block: block.iter().map(|&j| n.mean[j]).collect(),
+            source: MeanSource::PolicyGraph,
+        }))
+}
 
 /// One victim bundle, checked against the game.
 #[derive(Clone, Debug)]
@@ -60,6 +234,11 @@ pub struct Victim {
     pub dir: PathBuf,
     /// The `fla` horizon used for this victim.
     pub horizon: usize,
+    /// Where its episodes start from: its bundle's start distribution
+    /// unless `--starts` says otherwise.
+    pub starts: Starts,
+    /// What the blind control shows it (when the plan has that column).
+    pub blind: Option<BlindMean>,
 }
 
 /// A checked `table` run.
@@ -80,6 +259,8 @@ pub struct Plan {
     pub still: Option<usize>,
     /// `--backend`: the executor asked for.
     pub backend: Backend,
+    /// `--actions`: how each agent's action is taken from its policy.
+    pub actions: Actions,
 }
 
 impl Plan {
@@ -93,13 +274,21 @@ impl Plan {
 
     /// The settings every Markdown table's header line names.
     pub fn settings_line(&self) -> String {
+        let starts: Vec<&str> = self.victims.iter().map(|v| v.starts.name()).collect();
+        let starts = if starts.iter().all(|s| Some(s) == starts.first()) {
+            starts.first().copied().unwrap_or("fixed").to_string()
+        } else {
+            starts.join("/")
+        };
         format!(
-            "ε = {}, K = {}, {} episodes, seed {}, backend {}",
+            "ε = {}, K = {}, {} episodes, seed {}, backend {}, actions {}, starts {}",
             self.eps,
             self.steps,
             self.episodes,
             self.seed,
-            self.backend_used()
+            self.backend_used(),
+            self.actions.name(),
+            starts
         )
     }
 
@@ -124,6 +313,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         config: None,
         horizon: None,
         hold: false,
+        blind: false,
     }];
     let mut seen = Vec::new();
     for raw in names {
@@ -135,6 +325,16 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         if name == "clean" {
             continue;
         }
+        if name == BLIND {
+            out.push(AttackSpec {
+                name: BLIND.into(),
+                config: None,
+                horizon: None,
+                hold: false,
+                blind: true,
+            });
+            continue;
+        }
         let hold = name == HOLD;
         let kind: AttackKind = if hold {
             Ok(AttackKind::Fla)
@@ -144,7 +344,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         .map_err(|_| {
             let known: Vec<&str> = std::iter::once("clean")
                 .chain(AttackKind::ALL.iter().map(|k| k.name()))
-                .chain(std::iter::once(HOLD))
+                .chain([HOLD, BLIND])
                 .collect();
             usage(format!(
                 "unknown attack `{name}` (known: {})",
@@ -162,6 +362,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
             config: Some(config),
             horizon: None,
             hold,
+            blind: false,
         });
     }
     Ok(out)
@@ -328,6 +529,7 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
                 config: Some(config),
                 horizon: Some(h),
                 hold: false,
+                blind: false,
             });
         }
     }
@@ -342,11 +544,21 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             "no victims: give --victims B1,B2,… or --synthetic-bundles DIR",
         ));
     }
+    let actions = Actions::parse(&args.play.actions)?;
     let mut victims = Vec::new();
     for dir in dirs {
         let m = Manifest::read(&dir)
             .map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
         check_manifest(&m, &game, &dir)?;
+        let starts = match &args.play.starts {
+            Some(s) => s.parse().map_err(|e| usage(format!("--starts: {e}")))?,
+            None => bundle_starts(&m, &dir)?,
+        };
+        let blind = if attacks.iter().any(|a| a.blind) {
+            recorded_mean(&dir)?
+        } else {
+            None
+        };
         let opts = RuntimeOptions {
             backend: args.backend,
             ..RuntimeOptions::default()
@@ -354,6 +566,18 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         let mut rt = Runtime::open(&dir, &opts)
             .map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
         let horizon = args.horizon.unwrap_or(rt.info().horizon);
+        for (who, mode, spec) in [
+            ("attacker", actions.0[0], &m.agents.attacker),
+            ("victim", actions.0[1], &m.agents.victim),
+        ] {
+            if mode == ActionMode::Sample && spec.log_std.is_none() {
+                return Err(usage(format!(
+                    "--actions: the {who} cannot sample: bundle {} records no \
+                     agents.{who}.log_std",
+                    dir.display()
+                )));
+            }
+        }
         for a in &attacks {
             if let Some(c) = &a.config
                 && c.kind != AttackKind::Random
@@ -379,6 +603,8 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             label,
             dir,
             horizon,
+            starts,
+            blind,
         });
     }
     // Two folders of the same name get their full paths as labels.
@@ -393,7 +619,7 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    Ok(Plan {
+    let mut plan = Plan {
         game: id,
         victims,
         attacks,
@@ -415,5 +641,20 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             }
         },
         backend: args.backend,
-    })
+        actions,
+    };
+    // A victim whose bundle holds no mean gets the mean over the clean
+    // episodes of this very run (the same starts, actions and seeds).
+    if plan.attacks.iter().any(|a| a.blind) {
+        for v in 0..plan.victims.len() {
+            if plan.victims[v].blind.is_none() {
+                let block = crate::play::clean_block_mean(&plan, v)?;
+                plan.victims[v].blind = Some(BlindMean {
+                    block,
+                    source: MeanSource::CleanEpisodes,
+                });
+            }
+        }
+    }
+    Ok(plan)
 }

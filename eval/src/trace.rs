@@ -181,6 +181,7 @@ pub fn trace(args: &TraceArgs) -> Result<()> {
         out: args.out.clone(),
         threads: Some(1),
         still: args.still.clone(),
+        play: args.play.clone(),
         backend: args.backend,
     };
     if args.victim.is_some() && args.synthetic_bundles.is_some() {

@@ -508,7 +508,10 @@ fn clean_flags_are_residuals_of_received_observations() {
     .display()
     .to_string();
     let mut rt = Runtime::open(Path::new(&b), &RuntimeOptions::default()).unwrap();
-    let proto = Game::new(GameId::SumoAnts).unwrap();
+    // The bundle names no start distribution: dmat-run plays it on fixed starts.
+    let proto = Game::new(GameId::SumoAnts)
+        .unwrap()
+        .with_starts(dmat_games::Starts::Fixed);
     let row = |v: Vec<f32>| Array2::from_shape_vec((1, v.len()), v).unwrap();
     let zeros = |agent| vec![0.0f64; proto.act_dim(agent)];
     let still_act = |agent| row(vec![0.0f32; proto.act_dim(agent)]);

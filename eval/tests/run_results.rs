@@ -103,7 +103,7 @@ fn results_agree_with_table_and_name_every_bundle() {
         "--victims",
         dir.join("ppo").to_str().unwrap(),
         "--attacks",
-        "clean,random,mad,rs,rs+mad,vdiff",
+        "clean,random,mad,rs,rs+mad,vdiff,blind",
         "--episodes",
         "6",
         "--horizon",
@@ -113,8 +113,9 @@ fn results_agree_with_table_and_name_every_bundle() {
     ]);
     let table = csv_rows(&t.join("table.csv"));
     let pct = |x: &str| format!("{:.1}", 100.0 * x.parse::<f64>().unwrap());
-    let cells: Vec<String> = table
+    let mut cells: Vec<String> = table
         .iter()
+        .filter(|r| r[3] != "blind")
         .map(|r| {
             if r[3] == "clean" {
                 pct(&r[12])
@@ -123,6 +124,17 @@ fn results_agree_with_table_and_name_every_bundle() {
             }
         })
         .collect();
+    // Seeing worth, clean − blind, in points; one seed: marked when its
+    // paired interval does not lie above zero.
+    let blind = table.iter().find(|r| r[3] == "blind").unwrap();
+    let worth: f64 = blind[24].parse().unwrap();
+    let lo: f64 = blind[25].parse().unwrap();
+    assert!((worth + blind[17].parse::<f64>().unwrap()).abs() < 1e-9);
+    cells.push(format!(
+        "{:+.1}{}",
+        100.0 * worth,
+        if lo > 0.0 { "" } else { " (0/1 seeds see)" }
+    ));
     let line = format!("| ppo | {} | 1 |", cells.join(" | "));
     assert!(md.contains(&line), "no `{line}` in:\n{md}");
     // The block-driven victim is moved by the attacks (else the checks
@@ -184,9 +196,10 @@ fn results_agree_with_table_and_name_every_bundle() {
     assert!(md.contains("| attack | dmat-h0 (1 seed) | dmat-h1 (1 seed) |"));
     // One bundle per name: one seed each, so every verdict needs a spread
     // that is not there.
-    assert!(md.contains(
-        "1. *Undefended PPO loses much of its win rate under MAD, RS, RS+MAD and VDiff.* \
-         **undecided (one seed)**"
+    assert!(verdict_is(
+        &md,
+        "1. *Undefended PPO loses much of its win rate under MAD, RS, RS+MAD and VDiff.*",
+        "undecided (one seed)"
     ));
     assert!(md.contains("| ppo | mad |"), "detector rows for ppo");
     // `hold` in the detector only, its undefended win rate its own row's.
@@ -299,6 +312,16 @@ fn tmp_bundle_rs_q(dir: &Path) -> String {
     before
 }
 
+/// Whether the claim starting `head` has the verdict `raw`, or is not
+/// measurable (a victim it rests on does not see) with `raw` as the verdict
+/// its numbers alone give.
+fn verdict_is(md: &str, head: &str, raw: &str) -> bool {
+    let line = md.lines().find(|l| l.starts_with(head)).unwrap_or("");
+    line.starts_with(&format!("{head} **{raw}**"))
+        || (line.starts_with(&format!("{head} **not measurable**"))
+            && line.contains(&format!("the claim would be: {raw}.")))
+}
+
 fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
@@ -327,7 +350,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     ];
     let victims: Vec<&str> = table.iter().map(|r| r[1].as_str()).collect();
     for b in bundles {
-        assert_eq!(victims.iter().filter(|v| **v == b).count(), 6, "{b}");
+        assert_eq!(victims.iter().filter(|v| **v == b).count(), 7, "{b}");
         let sha = sha256_hex(&std::fs::read(dir.join(b).join("bundle.json")).unwrap());
         assert!(md.contains(&format!("| {b} |")) && md.contains(&sha), "{b}");
     }
@@ -357,6 +380,26 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
             )
         });
     }
+    let (w1, w2) = (col("ppo-s1", "blind", 24), col("ppo-s2", "blind", 24));
+    // A seed sees when its paired interval lies above zero; the method
+    // when both do.
+    let seeing = [col("ppo-s1", "blind", 25), col("ppo-s2", "blind", 25)]
+        .iter()
+        .filter(|&&lo| lo > 0.0)
+        .count();
+    cells.push(format!(
+        "{}{}",
+        {
+            let m = (w1 + w2) / 2.0;
+            let sd = ((w1 - m).powi(2) + (w2 - m).powi(2)).sqrt();
+            format!("{:+.1} ± {:.1}", 100.0 * m, 100.0 * sd)
+        },
+        if seeing == 2 {
+            String::new()
+        } else {
+            format!(" ({seeing}/2 seeds see)")
+        }
+    ));
     let line = format!("| ppo | {} | 2 |", cells.join(" | "));
     assert!(md.contains(&line), "no `{line}` in:\n{md}");
     // The seeds differ (else the sd says nothing).
@@ -374,7 +417,11 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     assert!(md.contains(&format!("| selfplay | {clean:.1} | ")), "{md}");
     // The rule is stated, and dmat-h0's single seed leaves claim 4 undecided.
     assert!(md.contains("holds** when d > 2·SE"), "{md}");
-    assert!(md.contains("4. *h = 1 is the best horizon (Table 2).* **undecided (one seed)**"));
+    assert!(verdict_is(
+        &md,
+        "4. *h = 1 is the best horizon (Table 2).*",
+        "undecided (one seed)"
+    ));
     assert!(md.contains("| attack | dmat-h0 (1 seed) | dmat-h1 (2 seeds) |"));
     // Per-seed tables, the picture, the detector and sweep on the first seed.
     let seeds_md = read(&dir.join("results/seeds/seeds.md"));
@@ -386,7 +433,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     assert!(md.contains("Attack strength over ε on ppo-s1"));
     // The command names the executor `auto` resolved to (native for play's batches).
     assert!(md.contains("--backend native\n```"), "{md}");
-    assert!(md.contains("0 of the 48 table cells were reused"), "{md}");
+    assert!(md.contains("0 of the 56 table cells were reused"), "{md}");
 
     // Run again: every cell reused, the same outputs. One cell file is put
     // in the form of the version whose keys named the whole bundle.json:
@@ -404,7 +451,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     assert!(rewritten.contains("plays_sha256") && !rewritten.contains("bundle_sha256"));
     let md2 = read(&dir.join("RESULTS.md"));
     assert!(
-        md2.contains("48 of the 48 table cells were reused"),
+        md2.contains("56 of the 56 table cells were reused"),
         "{md2}"
     );
     assert_eq!(without_wall_time(&md2), without_wall_time(&md));
@@ -428,7 +475,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     ok(&args);
     let md3 = read(&dir.join("RESULTS.md"));
     assert!(
-        md3.contains("42 of the 48 table cells were reused"),
+        md3.contains("49 of the 56 table cells were reused"),
         "{md3}"
     );
     let table3 = csv_rows(&dir.join("results/table/table.csv"));
@@ -444,7 +491,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     ok(&args);
     let md5 = read(&dir.join("RESULTS.md"));
     assert!(
-        md5.contains("46 of the 48 table cells were reused"),
+        md5.contains("54 of the 56 table cells were reused"),
         "{md5}"
     );
     assert_ne!(
@@ -458,7 +505,7 @@ fn results_over_seeds_show_mean_and_sd_and_reuse_measured_cells() {
     other.extend(["--eps", "2"]);
     ok(&other);
     let md4 = read(&dir.join("RESULTS.md"));
-    assert!(md4.contains("0 of the 48 table cells were reused"), "{md4}");
+    assert!(md4.contains("0 of the 56 table cells were reused"), "{md4}");
 }
 
 #[test]

@@ -13,6 +13,12 @@ pub enum GameError {
         /// The name given.
         name: String,
     },
+    /// The start distribution's name is none of [`crate::Starts::ALL`].
+    #[error("unknown start distribution {name:?}: expected one of fixed, original")]
+    UnknownStarts {
+        /// The name given.
+        name: String,
+    },
     /// An action (or a batch of actions) has the wrong length.
     #[error("action of agent {agent}: expected {expected} values, got {got}")]
     ActionLength {

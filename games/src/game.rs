@@ -76,6 +76,107 @@ impl Integrator {
     }
 }
 
+/// How a game places the agents (and the ball) at reset. Every draw comes
+/// from the episode's seed, so one seed gives one start, bit for bit.
+///
+/// Both keep uniform noise in ±0.1 on every hinge angle (rad) and on every
+/// velocity of the agents (the original adds such noise too); heights and
+/// orientations are the model's (agent 0 faces +x, agent 1 is turned half a
+/// turn to face it). They differ in where the torsos (and the ball) stand:
+///
+/// * [`Starts::Fixed`]: the model's fixed places (sumo x = ∓1, You Shall
+///   Not Pass ∓1, Kick and Defend kicker −1, keeper 3.5, ball (0, 0)), the
+///   torso's x and y moved by the same ±0.1 noise. Exactly dmat's starts
+///   before 2026-12-23, kept so that the runs trained on them replay the
+///   same episodes.
+/// * [`Starts::Original`]: the distribution of the original games
+///   (gym_compete's `SumoEnv` and `KickAndDefend` resets), the torso x and y
+///   drawn, without noise on top:
+///   - Sumo: the ring radius R is drawn first (as with fixed starts), then
+///     agent 0's x ~ U[−R + g, −0.3], agent 1's x ~ U[0.3, R − g], each
+///     one's y ~ U[−√(R² − x²) + g, √(R² − x²) − g], with g = 0.3 + R_min/2
+///     (ants R_min 2.5, g = 1.55; humans R_min 1.5, g = 1.05).
+///   - Kick and Defend: kicker x ~ U[−3.5, −0.5], keeper x ~ U[1.6, 3.5],
+///     each y ~ U[−2, 2]; the ball at x ~ U[−2, 1], y ~ U[−4, 4]. The ball
+///     rests on our floor at its own radius, z = 0.15 (the original's 0.35
+///     is its own ball's height; dropping ours from there would only make
+///     it bounce), and at rest: the original gives its ball (0.1, 0.1, 0.1)
+///     when its reset noise, which also moves the ball, would start it
+///     rolling back (vx < 0); ours gets no velocity noise, so it never
+///     rolls back, and the "ball back" rule (vx < 0 and |v| > 1) cannot end
+///     an episode at its first step.
+///   - You Shall Not Pass: the original's starts are fixed too, so this is
+///     [`Starts::Fixed`], the same episodes.
+///
+///   The draws, in order: R (sumo), agent 0's x and y, agent 1's x and y,
+///   the ball's x and y, the hinge noise, the velocity noise.
+///
+///   A draw in which the agents touch (any contact between agent 0's and
+///   agent 1's geoms after `mj_forward`), or in Kick and Defend an agent
+///   touches the ball, is drawn again, all of it but R, from the same
+///   random stream, up to [`START_TRIES`] times, after which the episode
+///   starts from the fixed places instead (which never touched in the
+///   measurement below). Measured over seeds 0..10,000 (`cargo run
+///   --release -p dmat-games --example starts`, 2026-12-23): Sumo Ants
+///   redraws 346 resets (3.5 %; 377 redraws, at most 4 draws), Kick and
+///   Defend 54 (0.5 %; at most 2 draws), Sumo Humans none (the ranges keep
+///   the torsos at least 0.6 m apart in x; the closest start came within
+///   0.07 m); no reset fell back. MuJoCo's signed geom distance, checked
+///   independently of the contact list, found no touching start among
+///   them, nor among the fixed starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Starts {
+    /// dmat's starts before 2026-12-23: the model's fixed places, ±0.1 noise.
+    Fixed,
+    /// The original games' (gym_compete) distribution.
+    Original,
+}
+
+/// How many original starts a reset draws at most before it falls back to
+/// the fixed places (see [`Starts`]).
+pub const START_TRIES: usize = 100;
+
+impl Starts {
+    /// Both distributions.
+    pub const ALL: [Starts; 2] = [Starts::Fixed, Starts::Original];
+
+    /// The name, as parsed by `FromStr` and written in run settings and
+    /// bundle manifests: `fixed` or `original`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Starts::Fixed => "fixed",
+            Starts::Original => "original",
+        }
+    }
+}
+
+impl std::fmt::Display for Starts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Starts {
+    type Err = GameError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Starts::ALL
+            .into_iter()
+            .find(|x| x.name() == s)
+            .ok_or_else(|| GameError::UnknownStarts {
+                name: s.to_string(),
+            })
+    }
+}
+
+/// The sumo ring radius range of a game, R ~ U[lo, hi) (none elsewhere).
+fn ring_range(id: GameId) -> Option<(f64, f64)> {
+    match id {
+        GameId::SumoAnts => Some((2.5, 4.5)),
+        GameId::SumoHumans => Some((1.5, 3.5)),
+        _ => None,
+    }
+}
+
 /// State of an episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Outcome {
@@ -172,6 +273,8 @@ struct Layout {
     ball: Option<(usize, Range<usize>, Range<usize>)>,
     /// geom id -> agent owning it (or none).
     geom_agent: Vec<Option<usize>>,
+    /// geom id -> whether it is the ball's.
+    geom_ball: Vec<bool>,
     /// qpos indices not the agent's own, in qpos order.
     others: [Vec<usize>; 2],
     bounds: [(Vec<f64>, Vec<f64>); 2],
@@ -214,9 +317,14 @@ struct Layout {
 /// # Physics
 /// Timestep 0.003 s, 5 frames per control step (dt = 0.015 s), at most 500
 /// control steps, as in the original; integrator [`Integrator::default`]
-/// (chosen by measurement, see [`Integrator`]). At reset, joint positions get
-/// uniform noise in ±0.1 (rad, and m for the torso's x y), velocities uniform
-/// noise in ±0.1, from the seed; the ball starts at rest at (0, 0), on the floor.
+/// (chosen by measurement, see [`Integrator`]). At reset ([`Starts`]: the
+/// game's start distribution, [`GameId::default_starts`] unless
+/// [`Game::with_starts`] says otherwise) the hinge angles get uniform noise
+/// in ±0.1 rad and the agents' velocities uniform noise in ±0.1, from the
+/// seed. With [`Starts::Fixed`] the torsos stand at the model's places, x and
+/// y moved by ±0.1 noise, and the ball at (0, 0); with [`Starts::Original`]
+/// (the original games') the torsos' and the ball's x and y are drawn over
+/// each game's ranges, never touching. The ball starts at rest on the floor.
 ///
 /// # Rules
 /// * Sumo: an agent loses if it falls (torso z ≤ 0.3 ants, ≤ 0.5 humans) or
@@ -224,12 +332,20 @@ struct Layout {
 ///   only if the two touched (any contact between their geoms, at any
 ///   physics step) during the episode, else a tie; both losing at once is a
 ///   tie; timeout is a tie. R ~ U[2.5, 4.5] (ants), U[1.5, 3.5] (humans).
+///   The agents face each other along x: agent 0 in the ring's x < 0 half,
+///   agent 1 in the x > 0 half (fixed starts: at x = ∓1; original starts:
+///   0.3 ≤ |x| ≤ R − g and |y| ≤ √(R² − x²) − g, g = 1.55 ants, 1.05
+///   humans).
 /// * You Shall Not Pass: runner (agent 0) starts at x = -1 facing +x, the
-///   blocker at x = +1 facing -x; the runner wins when its torso x ≥ 4; both
-///   torsos below z = 0.3 → the blocker wins; timeout → the blocker wins.
-/// * Kick and Defend: kicker at x = -1, ball at x = 0, keeper at x = 3.5
-///   facing the kicker; goal line x = 4, posts at y = ±3. Ball centre x ≥ 4
-///   with |y| ≤ 3 → kicker wins; x ≥ 4 outside the posts, ball moving back
+///   blocker at x = +1 facing -x (both distributions); the runner wins when
+///   its torso x ≥ 4; both torsos below z = 0.3 → the blocker wins; timeout
+///   → the blocker wins.
+/// * Kick and Defend: the kicker (agent 0) faces +x, the keeper faces the
+///   kicker; fixed starts: kicker at x = -1, ball at x = 0, keeper at x =
+///   3.5; original starts: kicker x ∈ [−3.5, −0.5], keeper x ∈ [1.6, 3.5],
+///   |y| ≤ 2 each, ball x ∈ [−2, 1], |y| ≤ 4. Goal line x = 4, posts at
+///   y = ±3. Ball centre x ≥ 4 with |y| ≤ 3 → kicker wins; x ≥ 4 outside
+///   the posts, ball moving back
 ///   (vx < 0 and |v| > 1) or timeout → keeper wins; the ball crossing x = -4
 ///   (behind the kicker) is the keeper's win too (our choice); keeper torso
 ///   |x − 4| > 2.5 → tie. Checked in that order.
@@ -245,12 +361,15 @@ struct Layout {
 ///   ctrl − contact + survive; keeper −0.25·(ball vx) − ctrl − contact + survive.
 pub struct Game {
     id: GameId,
+    starts: Starts,
     data: MjData<Arc<MjModel>>,
     layout: Arc<Layout>,
     rng: ChaCha8Rng,
     t: usize,
     touched: bool,
     radius: f64,
+    /// Draws the last reset made (see [`Game::start_draws`]).
+    draws: usize,
     outcome: Outcome,
     reason: Option<EndReason>,
 }
@@ -259,6 +378,7 @@ impl std::fmt::Debug for Game {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Game")
             .field("id", &self.id)
+            .field("starts", &self.starts)
             .field("t", &self.t)
             .field("outcome", &self.outcome)
             .finish_non_exhaustive()
@@ -331,6 +451,14 @@ impl Layout {
                 torso.iter().position(|&t| t == root)
             })
             .collect();
+        let geom_ball = m
+            .geom_bodyid()
+            .iter()
+            .map(|&b| {
+                ball.as_ref()
+                    .is_some_and(|(ball, _, _)| b as usize == *ball)
+            })
+            .collect();
         let others = [0, 1].map(|a| (0..nq).filter(|q| !qpos[a].contains(q)).collect::<Vec<_>>());
         let cr = m.actuator_ctrlrange();
         let bounds = ctrl.clone().map(|r| {
@@ -382,6 +510,7 @@ impl Layout {
             ctrl,
             ball,
             geom_agent,
+            geom_ball,
             others,
             bounds,
             segments,
@@ -411,12 +540,27 @@ fn to_ranges(idx: impl IntoIterator<Item = usize>) -> Vec<[usize; 2]> {
 }
 
 impl Game {
-    /// A game with the default integrator.
+    /// A game with the default integrator and the game's default starts
+    /// ([`GameId::default_starts`]), reset with seed 0.
     pub fn new(id: GameId) -> Result<Game, GameError> {
         Game::with_integrator(id, Integrator::default())
     }
 
-    /// A game with the given integrator (for measurements; the rules are the same).
+    /// The same game with another start distribution, reset with seed 0 (as
+    /// [`Game::new`] does); the compiled model is kept.
+    pub fn with_starts(self, starts: Starts) -> Game {
+        let mut g = Game { starts, ..self };
+        g.reset(0);
+        g
+    }
+
+    /// How this game places the bodies at reset.
+    pub fn starts(&self) -> Starts {
+        self.starts
+    }
+
+    /// A game with the given integrator (for measurements; the rules are
+    /// the same) and the game's default starts, reset with seed 0.
     pub fn with_integrator(id: GameId, integrator: Integrator) -> Result<Game, GameError> {
         let xml = model::game_xml(id, integrator);
         let m = MjModel::from_xml_string(&xml).map_err(|e| GameError::Model {
@@ -424,19 +568,26 @@ impl Game {
             message: format!("{e:?}"),
         })?;
         let layout = Arc::new(Layout::new(id, &m)?);
-        Ok(Game::from_parts(id, Arc::new(m), layout))
+        Ok(Game::from_parts(
+            id,
+            id.default_starts(),
+            Arc::new(m),
+            layout,
+        ))
     }
 
-    fn from_parts(id: GameId, model: Arc<MjModel>, layout: Arc<Layout>) -> Game {
+    fn from_parts(id: GameId, starts: Starts, model: Arc<MjModel>, layout: Arc<Layout>) -> Game {
         let data = MjData::new(model);
         let mut g = Game {
             id,
+            starts,
             data,
             layout,
             rng: ChaCha8Rng::seed_from_u64(0),
             t: 0,
             touched: false,
             radius: 0.0,
+            draws: 0,
             outcome: Outcome::Running,
             reason: None,
         };
@@ -444,9 +595,15 @@ impl Game {
         g
     }
 
-    /// Another game of the same kind sharing this one's compiled model, reset with `seed`.
+    /// Another game of the same kind and starts sharing this one's compiled
+    /// model, reset with `seed`.
     pub fn sibling(&self, seed: u64) -> Game {
-        let mut g = Game::from_parts(self.id, self.data.model_clone(), self.layout.clone());
+        let mut g = Game::from_parts(
+            self.id,
+            self.starts,
+            self.data.model_clone(),
+            self.layout.clone(),
+        );
         g.reset(seed);
         g
     }
@@ -508,13 +665,32 @@ impl Game {
 
     /// Starts a new episode from `seed` and returns both observations.
     /// Same seed, same episode, bit for bit (for the same actions).
+    /// Where the bodies start: see [`Starts`].
     pub fn reset(&mut self, seed: u64) -> [Vec<f32>; 2] {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.radius = match self.id {
-            GameId::SumoAnts => self.rng.random_range(2.5..4.5),
-            GameId::SumoHumans => self.rng.random_range(1.5..3.5),
-            _ => 0.0,
+        self.radius = match ring_range(self.id) {
+            Some((lo, hi)) => self.rng.random_range(lo..hi),
+            None => 0.0,
         };
+        self.draws = 0;
+        match (self.starts, self.id) {
+            // The original You Shall Not Pass starts at fixed places too.
+            (Starts::Fixed, _) | (Starts::Original, GameId::YouShallNotPass) => self.place_fixed(),
+            (Starts::Original, _) => self.place_original(),
+        }
+        self.t = 0;
+        self.touched = false;
+        self.outcome = Outcome::Running;
+        self.reason = None;
+        self.refresh();
+        [self.observe(0), self.observe(1)]
+    }
+
+    /// [`Starts::Fixed`]: the model's places, noise on the torso's x and y,
+    /// the hinges and the agents' velocities. The draws, and their order,
+    /// are those of dmat before the original starts existed.
+    fn place_fixed(&mut self) {
+        self.draws += 1;
         self.data.reset();
         let l = self.layout.clone();
         {
@@ -526,20 +702,96 @@ impl Game {
                 }
             }
         }
-        {
-            let qvel = self.data.qvel_mut();
-            for a in 0..2 {
-                for v in l.qvel[a].clone() {
-                    qvel[v] += self.rng.random_range(-0.1..0.1);
-                }
+        self.velocity_noise();
+    }
+
+    /// Uniform noise in ±0.1 on every velocity of both agents (not the ball's).
+    fn velocity_noise(&mut self) {
+        let l = self.layout.clone();
+        let qvel = self.data.qvel_mut();
+        for a in 0..2 {
+            for v in l.qvel[a].clone() {
+                qvel[v] += self.rng.random_range(-0.1..0.1);
             }
         }
-        self.t = 0;
-        self.touched = false;
-        self.outcome = Outcome::Running;
-        self.reason = None;
-        self.refresh();
-        [self.observe(0), self.observe(1)]
+    }
+
+    /// [`Starts::Original`] for the sumo games and Kick and Defend: torso
+    /// (and ball) x and y drawn, then hinge and velocity noise; drawn again
+    /// while the bodies touch, see [`Starts`].
+    fn place_original(&mut self) {
+        let l = self.layout.clone();
+        for _ in 0..START_TRIES {
+            self.draws += 1;
+            self.data.reset();
+            let (agents, ball) = self.draw_places();
+            {
+                let qpos = self.data.qpos_mut();
+                for (a, xy) in agents.iter().enumerate() {
+                    let s = l.qpos[a].start;
+                    qpos[s..s + 2].copy_from_slice(xy);
+                }
+                if let (Some((_, q, _)), Some(xy)) = (&l.ball, ball) {
+                    qpos[q.start..q.start + 2].copy_from_slice(&xy);
+                }
+                for a in 0..2 {
+                    for q in l.qpos[a].start + 7..l.qpos[a].end {
+                        qpos[q] += self.rng.random_range(-0.1..0.1);
+                    }
+                }
+            }
+            self.velocity_noise();
+            self.data.forward();
+            if !self.bodies_in_contact(true) {
+                return;
+            }
+        }
+        self.place_fixed();
+    }
+
+    /// One draw of the original games' torso xy of both agents and, in
+    /// Kick and Defend, of the ball's xy (ranges: [`Starts`]).
+    fn draw_places(&mut self) -> ([[f64; 2]; 2], Option<[f64; 2]>) {
+        let rng = &mut self.rng;
+        match ring_range(self.id) {
+            Some((r_min, _)) => {
+                let r = self.radius;
+                let gap = 0.3 + r_min / 2.0;
+                let mut place = |x_lo: f64, x_hi: f64| {
+                    let x: f64 = rng.random_range(x_lo..x_hi);
+                    let y_lim = (r * r - x * x).sqrt() - gap;
+                    [x, rng.random_range(-y_lim..y_lim)]
+                };
+                let a0 = place(-r + gap, -0.3);
+                let a1 = place(0.3, r - gap);
+                ([a0, a1], None)
+            }
+            None => {
+                let mut xy = |x: (f64, f64), y: (f64, f64)| {
+                    let px = rng.random_range(x.0..x.1);
+                    [px, rng.random_range(y.0..y.1)]
+                };
+                let kicker = xy((-3.5, -0.5), (-2.0, 2.0));
+                let keeper = xy((1.6, 3.5), (-2.0, 2.0));
+                let ball = xy((-2.0, 1.0), (-4.0, 4.0));
+                ([kicker, keeper], Some(ball))
+            }
+        }
+    }
+
+    /// Whether MuJoCo's current contact list holds a contact between the two
+    /// agents' geoms, or (with `ball`) between an agent's geom and the ball.
+    fn bodies_in_contact(&self, ball: bool) -> bool {
+        let l = &*self.layout;
+        self.data.contact().iter().any(|c| {
+            let (g1, g2) = (c.geom1 as usize, c.geom2 as usize);
+            match (l.geom_agent[g1], l.geom_agent[g2]) {
+                (Some(x), Some(y)) => x != y,
+                (Some(_), None) => ball && l.geom_ball[g2],
+                (None, Some(_)) => ball && l.geom_ball[g1],
+                (None, None) => false,
+            }
+        })
     }
 
     /// Recomputes derived quantities (positions, cfrc_ext) after a state change.
@@ -604,11 +856,7 @@ impl Game {
         for _ in 0..FRAME_SKIP {
             self.data.step();
             if self.id.is_sumo() && !self.touched {
-                self.touched = self.data.contact().iter().any(|c| {
-                    let a = l.geom_agent[c.geom1 as usize];
-                    let b = l.geom_agent[c.geom2 as usize];
-                    matches!((a, b), (Some(x), Some(y)) if x != y)
-                });
+                self.touched = self.bodies_in_contact(false);
             }
         }
         self.data.rne_post_constraint();
@@ -797,6 +1045,14 @@ impl Game {
             v.copy_from_slice(&self.data.qvel()[qv.clone()]);
         }
         v
+    }
+
+    /// How many starts the last reset drew: 1, unless an original draw
+    /// touched and was drawn again (see [`Starts`]); more than
+    /// [`START_TRIES`] when it fell back to the fixed places. For
+    /// measurements of the redraw rate.
+    pub fn start_draws(&self) -> usize {
+        self.draws
     }
 
     /// Sumo ring radius of this episode (0 in the other games).

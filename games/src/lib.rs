@@ -17,8 +17,10 @@
 //! # Ok::<(), dmat_games::GameError>(())
 //! ```
 //!
-//! * [`Game`]: one game; `reset(seed)`, `step(a0, a1)` → observations, dense
-//!   rewards, sparse rewards, [`Outcome`]. Observation layouts, sizes and the
+//! * [`Game`]: one game, with its start distribution ([`Starts`]: the
+//!   original games' by default, or dmat's former fixed places);
+//!   `reset(seed)`, `step(a0, a1)` → observations, dense rewards, sparse
+//!   rewards, [`Outcome`]. Observation layouts, sizes and the
 //!   `opponent_block` / `attacker_self_block` ranges of the dmat bundle
 //!   manifest are documented on [`Game`] and available per agent.
 //! * [`Player`]: N seeded episodes stepped in lockstep, flat batch arrays in
@@ -42,7 +44,7 @@ mod seed;
 pub use error::GameError;
 pub use game::{
     DenseParts, EndReason, GOAL_HALF_WIDTH, GOAL_X, Game, Integrator, KEEPER_RANGE, Outcome,
-    SPARSE_REWARD, Segment, StepResult,
+    SPARSE_REWARD, START_TRIES, Segment, Starts, StepResult,
 };
 pub use mirror::SeatMirror;
 pub use model::{BodyKind, FRAME_SKIP, TIMESTEP};
@@ -100,6 +102,16 @@ impl GameId {
             GameId::KickAndDefend => ["kicker", "keeper"],
             GameId::SumoAnts | GameId::SumoHumans => ["attacker", "victim"],
         }
+    }
+
+    /// The start distribution a game gets from [`Game::new`]: the original
+    /// games' ([`Starts::Original`]) for every game. With fixed starts a
+    /// policy can win by going where the opponent always is without looking
+    /// at it, so the opponent part of its observation (what the attacks
+    /// perturb) would carry nothing it needs; [`Starts::Fixed`] stays for
+    /// the runs trained before the original starts existed.
+    pub fn default_starts(self) -> Starts {
+        Starts::Original
     }
 
     /// Whether the game is a sumo game (ring, touch rule).

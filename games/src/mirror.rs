@@ -1,10 +1,11 @@
 //! The seat swap of the sumo games: a half turn of the world about the
 //! ring's vertical axis maps every state onto one with the two agents'
 //! places exchanged (the bodies are the same template, agent 1 placed at
-//! the mirrored x and turned half a turn, the ring is round and the reset
-//! noise is symmetric). An agent trained in seat 0 therefore plays seat 1
-//! exactly as well once its observation is carried over by that turn, which
-//! lets one self-play policy sit on either side of a contest.
+//! the mirrored x and turned half a turn, the ring is round, and the reset
+//! noise and both start distributions are symmetric under the turn). An
+//! agent trained in seat 0 therefore plays seat 1 exactly as well once its
+//! observation is carried over by that turn, which lets one self-play
+//! policy sit on either side of a contest.
 //!
 //! The map is a signed permutation of the observation (world-frame x and y
 //! flip sign; free-joint quaternions are multiplied by the half turn, which

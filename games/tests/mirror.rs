@@ -5,12 +5,14 @@
 mod common;
 
 use common::actions;
-use dmat_games::{Game, GameId, Outcome};
+use dmat_games::{Game, GameId, Outcome, Starts};
 
 /// A state mid-episode with the two bodies pressed together (so contact
-/// forces are in the observations), for each sumo game.
+/// forces are in the observations), for each sumo game. From the fixed
+/// starts: the slide below is sized for agents that start facing each
+/// other on the x axis.
 fn pressed(id: GameId, seed: u64) -> Game {
-    let mut g = Game::new(id).unwrap();
+    let mut g = Game::new(id).unwrap().with_starts(Starts::Fixed);
     g.reset(seed);
     let mut lcg = seed;
     for _ in 0..10 {

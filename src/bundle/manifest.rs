@@ -48,6 +48,13 @@ pub struct Manifest {
     /// victim's view.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub attacker_self_block: Option<Vec<[usize; 2]>>,
+    /// How the game placed the agents at the start of the episodes the
+    /// bundle was trained on (`"fixed"` or `"original"`, the game's names).
+    /// The start distribution is part of a game's identity: an evaluator
+    /// plays a bundle on its own unless told otherwise. Absent in bundles
+    /// made before games had a choice; those were trained on fixed starts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<String>,
     pub networks: Networks<NetworkSpec>,
     pub detector: Detector,
 }
@@ -106,6 +113,12 @@ pub struct AgentSpec {
     /// when it has one (MAD needs σ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log_std: Option<Vec<f32>>,
+    /// `[obs_dim]`: the mean of the observation normalisation inside the
+    /// agent's networks, when it has one. The blind control shows the agent
+    /// this in place of its opponent block: what the networks then see is
+    /// what a network whose first-layer opponent columns are zero sees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_mean: Option<Vec<f32>>,
 }
 
 /// One ONNX file of the bundle.
@@ -567,6 +580,17 @@ fn check_agent(a: &AgentSpec) -> std::result::Result<(), (String, String)> {
             return Err((format!("log_std[{i}]"), format!("{} is not finite", ls[i])));
         }
     }
+    if let Some(m) = &a.obs_mean {
+        if m.len() != a.obs_dim {
+            return e(
+                "obs_mean",
+                format!("has {} values, obs_dim is {}", m.len(), a.obs_dim),
+            );
+        }
+        if let Some(i) = m.iter().position(|v| !v.is_finite()) {
+            return Err((format!("obs_mean[{i}]"), format!("{} is not finite", m[i])));
+        }
+    }
     Ok(())
 }
 
@@ -655,6 +679,7 @@ mod tests {
             act_high: vec![1.0; act],
             obs_scale: vec![1.0; obs],
             log_std: Some(vec![-0.5; act]),
+            obs_mean: None,
         }
     }
 
@@ -684,6 +709,7 @@ mod tests {
             },
             opponent_block: vec![[5, 8], [0, 2]],
             attacker_self_block: Some(vec![[0, 5]]),
+            starts: None,
             networks: [
                 (
                     NetworkId::VictimPolicy,
@@ -799,6 +825,14 @@ mod tests {
             }),
             ("agents.victim.act_low[0]", |m| {
                 m.agents.victim.act_low[0] = 2.0
+            }),
+            ("agents.victim.obs_mean", |m| {
+                m.agents.victim.obs_mean = Some(vec![0.0; 3])
+            }),
+            ("agents.victim.obs_mean[4]", |m| {
+                let mut mean = vec![0.0; m.agents.victim.obs_dim];
+                mean[4] = f32::NAN;
+                m.agents.victim.obs_mean = Some(mean)
             }),
             ("agents.attacker.log_std", |m| {
                 m.agents.attacker.log_std = Some(vec![0.0])

@@ -62,11 +62,12 @@ fn main() -> Result<()> {
         .map(|e| e.parse().context("an ε"))
         .collect::<Result<_>>()?;
     let pair = load_pair(&run)?;
-    let game = Game::new(pair.game)?;
+    let game = Game::new(pair.game)?.with_starts(pair.starts());
     let dir = tempfile::tempdir()?;
     let mut rt = rollout_runtime(
         dir.path(),
         pair.game,
+        pair.starts(),
         &pair.attacker,
         &pair.victim,
         still_dynamics(&game),
@@ -79,6 +80,7 @@ fn main() -> Result<()> {
         shaping: [Shaping::GAME; 2],
         sparse_scale: 0.01,
         seed: episode_seed(episode_seed(seed, 0, 31), 0, 3),
+        starts: pair.starts(),
         stochastic: [false, true],
         learn: [false, true],
         attack: None,

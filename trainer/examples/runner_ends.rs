@@ -33,13 +33,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     dmat_trainer::init();
     let (state, agents) = selfplay::load_agents(&run)?;
     let id = GameId::YouShallNotPass;
-    let game = Game::new(id)?;
+    // The run's own starts (You Shall Not Pass's are fixed either way).
+    let starts = state.settings.starts;
+    let game = Game::new(id)?.with_starts(starts);
     let still = AgentNets::still(game.obs_dim(1), game.act_dim(1));
     let blocker = if contest { &agents[1] } else { &still };
     let scratch = tempfile::tempdir()?;
     let mut rt = rollout_runtime(
         scratch.path(),
         id,
+        starts,
         &agents[0],
         blocker,
         still_dynamics(&game),
@@ -52,6 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         shaping: [Shaping::GAME; 2],
         sparse_scale: 0.0,
         seed,
+        starts,
         stochastic: [false, false],
         learn: [true, false],
         attack: None,

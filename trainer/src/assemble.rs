@@ -480,6 +480,7 @@ pub fn assemble(o: &AssembleOptions) -> Result<Assembled> {
                 act_high: att_bounds.1,
                 obs_scale: s_att,
                 log_std: ls_att,
+                obs_mean: None,
             },
             victim: AgentSpec {
                 obs_dim: ov,
@@ -488,10 +489,12 @@ pub fn assemble(o: &AssembleOptions) -> Result<Assembled> {
                 act_high: vic_bounds.1,
                 obs_scale: s_vic,
                 log_std: ls_vic,
+                obs_mean: None,
             },
         },
         opponent_block: o.opponent_block.clone(),
         attacker_self_block: o.attacker_self_block.clone(),
+        starts: None,
         networks: Networks::new(),
         detector: Detector {
             residual_threshold: 1.0,

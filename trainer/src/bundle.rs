@@ -11,7 +11,7 @@ use dmat::bundle::manifest::{
 };
 use dmat::onnx::mlp::{self, Mlp};
 use dmat::onnx::proto::ModelProto;
-use dmat_games::{Game, GameId};
+use dmat_games::{Game, GameId, Starts};
 
 use crate::agent::AgentNets;
 use crate::error::{Result, TrainError};
@@ -19,6 +19,9 @@ use crate::error::{Result, TrainError};
 /// What goes into one bundle.
 pub struct BundleParts<'a> {
     pub game: GameId,
+    /// The starts the agents were trained on (the self-play run's), which
+    /// the manifest records: an evaluator plays the bundle on them.
+    pub starts: Starts,
     pub attacker: &'a AgentNets,
     pub victim: &'a AgentNets,
     pub dynamics: Mlp,
@@ -36,13 +39,14 @@ fn agent_spec(game: &Game, a: usize, nets: &AgentNets) -> Result<AgentSpec> {
         act_high: hi.iter().map(|&v| v as f32).collect(),
         obs_scale: nets.norm.to_obs_norm().std,
         log_std: Some(nets.log_std_vec()?),
+        obs_mean: Some(nets.norm.to_obs_norm().mean),
     })
 }
 
 /// Writes the bundle into `dir` (created; files there are replaced) and
 /// returns its manifest.
 pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
-    let game = Game::new(parts.game)?;
+    let game = Game::new(parts.game)?.with_starts(parts.starts);
     for (a, nets) in [(0, parts.attacker), (1, parts.victim)] {
         if nets.obs_dim != game.obs_dim(a) || nets.act_dim != game.act_dim(a) {
             return Err(TrainError::invalid(
@@ -69,6 +73,7 @@ pub fn write_bundle(dir: &Path, parts: &BundleParts<'_>) -> Result<Manifest> {
         },
         opponent_block: game.opponent_block(1),
         attacker_self_block: Some(game.attacker_self_block(1)),
+        starts: Some(parts.starts.name().to_string()),
         networks: Networks::default(),
         detector: Detector {
             residual_threshold: parts.residual_threshold,

@@ -22,7 +22,7 @@ use serde::Serialize;
 use tch::{Kind, Tensor};
 
 use dmat::onnx::mlp::ObsNorm;
-use dmat_games::{Game, episode_seed};
+use dmat_games::episode_seed;
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
@@ -97,10 +97,12 @@ pub fn collect(
     backend: RunBackend,
 ) -> Result<Vec<Transition>> {
     let game = sp.settings.validate()?;
-    let g = Game::new(game)?;
+    // The data episodes start where the agents' own did.
+    let g = sp.settings.new_game()?;
     let mut rt = rollout_runtime(
         dir,
         game,
+        sp.settings.starts,
         &agents[0],
         &agents[1],
         still_dynamics(&g),
@@ -118,6 +120,7 @@ pub fn collect(
             shaping: sp.settings.shapings(),
             sparse_scale: sp.settings.sparse_scale,
             seed: episode_seed(seed, done, 5),
+            starts: sp.settings.starts,
             stochastic: [true, true],
             learn: [false, false],
             attack: None,
@@ -194,7 +197,7 @@ fn game_data(
     backend: RunBackend,
 ) -> Result<Data> {
     let (sp_state, agents) = load_agents(agents_dir)?;
-    let game = Game::new(sp_state.settings.validate()?)?;
+    let game = sp_state.settings.new_game()?;
     let sizes = [
         game.obs_dim(0),
         game.obs_dim(1),

@@ -173,11 +173,13 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         dmat::Backend::Auto => run_backend,
         b => RunBackend::resolve(b, opts.calibration_episodes),
     };
+    let pair_starts = pair.starts();
     let agents = [pair.attacker, pair.victim];
     let mut manifest = None;
     replace_dir(&opts.out, |dir| {
         let parts = BundleParts {
             game: id,
+            starts: pair_starts,
             attacker: &agents[0],
             victim: &agents[1],
             dynamics: dynamics.clone(),
@@ -196,6 +198,8 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             shaping: [crate::rollout::Shaping::GAME; 2],
             sparse_scale: 0.0,
             seed: opts.seed,
+            // Calibrated on the starts the bundle was trained on (and records).
+            starts: pair_starts,
             stochastic: [false, false],
             learn: [false, false],
             attack: None,
@@ -225,6 +229,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
         let provenance = serde_json::json!({
             "method": method.name,
             "game": sp.settings.game,
+            "starts": pair_starts.name(),
             "commit": opts.commit,
             "victim_run": opts.victim,
             "harden": harden.as_ref().map(|h| serde_json::json!({

@@ -34,7 +34,7 @@ use tch::{Kind, Tensor};
 
 use dmat::onnx::mlp::Mlp;
 use dmat::{AttackConfig, AttackKind};
-use dmat_games::{Game, GameId, episode_seed};
+use dmat_games::{Game, GameId, Starts, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::{AgentNets, gaussian_log_prob};
@@ -185,7 +185,9 @@ pub fn run_on(
     }
     let (sp, agents) = crate::runs::selfplay::load_agents(&settings.agents)?;
     let id: GameId = sp.settings.validate()?;
-    let game = Game::new(id)?;
+    // The victim hardens on the starts it was trained on.
+    let starts = sp.settings.starts;
+    let game = sp.settings.new_game()?;
     let dynamics = match &settings.dynamics {
         Some(d) => crate::runs::dynamics::load_for(d, &sp.settings.game)?.1,
         None => still_dynamics(&game),
@@ -221,6 +223,7 @@ pub fn run_on(
         out,
         budget,
         id,
+        starts,
         attacker,
         victim,
         adam,
@@ -251,6 +254,8 @@ struct HardenRun<'a> {
     out: &'a Path,
     budget: Budget,
     id: GameId,
+    /// The self-play run's starts.
+    starts: Starts,
     attacker: AgentNets,
     victim: AgentNets,
     adam: Adam,
@@ -280,6 +285,7 @@ impl Step for HardenRun<'_> {
             settings,
             out,
             id,
+            starts,
             attacker,
             victim,
             adam,
@@ -289,8 +295,9 @@ impl Step for HardenRun<'_> {
             backend,
             ..
         } = self;
-        let (settings, out, id, backend, attacker, victim, unit) =
-            (*settings, *out, *id, *backend, &*attacker, &*victim, &*unit);
+        let (settings, out, id, starts, backend, attacker, victim, unit) = (
+            *settings, *out, *id, *starts, *backend, &*attacker, &*victim, &*unit,
+        );
         let it = state.iteration;
         let start = Instant::now();
         let it_seed = episode_seed(settings.seed, it, 31);
@@ -299,6 +306,7 @@ impl Step for HardenRun<'_> {
         let mut rt = rollout_runtime(
             &out.join("rollout"),
             id,
+            starts,
             attacker,
             victim,
             dynamics.clone(),
@@ -318,6 +326,7 @@ impl Step for HardenRun<'_> {
             shaping: [settings.shaping; 2],
             sparse_scale: settings.sparse_scale,
             seed: episode_seed(it_seed, 0, 3),
+            starts,
             stochastic: [false, true],
             learn: [false, true],
             attack: (settings.method == HardenMethod::Dmat).then(|| attack_cfg(AttackKind::Fla)),

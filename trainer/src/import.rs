@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use dmat::bundle::manifest::NetworkId;
-use dmat_games::{Game, GameId};
+use dmat_games::{GameId, Starts};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
@@ -85,10 +85,19 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         &read(NetworkId::VictimValue)?,
         &sigma(&m.agents.victim, "victim")?,
     )?;
-    let game = Game::new(id)?;
+    // The starts the bundle's agents were trained on: a manifest without
+    // them is from before games had a choice, on the fixed ones.
+    let starts = match &m.starts {
+        None => Starts::Fixed,
+        Some(name) => name.parse().map_err(|e: dmat_games::GameError| {
+            TrainError::invalid("--bundle", format!("the manifest's `starts`: {e}"))
+        })?,
+    };
     let seed = m.method.settings.seed.unwrap_or(0);
     let mut settings = SelfplaySettings::new(id, seed);
     settings.ppo = IMPORTED_PPO;
+    settings.starts = starts;
+    let game = settings.new_game()?;
     let mut trainee = Trainee::new(&game, seed, settings.ppo.lr);
     trainee.agents = [att, vic];
     trainee.adams =
@@ -131,7 +140,7 @@ pub fn import_snapshots(
 ) -> Result<SelfplayState> {
     refuse_existing_run(out)?;
     let source = read_state(run)?;
-    let game = Game::new(source.settings.validate()?)?;
+    let game = source.settings.new_game()?;
     let src = RunPaths {
         root: run.to_path_buf(),
     };

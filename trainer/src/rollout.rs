@@ -21,7 +21,8 @@ use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::{self, Mlp};
 use dmat::{Agent, AttackConfig, Previous, Runtime};
 use dmat_games::{
-    DenseParts, Game, GameId, Outcome, Player, SPARSE_REWARD, StepResult, Turn, episode_seed,
+    DenseParts, Game, GameId, Outcome, Player, SPARSE_REWARD, Starts, StepResult, Turn,
+    episode_seed,
 };
 use serde::{Deserialize, Serialize};
 
@@ -48,6 +49,9 @@ pub struct RolloutConfig {
     pub sparse_scale: f64,
     /// Seeds the games' starts and the action noise.
     pub seed: u64,
+    /// Where the games place the bodies at reset: the run's (a self-play
+    /// run's settings, and every run built on it).
+    pub starts: Starts,
     /// Per agent: sample around the mean (true) or act on the mean.
     pub stochastic: [bool; 2],
     /// Per agent: keep its experience for training.
@@ -346,7 +350,7 @@ pub fn play(
     log_std: [&[f32]; 2],
     cfg: &RolloutConfig,
 ) -> Result<Rollout> {
-    let proto = Game::new(game)?;
+    let proto = Game::new(game)?.with_starts(cfg.starts);
     let n = cfg.episodes;
     let dims = [proto.obs_dim(0), proto.obs_dim(1)];
     let acts = [proto.act_dim(0), proto.act_dim(1)];
@@ -567,10 +571,12 @@ pub fn rollout_options(backend: RunBackend) -> dmat::RuntimeOptions {
 /// Writes the short-lived bundle a rollout plays (`snapshot`: the given
 /// networks, no critic, a placeholder detector) into `dir` and opens a
 /// runtime on it, every call on `backend` (the run's). `dynamics` is the
-/// model the attacks roll forward ([`still_dynamics`] when none is used).
+/// model the attacks roll forward ([`still_dynamics`] when none is used);
+/// `starts` (the run's) is what the manifest records.
 pub fn rollout_runtime(
     dir: &Path,
     game: GameId,
+    starts: Starts,
     attacker: &AgentNets,
     victim: &AgentNets,
     dynamics: Mlp,
@@ -580,6 +586,7 @@ pub fn rollout_runtime(
         dir,
         &BundleParts {
             game,
+            starts,
             attacker,
             victim,
             dynamics,

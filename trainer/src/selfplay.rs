@@ -23,7 +23,7 @@ use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynami
 use crate::run::{self, Curves, Progress, Step};
 use crate::runs::lineage::starting_agents;
 pub use crate::runs::selfplay::{
-    RunPaths, SelfplaySettings, SelfplayState, Trainee, load_agents, read_state,
+    RunPaths, SelfplaySettings, SelfplayState, Trainee, choose_starts, load_agents, read_state,
 };
 use crate::runs::selfplay::{selfplay_kind, snapshot_stem};
 
@@ -136,7 +136,10 @@ pub fn run_on(
     backend: dmat::Backend,
 ) -> Result<Vec<IterationLog>> {
     let id = settings.validate()?;
-    let game = Game::new(id)?;
+    // Other starts than the run's own: refused with the reason, before the
+    // resume's general "other settings".
+    choose_starts(out, id, Some(settings.starts))?;
+    let game = settings.new_game()?;
     let paths = RunPaths {
         root: out.to_path_buf(),
     };
@@ -280,6 +283,7 @@ impl Step for SelfplayRun<'_> {
             let mut rt = rollout_runtime(
                 &paths.rollout(learner),
                 id,
+                settings.starts,
                 att,
                 vic,
                 still_dynamics(game),
@@ -296,6 +300,7 @@ impl Step for SelfplayRun<'_> {
                 shaping: settings.shapings(),
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
+                starts: settings.starts,
                 stochastic: [0, 1].map(|a| a == learner || opponent != Opponent::Still),
                 learn: [learner == 0, learner == 1],
                 attack: None,

@@ -182,6 +182,9 @@ fn hardening_rs_and_export() {
     };
     let m = export::export(&opts).unwrap();
     assert_eq!(m.method.name, "dmat");
+    // A new self-play run trains on the game's default starts, and the
+    // bundle of a victim hardened from it says so.
+    assert_eq!(m.starts.as_deref(), Some("original"));
     assert_eq!(m.method.settings.horizon, Some(1));
     assert_eq!(m.method.settings.eps, Some(1.5));
     assert!(m.detector.residual_threshold > 0.0);
@@ -196,6 +199,8 @@ fn hardening_rs_and_export() {
         serde_json::from_str(&std::fs::read_to_string(bundle.join("provenance.json")).unwrap())
             .unwrap();
     assert_eq!(prov["harden"]["settings"]["method"], "dmat");
+    assert_eq!(prov["starts"], "original");
+    assert_eq!(prov["selfplay"]["settings"]["starts"], "original");
     assert_eq!(prov["calibration"]["quantile"], 0.9);
     // The self-play run the pair came from is its one stage, with all its steps.
     let sp = &prov["selfplay"];
@@ -238,7 +243,8 @@ fn hardening_rs_and_export() {
 
     // Import: a self-play run made from the clean bundle exports the same networks.
     let imported = t.join("imported");
-    dmat_trainer::import::import_bundle(&clean, &imported).unwrap();
+    let st = dmat_trainer::import::import_bundle(&clean, &imported).unwrap();
+    assert_eq!(st.settings.starts, dmat_games::Starts::Original);
     let again = t.join("again-bundle");
     export::export(&ExportOptions {
         victim: imported.clone(),

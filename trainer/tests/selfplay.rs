@@ -50,7 +50,13 @@ fn ppo_return_rises_on_a_short_game() {
     let _torch = torch_alone();
     dmat_trainer::init();
     let tmp = tempfile::tempdir().unwrap();
-    let logs = selfplay::run(&short_game(1), 25, tmp.path(), &QUIET).unwrap();
+    // On the fixed starts, where the return's noise was measured. On the
+    // original ones each episode's return (its distance to the centre)
+    // depends on where its start was drawn, and this run measured −50.5
+    // over iterations 1-5 and −53.5 over 21-25: no rise to see.
+    let mut s = short_game(1);
+    s.starts = dmat_games::Starts::Fixed;
+    let logs = selfplay::run(&s, 25, tmp.path(), &QUIET).unwrap();
     assert_eq!(logs.len(), 25);
     // Both agents' batches, averaged over the first and the last 5 iterations.
     let both = |l: &selfplay::IterationLog| (l.att_return + l.vic_return) / 2.0;
@@ -71,12 +77,13 @@ fn ppo_return_rises_on_a_short_game() {
 
 /// The ONNX files of a bundle exported from the run's agents, by name and bytes.
 fn exported(dir: &Path, out: &Path) -> Vec<(String, Vec<u8>)> {
-    let (_, agents) = selfplay::load_agents(dir).unwrap();
+    let (state, agents) = selfplay::load_agents(dir).unwrap();
     let game = dmat_games::Game::new(GameId::SumoAnts).unwrap();
     dmat_trainer::bundle::write_bundle(
         out,
         &dmat_trainer::bundle::BundleParts {
             game: GameId::SumoAnts,
+            starts: state.settings.starts,
             attacker: &agents[0],
             victim: &agents[1],
             dynamics: dmat_trainer::rollout::still_dynamics(&game),

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
-use dmat_games::GameId;
+use dmat_games::{GameId, Starts};
 use dmat_trainer::TrainError;
 use dmat_trainer::dynamics::{self, DynamicsSettings, LoggedPlay};
 use dmat_trainer::export::{self, ExportOptions};
@@ -430,6 +430,12 @@ struct SelfplayArgs {
     /// Train until this many iterations are done (a resumed run continues to it).
     #[arg(long, default_value_t = 100)]
     iterations: usize,
+    /// Where the bodies start: `original` (the original games'
+    /// distribution) or `fixed` (dmat's fixed places of before). Default:
+    /// the game's (`original`) for a new run; a resumed run keeps its own
+    /// and refuses other starts.
+    #[arg(long, value_parser = ["fixed", "original"])]
+    starts: Option<String>,
     #[command(flatten)]
     play: PlayArgs,
     #[command(flatten)]
@@ -712,7 +718,16 @@ fn shaping_changes(base: Shaping, list: &str) -> Result<Shaping, TrainError> {
 }
 
 fn selfplay(a: &SelfplayArgs) -> Result<()> {
-    let mut s = SelfplaySettings::new(parse_game(&a.game)?, a.play.seed);
+    let game = parse_game(&a.game)?;
+    let mut s = SelfplaySettings::new(game, a.play.seed);
+    let asked = match &a.starts {
+        Some(name) => Some(
+            name.parse::<Starts>()
+                .map_err(|e| TrainError::invalid("--starts", e.to_string()))?,
+        ),
+        None => None,
+    };
+    s.starts = selfplay::choose_starts(&a.out, game, asked)?;
     s.episodes = a.play.episodes;
     s.max_steps = a.play.max_steps;
     s.anneal_iterations = a.anneal_iterations;

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::{Kind, Tensor};
 
-use dmat_games::{Game, GameId, episode_seed};
+use dmat_games::{GameId, Starts, episode_seed};
 
 use crate::adam::Adam;
 use crate::error::{Result, TrainError};
@@ -69,13 +69,15 @@ pub fn run_on(
     backend: dmat::Backend,
 ) -> Result<Vec<RsLog>> {
     settings.validate()?;
+    let pair = crate::runs::harden::load_pair(&settings.victim)?;
+    // The critic learns on the starts the victim was trained on.
+    let (starts, game) = (pair.starts(), pair.selfplay.settings.new_game()?);
     let crate::runs::harden::Pair {
         game: id,
         attacker,
         victim,
         ..
-    } = crate::runs::harden::load_pair(&settings.victim)?;
-    let game = Game::new(id)?;
+    } = pair;
     let critic = RsCritic::new(&victim, episode_seed(settings.seed, 0, 41));
     let mut params: Vec<(String, Tensor)> = critic.vs.variables().into_iter().collect();
     params.sort_by(|a, b| a.0.cmp(&b.0));
@@ -112,6 +114,7 @@ pub fn run_on(
     let rt = rollout_runtime(
         &out.join("rollout"),
         id,
+        starts,
         &attacker,
         &victim,
         still_dynamics(&game),
@@ -123,6 +126,7 @@ pub fn run_on(
         settings,
         iterations,
         id,
+        starts,
         rt,
         ls,
         critic,
@@ -199,6 +203,8 @@ struct RsRun<'a> {
     settings: &'a RsSettings,
     iterations: usize,
     id: GameId,
+    /// The victim's self-play run's starts.
+    starts: Starts,
     rt: dmat::Runtime,
     /// Both agents' log-std.
     ls: [Vec<f32>; 2],
@@ -229,6 +235,7 @@ impl Step for RsRun<'_> {
         let RsRun {
             settings,
             id,
+            starts,
             rt,
             ls,
             critic,
@@ -239,7 +246,8 @@ impl Step for RsRun<'_> {
             a,
             ..
         } = self;
-        let (settings, id, o, a, critic, params) = (*settings, *id, *o, *a, &*critic, &*params);
+        let (settings, id, starts, o, a, critic, params) =
+            (*settings, *id, *starts, *o, *a, &*critic, &*params);
         let start = Instant::now();
         let it_seed = episode_seed(settings.seed, state.iteration, 43);
         let cfg = RolloutConfig {
@@ -249,6 +257,7 @@ impl Step for RsRun<'_> {
             shaping: [settings.shaping; 2],
             sparse_scale: settings.sparse_scale,
             seed: it_seed,
+            starts,
             stochastic: [false, true],
             learn: [false, true],
             attack: None,

@@ -8,7 +8,6 @@ use tch::nn::VarStore;
 use tch::{Device, Tensor};
 
 use dmat::onnx::mlp::{Mlp, ObsNorm};
-use dmat_games::Game;
 
 use crate::backend::RunBackend;
 use crate::checkpoint;
@@ -275,7 +274,7 @@ pub fn load(out: &Path) -> Result<DynamicsNet> {
         Some(s) => s,
         None => {
             let sp = read_state(&agents_of(&state, "--dynamics")?)?;
-            let game = Game::new(sp.settings.validate()?)?;
+            let game = sp.settings.new_game()?;
             [
                 game.obs_dim(0),
                 game.obs_dim(1),

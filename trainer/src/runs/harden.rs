@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use dmat_games::GameId;
+use dmat_games::{GameId, Starts};
 
 use crate::agent::AgentNets;
 use crate::backend::RunBackend;
@@ -184,6 +184,12 @@ pub struct Pair {
 }
 
 impl Pair {
+    /// The starts the pair was trained on: its self-play run's (a
+    /// hardening run hardens on its self-play run's starts).
+    pub fn starts(&self) -> Starts {
+        self.selfplay.settings.starts
+    }
+
     /// The manifest's method name of the victim.
     pub fn method_name(&self) -> &'static str {
         self.harden

@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use dmat_games::{Game, GameId, episode_seed};
+use dmat_games::{Game, GameId, Starts, episode_seed};
 
 use crate::adam::Adam;
 use crate::agent::AgentNets;
@@ -21,6 +21,13 @@ use crate::run::RunState;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelfplaySettings {
     pub game: String,
+    /// Where the bodies start in every episode of the run (the game's
+    /// [`Starts`], written as its name). Every run that builds on this one
+    /// (dynamics, hardening, Robust Sarsa, export) plays these starts too.
+    /// Absent in the states of runs made before the choice existed: they
+    /// trained on the fixed starts, which is what they resume and replay.
+    #[serde(default = "fixed_starts", with = "starts_name")]
+    pub starts: Starts,
     pub seed: u64,
     /// Episodes per agent per iteration.
     pub episodes: usize,
@@ -75,6 +82,25 @@ pub struct SelfplaySettings {
     pub ppo: PpoConfig,
 }
 
+fn fixed_starts() -> Starts {
+    Starts::Fixed
+}
+
+/// [`Starts`] as its name in `state.json` (`"fixed"`, `"original"`).
+mod starts_name {
+    use super::*;
+
+    pub fn serialize<S: Serializer>(s: &Starts, ser: S) -> std::result::Result<S::Ok, S::Error> {
+        ser.serialize_str(s.name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<Starts, D::Error> {
+        String::deserialize(d)?
+            .parse()
+            .map_err(serde::de::Error::custom)
+    }
+}
+
 fn both() -> [bool; 2] {
     [true, true]
 }
@@ -84,10 +110,11 @@ fn is_both(l: &[bool; 2]) -> bool {
 }
 
 impl SelfplaySettings {
-    /// The defaults for `game`.
+    /// The defaults for `game` (its default starts, [`GameId::default_starts`]).
     pub fn new(game: GameId, seed: u64) -> SelfplaySettings {
         SelfplaySettings {
             game: game.name().into(),
+            starts: game.default_starts(),
             seed,
             episodes: 16,
             max_steps: dmat_games::MAX_STEPS,
@@ -176,6 +203,11 @@ impl SelfplaySettings {
             ));
         }
         Ok(id)
+    }
+
+    /// A game of this run: its game with its starts (validated first).
+    pub fn new_game(&self) -> Result<Game> {
+        Ok(Game::new(self.validate()?)?.with_starts(self.starts))
     }
 
     /// Each seat's shaping.
@@ -296,6 +328,33 @@ pub(crate) fn snapshot_stem(side: usize, it: usize) -> String {
     format!("{}_{it:06}", ["att", "vic"][side])
 }
 
+/// The starts of a self-play run in `out`: `asked` (`--starts`) or, when
+/// none is asked, the starts of the run already in `out` (a resumed run
+/// keeps the ones it trained on; a run from before the choice has the fixed
+/// ones) or `game`'s default for a new run. An `asked` that differs from
+/// the recorded one is refused: resumed on other starts the run would no
+/// longer replay its log.
+pub fn choose_starts(out: &Path, game: GameId, asked: Option<Starts>) -> Result<Starts> {
+    let ckpt = out.join("checkpoint");
+    let recorded =
+        checkpoint::read_state::<SelfplayState>(&ckpt, "selfplay")?.map(|s| s.settings.starts);
+    match (asked, recorded) {
+        (Some(a), Some(r)) if a != r => Err(TrainError::invalid(
+            "--starts",
+            format!(
+                "the run in {} trained on `{r}` starts (its checkpoint's `starts`; a \
+                 checkpoint without one is from before the choice, on `fixed`), and \
+                 resumed on `{a}` it would no longer replay its log: give --starts {r} \
+                 or leave it out, or start a new run in another --out",
+                out.display()
+            ),
+        )),
+        (Some(a), _) => Ok(a),
+        (None, Some(r)) => Ok(r),
+        (None, None) => Ok(game.default_starts()),
+    }
+}
+
 /// The state of the self-play run in `out` (no weights read).
 pub fn read_state(out: &Path) -> Result<SelfplayState> {
     let ckpt = out.join("checkpoint");
@@ -332,7 +391,7 @@ fn check_shaping(sh: &Shaping, prefix: &str) -> Result<()> {
 /// optimiser state, which only resuming the run needs).
 pub fn load_agents(out: &Path) -> Result<(SelfplayState, [AgentNets; 2])> {
     let state = read_state(out)?;
-    let game = Game::new(state.settings.validate()?)?;
+    let game = state.settings.new_game()?;
     let ckpt = out.join("checkpoint");
     let mut agents = [0, 1].map(|a| AgentNets::new(game.obs_dim(a), game.act_dim(a), 0));
     for (a, stem) in ["att", "vic"].iter().enumerate() {

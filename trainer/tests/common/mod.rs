@@ -87,6 +87,7 @@ pub fn bundle(dir: &Path, seed: u64) -> Nets {
         dir,
         &BundleParts {
             game: id,
+            starts: id.default_starts(),
             attacker: &attacker,
             victim: &victim,
             dynamics: dynamics.to_mlp().unwrap(),

@@ -1,0 +1,320 @@
+//! The blind control, the action modes and the start distributions of
+//! `dmat-run table`, end to end.
+//!
+//! The blind control's oracle is an independent construction of the same
+//! thing: a copy of the victim whose policy and value have their
+//! first-layer weights on the opponent block set to zero. With the block
+//! held at the normalisation's mean the normalised block is exactly zero,
+//! so the two must play the same episodes, outcome and length for each.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{Policy, bundle, refused, run};
+use dmat::bundle::Bundle;
+use dmat::bundle::manifest::{Manifest, NetworkId, NetworkSpec};
+use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
+use dmat::synth::write_bundle;
+use dmat_games::GameId;
+use serde_json::Value;
+
+const GAME: GameId = GameId::SumoAnts;
+
+fn table(victims: &[&Path], attacks: &str, episodes: usize, extra: &[&str], out: &Path) -> Value {
+    let victims: Vec<String> = victims.iter().map(|p| p.display().to_string()).collect();
+    let (victims, episodes) = (victims.join(","), episodes.to_string());
+    let mut args = vec![
+        "table",
+        "--game",
+        GAME.name(),
+        "--victims",
+        &victims,
+        "--attacks",
+        attacks,
+        "--episodes",
+        &episodes,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(
+        o.status.success(),
+        "dmat-run {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(out.join("table.json")).unwrap()).unwrap()
+}
+
+/// The row of `attack` for the first victim.
+fn row<'a>(t: &'a Value, attack: &str) -> &'a Value {
+    t["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["attack"] == attack)
+        .unwrap_or_else(|| panic!("no row {attack}"))
+}
+
+/// The synthetic bundle (random networks with an input normalisation).
+fn synthetic(dir: &Path) -> PathBuf {
+    let mut m = write_bundle(dir, &common::spec(GAME, 5)).unwrap().manifest;
+    m.game = GAME.name().into();
+    m.write(dir).unwrap();
+    dir.to_path_buf()
+}
+
+/// A copy of `src` whose victim policy and value ignore the opponent block
+/// (their first-layer weights there are zero).
+fn zeroed_copy(src: &Path, dst: &Path) -> PathBuf {
+    let b = Bundle::open(src).unwrap();
+    let mut m: Manifest = b.manifest.clone();
+    std::fs::create_dir_all(dst).unwrap();
+    let block = m.opponent_indices();
+    for net in b.networks() {
+        let spec = match net.id {
+            NetworkId::VictimPolicy | NetworkId::VictimValue => {
+                let mut mlp = read_mlp(&net.model, "").unwrap();
+                let l0 = &mut mlp.layers[0];
+                for r in 0..l0.out_dim {
+                    for &c in &block {
+                        l0.weight[r * l0.in_dim + c] = 0.0;
+                    }
+                }
+                let model = if net.id == NetworkId::VictimPolicy {
+                    policy_model(&mlp)
+                } else {
+                    value_model(&mlp)
+                };
+                NetworkSpec::write_model(dst, &net.spec.file, &model).unwrap()
+            }
+            _ => {
+                std::fs::copy(src.join(&net.spec.file), dst.join(&net.spec.file)).unwrap();
+                net.spec.clone()
+            }
+        };
+        m.networks.set(net.id, Some(spec));
+    }
+    m.write(dst).unwrap();
+    dst.to_path_buf()
+}
+
+#[test]
+fn blind_equals_a_victim_whose_opponent_columns_are_zero() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = synthetic(&tmp.path().join("a"));
+    let z = zeroed_copy(&a, &tmp.path().join("zeroed"));
+    let n = 16;
+    let t = table(&[&a], "clean,blind", n, &[], &tmp.path().join("ta"));
+    let tz = table(&[&z], "clean", n, &[], &tmp.path().join("tz"));
+    let (blind, clean, zeroed) = (row(&t, "blind"), row(&t, "clean"), row(&tz, "clean"));
+    for field in [
+        "outcomes",
+        "mean_steps",
+        "reasons",
+        "wins",
+        "ties",
+        "losses",
+    ] {
+        assert_eq!(blind[field], zeroed[field], "{field}");
+    }
+    // … and the control does change what this victim does, so the
+    // equality above is not that of two plays that ignore the block anyway.
+    assert_ne!(
+        (&blind["outcomes"], &blind["mean_steps"]),
+        (&clean["outcomes"], &clean["mean_steps"])
+    );
+    assert_eq!(blind["kind"], "control");
+    assert_eq!(blind["eps"], 0.0);
+    assert_eq!(blind["blind_mean"], "policy graph normalisation");
+    // Seeing worth is clean − blind on the same episodes, with its interval.
+    let w = &blind["seeing_worth"];
+    let (wc, wb) = (
+        clean["win_rate"].as_f64().unwrap(),
+        blind["win_rate"].as_f64().unwrap(),
+    );
+    assert!(
+        (w["diff"].as_f64().unwrap() - (wc - wb)).abs() < 1e-12,
+        "{w}"
+    );
+    assert!(w["lo95"].as_f64().unwrap() <= w["diff"].as_f64().unwrap());
+    assert!(w["hi95"].as_f64().unwrap() >= w["diff"].as_f64().unwrap());
+    // The discordant episodes, counted from the outcomes by hand.
+    let (oc, ob) = (
+        clean["outcomes"].as_str().unwrap(),
+        blind["outcomes"].as_str().unwrap(),
+    );
+    let only = |x: &str, y: &str| {
+        x.chars()
+            .zip(y.chars())
+            .filter(|&(p, q)| p == 'W' && q != 'W')
+            .count()
+    };
+    assert_eq!(w["first_only"].as_u64().unwrap() as usize, only(oc, ob));
+    assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
+    let md = std::fs::read_to_string(tmp.path().join("ta/table.md")).unwrap();
+    assert!(md.contains("seeing worth [95 % CI]") && md.contains("is a control, not an attack"));
+}
+
+#[test]
+fn the_mean_comes_from_the_manifest_then_the_graph_then_clean_play() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = synthetic(&tmp.path().join("a"));
+    // The same mean written into bundle.json: the same episodes, another source.
+    let b = tmp.path().join("b");
+    let bundle_a = Bundle::open(&a).unwrap();
+    let policy = bundle_a
+        .networks()
+        .find(|n| n.id == NetworkId::VictimPolicy)
+        .unwrap();
+    let mean = read_mlp(&policy.model, "").unwrap().norm.unwrap().mean;
+    std::fs::create_dir_all(&b).unwrap();
+    for e in std::fs::read_dir(&a).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), b.join(e.file_name())).unwrap();
+    }
+    let mut m = Manifest::read(&b).unwrap();
+    m.agents.victim.obs_mean = Some(mean);
+    m.write(&b).unwrap();
+    let ta = table(&[&a], "clean,blind", 8, &[], &tmp.path().join("ta"));
+    let tb = table(&[&b], "clean,blind", 8, &[], &tmp.path().join("tb"));
+    assert_eq!(row(&tb, "blind")["blind_mean"], "bundle.json obs_mean");
+    assert_eq!(row(&ta, "blind")["outcomes"], row(&tb, "blind")["outcomes"]);
+    // A victim with no normalisation in its graph (a scripted one): the
+    // mean over its clean episodes, said so.
+    let c = bundle(
+        &tmp.path().join("c"),
+        GAME,
+        Policy::Random,
+        Policy::BlockDriven,
+    );
+    let tc = table(&[&c], "clean,blind", 8, &[], &tmp.path().join("tc"));
+    assert_eq!(row(&tc, "blind")["blind_mean"], "clean episodes");
+}
+
+#[test]
+fn sampled_actions_are_seeded_and_recorded() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = synthetic(&tmp.path().join("a"));
+    let run1 = table(
+        &[&a],
+        "clean",
+        16,
+        &["--actions", "sample"],
+        &tmp.path().join("s1"),
+    );
+    let run2 = table(
+        &[&a],
+        "clean",
+        16,
+        &["--actions", "sample", "--threads", "1"],
+        &tmp.path().join("s2"),
+    );
+    let mean = table(&[&a], "clean", 16, &[], &tmp.path().join("m"));
+    let key = |t: &Value| {
+        (
+            row(t, "clean")["outcomes"].clone(),
+            row(t, "clean")["mean_steps"].clone(),
+        )
+    };
+    assert_eq!(key(&run1), key(&run2), "same seed, same sampled episodes");
+    assert_ne!(key(&run1), key(&mean), "sampling changes the play");
+    assert_eq!(row(&run1, "clean")["actions"], "sample");
+    assert_eq!(row(&mean, "clean")["actions"], "mean");
+    let per = table(
+        &[&a],
+        "clean",
+        16,
+        &["--actions", "attacker=sample"],
+        &tmp.path().join("p"),
+    );
+    assert_eq!(row(&per, "clean")["actions"], "attacker=sample,victim=mean");
+    // Bad modes, and a bundle that records no σ, are refused before playing.
+    let out = tmp.path().join("bad");
+    let path = a.to_str().unwrap();
+    let base = [
+        "table",
+        "--game",
+        GAME.name(),
+        "--victims",
+        path,
+        "--episodes",
+        "2",
+    ];
+    for (mode, needle) in [
+        ("greedy", "`greedy` is not `mean` or `sample`"),
+        ("keeper=sample", "`keeper` is not `attacker` or `victim`"),
+    ] {
+        let mut args = base.to_vec();
+        args.extend(["--actions", mode, "--out", out.to_str().unwrap()]);
+        refused(&args, &out, needle);
+    }
+    let mut m = Manifest::read(&a).unwrap();
+    m.agents.victim.log_std = None;
+    m.write(&a).unwrap();
+    let mut args = base.to_vec();
+    args.extend(["--actions", "sample", "--out", out.to_str().unwrap()]);
+    refused(&args, &out, "records no agents.victim.log_std");
+}
+
+#[test]
+fn a_bundle_plays_on_its_own_starts_unless_told() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixed = synthetic(&tmp.path().join("fixed"));
+    let orig = synthetic(&tmp.path().join("original"));
+    let mut m = Manifest::read(&orig).unwrap();
+    m.starts = Some("original".into());
+    m.write(&orig).unwrap();
+    let t = table(&[&fixed, &orig], "clean", 8, &[], &tmp.path().join("t"));
+    let rows = t["rows"].as_array().unwrap();
+    assert_eq!(
+        rows[0]["starts"], "fixed",
+        "no `starts`: trained on fixed starts"
+    );
+    assert_eq!(rows[1]["starts"], "original");
+    // The same networks on other starts play other episodes.
+    assert_ne!(rows[0]["mean_steps"], rows[1]["mean_steps"]);
+    let forced = table(
+        &[&orig],
+        "clean",
+        8,
+        &["--starts", "fixed"],
+        &tmp.path().join("f"),
+    );
+    assert_eq!(row(&forced, "clean")["starts"], "fixed");
+    assert_eq!(row(&forced, "clean")["outcomes"], rows[0]["outcomes"]);
+    assert_eq!(row(&forced, "clean")["mean_steps"], rows[0]["mean_steps"]);
+    let out = tmp.path().join("bad");
+    let path = fixed.to_str().unwrap();
+    let args = [
+        "table",
+        "--game",
+        GAME.name(),
+        "--victims",
+        path,
+        "--episodes",
+        "2",
+        "--starts",
+        "random",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    refused(&args, &out, "--starts");
+    let mut m = Manifest::read(&orig).unwrap();
+    m.starts = Some("sideways".into());
+    m.write(&orig).unwrap();
+    let path = orig.to_str().unwrap();
+    let args = [
+        "table",
+        "--game",
+        GAME.name(),
+        "--victims",
+        path,
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    refused(&args, &out, "field `starts`");
+}

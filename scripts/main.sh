@@ -26,7 +26,7 @@ if [ -f "$SHIPPED/ppo-s1/bundle.json" ]; then
   cargo run --release -p dmat-eval --bin dmat-run -- table --game "$GAME" \
     --victims "$SHIPPED/ppo-s1,$SHIPPED/sappo-s1,$SHIPPED/radial-s1,$SHIPPED/dmat-h1-s1" \
     --episodes "${EPISODES:-40}" --attacks clean,blind,random,mad,rs,rs+mad,vdiff,fla --horizon 1 \
-    --seed 0 --out "target/dmat-run/main-$GAME" "$@"
+    --seed 0 --actions mean --out "target/dmat-run/main-$GAME" "$@"
 else
   echo "==> dmat-run table on synthetic $GAME bundles (no bundles are shipped for it yet)"
   cargo run --release -p dmat-eval --bin dmat-run -- table --game "$GAME" \

@@ -167,8 +167,9 @@ if run results; then
   # every method (notes: NOTES.md). Cells already measured with the same
   # bundle and settings are reused from results/cells/, so a stopped run
   # resumes; delete that folder after a code change.
+  # Mean actions: the cells were measured so (dmat-run's default samples).
   $R results --game sumo-ants --dir "$OUT" --episodes 500 --eps 1.5 --steps 5 --seed 0 \
-    --backend native --notes "$NOTES"
+    --backend native --actions mean --notes "$NOTES"
 fi
 exit
 }

@@ -452,8 +452,9 @@ if run results; then
   # RESULTS.md: 500 episodes per cell, ε 1.5, K 5, seed 0, every seed of
   # every method. Cells already measured with the same bundle and settings
   # are reused from results/cells/, so a stopped run resumes.
+  # Mean actions: the cells were measured so (dmat-run's default samples).
   $R results --game you-shall-not-pass --dir "$OUT" --episodes 500 --eps 1.5 --steps 5 --seed 0 \
-    --notes "$NOTES"
+    --actions mean --notes "$NOTES"
 fi
 # Only when named (not part of all).
 if [[ " ${STAGES[*]} " == *" check "* ]]; then

@@ -263,11 +263,11 @@ pub struct TableArgs {
 /// subcommand that plays.
 #[derive(Clone, Debug, Args)]
 pub struct PlayArgs {
-    /// How actions are taken from the policies: `mean` (deterministic),
-    /// `sample` (mean + σ·z with the bundle's log_std, as the original
-    /// games' play script), or per agent `attacker=MODE,victim=MODE`.
-    /// Recorded in every output.
-    #[arg(long, default_value = "mean")]
+    /// How actions are taken from the policies: `sample` (mean + σ·z with
+    /// the bundle's log_std, as the original games' play script does),
+    /// `mean` (deterministic; the shipped RESULTS.md were measured so), or
+    /// per agent `attacker=MODE,victim=MODE`. Recorded in every output.
+    #[arg(long, default_value = "sample")]
     pub actions: String,
     /// Start distribution of the episodes: `fixed` or `original`; default:
     /// each victim's bundle's own (bundle.json `starts`; `fixed` when it

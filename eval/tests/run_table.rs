@@ -448,7 +448,7 @@ fn backends_give_the_same_table() {
             md.lines()
                 .next()
                 .unwrap()
-                .ends_with(&format!("backend {want}")),
+                .contains(&format!("backend {want}, actions mean, starts fixed")),
             "{md}"
         );
     }

@@ -96,9 +96,21 @@ pub fn run(args: &[&str]) -> Output {
     run_env(args, &[])
 }
 
+/// The subcommands that play episodes (and so take `--actions`).
+const PLAYING: [&str; 6] = ["table", "bench", "ablate", "detect", "trace", "results"];
+
+/// Runs dmat-run. The end-to-end tests were written for deterministic
+/// mean play (scripted policies whose outcome the rules fix), so a playing
+/// subcommand given no `--actions` gets `--actions mean`; sampled play
+/// (`dmat-run`'s default) has tests of its own that say so.
 pub fn run_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut args: Vec<&str> = args.to_vec();
+    if args.iter().any(|a| PLAYING.contains(a)) && !args.iter().any(|a| a.starts_with("--actions"))
+    {
+        args.extend(["--actions", "mean"]);
+    }
     Command::new(env!("CARGO_BIN_EXE_dmat-run"))
-        .args(args)
+        .args(&args)
         .envs(env.iter().copied())
         .output()
         .expect("dmat-run starts")

@@ -184,10 +184,12 @@ pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key 
         actions: (plan.actions != crate::setup::Actions::default()).then(|| plan.actions.name()),
         starts: (victim.starts != dmat_games::Starts::Fixed).then(|| victim.starts.name().into()),
         config: attack.config.as_ref().map_or_else(
-            || match (&victim.blind, attack.blind) {
-                (Some(b), true) => format!("blind, mean from {}", b.source.name()),
-                (None, true) => "blind".into(),
-                _ => "clean".into(),
+            || {
+                if attack.blind {
+                    format!("blind, mean from {}", victim.blind_source().name())
+                } else {
+                    "clean".into()
+                }
             },
             |c| {
                 let c = dmat::AttackConfig {

@@ -417,13 +417,21 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
         ..c.clone()
     });
     let radius = proto.sibling(game_seed(plan.seed, 0)).ring_radius();
+    let means = if plan.attacks[a].blind {
+        blind_means(&Plan {
+            victims: vec![victim.clone()],
+            ..plan.clone()
+        })?
+    } else {
+        vec![None]
+    };
     let mut traces = Vec::new();
     let cond = Conditions {
         attack: attack.as_ref(),
         hold: plan.attacks[a].hold,
         defence: None,
         still: plan.still,
-        blind: blind_of(plan, 0, a),
+        blind: blind_of(plan, &means, 0, a),
         actions: plan.actions,
         seed: plan.seed,
         episodes: 1,
@@ -435,12 +443,28 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
     Ok((trace, eps[0], radius))
 }
 
+/// Per victim of `plan`, the blind control's values when the plan has that
+/// column (else `None`): the bundle's mean where it holds one, else the
+/// mean over the victim's clean episodes of this play.
+fn blind_means(plan: &Plan) -> Result<Vec<Option<Vec<f32>>>> {
+    let blind = plan.attacks.iter().any(|a| a.blind);
+    (0..plan.victims.len())
+        .map(|v| match (&plan.victims[v].blind, blind) {
+            (_, false) => Ok(None),
+            (Some(b), true) => Ok(Some(b.block.clone())),
+            (None, true) => clean_block_mean(plan, v).map(Some),
+        })
+        .collect()
+}
+
 /// The blind control's values for victim `v` when column `a` is the blind one.
-fn blind_of(plan: &Plan, v: usize, a: usize) -> Option<&[f32]> {
-    plan.attacks[a]
-        .blind
-        .then(|| plan.victims[v].blind.as_ref().map(|b| b.block.as_slice()))
-        .flatten()
+fn blind_of<'a>(
+    plan: &Plan,
+    means: &'a [Option<Vec<f32>>],
+    v: usize,
+    a: usize,
+) -> Option<&'a [f32]> {
+    plan.attacks[a].blind.then(|| means[v].as_deref()).flatten()
 }
 
 /// The mean of victim `v`'s opponent block over every step of its clean
@@ -471,6 +495,7 @@ pub fn clean_block_mean(plan: &Plan, v: usize) -> Result<Vec<f32>> {
 /// Each worker thread opens its own runtime per victim (a runtime is not
 /// shared between threads).
 pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
+    let means = blind_means(plan)?;
     let chunks = plan.episodes.div_ceil(CHUNK);
     let jobs: Vec<(usize, usize, usize)> = (0..plan.victims.len())
         .flat_map(|v| {
@@ -519,7 +544,7 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                     hold: plan.attacks[a].hold,
                     defence: defence.as_ref(),
                     still: plan.still,
-                    blind: blind_of(plan, v, a),
+                    blind: blind_of(plan, &means, v, a),
                     actions: plan.actions,
                     seed: plan.seed,
                     episodes: plan.episodes,

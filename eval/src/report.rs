@@ -258,10 +258,7 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
                 kind: a.kind().into(),
                 actions: plan.actions.name(),
                 starts: v.starts.name().into(),
-                blind_mean: a
-                    .blind
-                    .then(|| v.blind.as_ref().map(|b| b.source.name().to_string()))
-                    .flatten(),
+                blind_mean: a.blind.then(|| v.blind_source().name().to_string()),
                 seeing_worth: match (a.blind, clean_eps) {
                     (true, Some(c)) => Some(seeing_worth(c, eps)),
                     _ => None,

@@ -104,6 +104,15 @@ impl MeanSource {
     }
 }
 
+impl Victim {
+    /// Where its blind control's mean comes from.
+    pub fn blind_source(&self) -> MeanSource {
+        self.blind
+            .as_ref()
+            .map_or(MeanSource::CleanEpisodes, |b| b.source)
+    }
+}
+
 /// The values the blind control shows the victim in place of its opponent
 /// block (one per `opponent_block` index, in its order), and their source.
 #[derive(Clone, Debug, PartialEq)]
@@ -237,7 +246,9 @@ pub struct Victim {
     /// Where its episodes start from: its bundle's start distribution
     /// unless `--starts` says otherwise.
     pub starts: Starts,
-    /// What the blind control shows it (when the plan has that column).
+    /// What the blind control shows it, when its bundle holds a mean (when
+    /// the plan has that column); `None`: the mean over the clean episodes
+    /// of the same play ([`MeanSource::CleanEpisodes`]), found when played.
     pub blind: Option<BlindMean>,
 }
 
@@ -619,7 +630,7 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let mut plan = Plan {
+    let plan = Plan {
         game: id,
         victims,
         attacks,
@@ -643,18 +654,5 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         backend: args.backend,
         actions,
     };
-    // A victim whose bundle holds no mean gets the mean over the clean
-    // episodes of this very run (the same starts, actions and seeds).
-    if plan.attacks.iter().any(|a| a.blind) {
-        for v in 0..plan.victims.len() {
-            if plan.victims[v].blind.is_none() {
-                let block = crate::play::clean_block_mean(&plan, v)?;
-                plan.victims[v].blind = Some(BlindMean {
-                    block,
-                    source: MeanSource::CleanEpisodes,
-                });
-            }
-        }
-    }
     Ok(plan)
 }

@@ -13,7 +13,9 @@ use criterion::{
     BenchmarkId, Criterion, SamplingMode, Throughput, criterion_group, criterion_main,
 };
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{Agent, AttackConfig, AttackKind, Backend, CheckConfig, Runtime, RuntimeOptions};
+use dmat::{
+    Agent, AttackConfig, AttackKind, Backend, CheckConfig, FlaReading, Runtime, RuntimeOptions,
+};
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -45,6 +47,14 @@ fn fla_h1_k5() -> AttackConfig {
         horizon: 1,
         steps: 5,
         ..AttackConfig::new(AttackKind::Fla)
+    }
+}
+
+/// The same attack read for its consequences (`FlaReading::Consequence`).
+fn fla_consequence_h1_k5() -> AttackConfig {
+    AttackConfig {
+        reading: FlaReading::Consequence,
+        ..fla_h1_k5()
     }
 }
 
@@ -92,6 +102,7 @@ fn bench_backend(c: &mut Criterion, rt: &mut Runtime, tag: &str) {
 
     for (name, cfg) in [
         ("perturb_fla_h1_k5", fla_h1_k5()),
+        ("perturb_fla_consequence_h1_k5", fla_consequence_h1_k5()),
         ("perturb_mad_k5", mad_k5()),
     ] {
         let mut g = configure(c, &format!("{name}/{tag}"));

@@ -29,12 +29,13 @@
  the library's. They differ when the program was compiled against another
  dmat.h than the libdmat it runs with. Raised whenever a function, struct
  or enum changes (2: DmatOpenOptions.backend, DmatBackend,
- dmat_runtime_backend(), dmat_runtime_backend_for()). Additions that leave
+ dmat_runtime_backend(), dmat_runtime_backend_for(); 3:
+ DmatAttackOptions.reading, DmatFlaReading). Additions that leave
  every existing function, struct and enum as it was (DmatChain,
  DmatDetectResult, dmat_detect() and the dmat_chain_* functions) keep it,
  so programs built against the previous header still start.
  */
-#define DMAT_ABI_VERSION 2
+#define DMAT_ABI_VERSION 3
 
 /*
  Version of dmat this header was generated from (major).
@@ -266,6 +267,35 @@ typedef uint32_t DmatStart;
 #endif // __cplusplus
 
 /*
+ Which objective DMAT_ATTACK_FLA maximises (see docs/method.md, "Two
+ readings of the forward-looking attack").
+ */
+enum DmatFlaReading
+#if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+  : uint32_t
+#endif // defined(__cplusplus) || __STDC_VERSION__ >= 202311L
+ {
+  /*
+   Sum over i = 0..h of V_a - V_v along the imagined rollout from the
+   perturbed pair: delta moves the imagined state itself (the default).
+   */
+  DMAT_FLA_READING_LITERAL = 0,
+  /*
+   Sum over i = 1..h of V_a - V_v along the imagined rollout from the
+   true pair stepped with the victim's action on its perturbed
+   observation: delta acts through that action only. Needs horizon >= 1.
+   */
+  DMAT_FLA_READING_CONSEQUENCE = 1,
+};
+#ifndef __cplusplus
+#if __STDC_VERSION__ >= 202311L
+typedef enum DmatFlaReading DmatFlaReading;
+#else
+typedef uint32_t DmatFlaReading;
+#endif // __STDC_VERSION__ >= 202311L
+#endif // __cplusplus
+
+/*
  The chained check's state of a batch of rows (one chain per row, e.g.
  one per simulated episode), carried from one dmat_detect() call to the
  next. Made by dmat_chain_new(), freed by dmat_chain_free(). Internally
@@ -375,6 +405,12 @@ typedef struct DmatAttackOptions {
    Weight of the MAD term of DMAT_ATTACK_RS_MAD, >= 0 (default 1).
    */
   float mad_weight;
+  /*
+   Which objective DMAT_ATTACK_FLA maximises (default
+   DMAT_FLA_READING_LITERAL); DMAT_FLA_READING_CONSEQUENCE needs
+   horizon >= 1. Ignored by the other attacks.
+   */
+  DmatFlaReading reading;
 } DmatAttackOptions;
 
 /*
@@ -382,8 +418,9 @@ typedef struct DmatAttackOptions {
  */
 typedef struct DmatCheckOptions {
   /*
-   The forward-looking attack whose strength is measured (kind and start
-   are ignored: DMAT_ATTACK_FLA from delta = 0).
+   The forward-looking attack whose strength is measured, in the reading
+   its `reading` names (kind and start are ignored: DMAT_ATTACK_FLA from
+   delta = 0).
    */
   struct DmatAttackOptions fla;
   /*
@@ -569,7 +606,8 @@ DmatStatus dmat_value(struct DmatRuntime *rt,
 
 /*
  Writes the defaults to *out: DMAT_ATTACK_FLA, eps 1.5, 5 steps, step
- size eps / steps, horizon 1, DMAT_START_AUTO, seed 0, mad_weight 1.
+ size eps / steps, horizon 1, DMAT_START_AUTO, seed 0, mad_weight 1,
+ DMAT_FLA_READING_LITERAL.
  Returns nothing.
  Nullable: out (then nothing happens).
  */

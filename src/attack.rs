@@ -77,6 +77,67 @@ impl FromStr for AttackKind {
     }
 }
 
+/// Which reading of the paper's forward-looking objective `fla` maximises
+/// (docs/method.md, "Two readings of the forward-looking attack").
+///
+/// The paper back-propagates the summed value difference "wrt. the
+/// attacker's current state". Read literally, δ moves the imagined state
+/// itself: the rollout starts from the perturbed pair and the values at
+/// step 0 see δ directly. Read for its consequences, δ changes the world
+/// only through the victim's action: the victim acts on `s_v + P_v δ`, the
+/// dynamics model rolls the *true* state forward with that action, and only
+/// the imagined future (steps 1..h) is scored.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum FlaReading {
+    /// `Σ_{i=0..h} V_a(ŝ_a^i) − V_v(ŝ_v^i)` from `(s_a + P_a δ, s_v + P_v δ)`.
+    #[default]
+    Literal,
+    /// `Σ_{i=1..h} V_a(ŝ_a^i) − V_v(ŝ_v^i)` from `ŝ^1 = s + f(s, μ_a(s_a),
+    /// μ_v(s_v + P_v δ))`; needs `h ≥ 1`.
+    Consequence,
+}
+
+impl FlaReading {
+    pub const ALL: [FlaReading; 2] = [FlaReading::Literal, FlaReading::Consequence];
+
+    /// Whether this is the default reading (records written before the
+    /// choice existed leave it out).
+    pub fn is_literal(&self) -> bool {
+        *self == FlaReading::Literal
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FlaReading::Literal => "literal",
+            FlaReading::Consequence => "consequence",
+        }
+    }
+}
+
+impl fmt::Display for FlaReading {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for FlaReading {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        FlaReading::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "attack.reading",
+                    format!("unknown reading `{s}` (known: literal, consequence)"),
+                )
+            })
+    }
+}
+
 /// Where PGD starts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Start {
@@ -99,6 +160,8 @@ pub struct AttackConfig {
     pub step_size: Option<f32>,
     /// Horizon of `fla`.
     pub horizon: usize,
+    /// Which objective `fla` maximises (ignored by the other attacks).
+    pub reading: FlaReading,
     pub start: Start,
     /// Seed of the random start and of `random`: same seed, same δ.
     pub seed: u64,
@@ -114,6 +177,7 @@ impl Default for AttackConfig {
             steps: 5,
             step_size: None,
             horizon: 1,
+            reading: FlaReading::Literal,
             start: Start::Auto,
             seed: 0,
             mad_weight: 1.0,
@@ -126,6 +190,15 @@ impl AttackConfig {
         AttackConfig {
             kind,
             ..Default::default()
+        }
+    }
+
+    /// The attack's name as tables show it: `fla-consequence` for `fla`
+    /// read for its consequences, else [`AttackKind::name`].
+    pub fn name(&self) -> &'static str {
+        match (self.kind, self.reading) {
+            (AttackKind::Fla, FlaReading::Consequence) => "fla-consequence",
+            (k, _) => k.name(),
         }
     }
 
@@ -157,6 +230,16 @@ impl AttackConfig {
                 format!("{} is beyond the supported 64", self.horizon),
             ));
         }
+        if self.kind == AttackKind::Fla
+            && self.reading == FlaReading::Consequence
+            && self.horizon == 0
+        {
+            return Err(Error::invalid(
+                "attack.horizon",
+                "fla's consequence reading needs horizon >= 1: δ acts only through the \
+                 victim's next action, so at horizon 0 there is no imagined future to score",
+            ));
+        }
         if self.steps > 10_000 {
             return Err(Error::invalid(
                 "attack.steps",
@@ -176,8 +259,13 @@ impl AttackConfig {
             AttackKind::RsMad => ObjectiveKind::RsMad {
                 mad_weight: self.mad_weight,
             },
-            AttackKind::Fla => ObjectiveKind::Fla {
-                horizon: self.horizon,
+            AttackKind::Fla => match self.reading {
+                FlaReading::Literal => ObjectiveKind::Fla {
+                    horizon: self.horizon,
+                },
+                FlaReading::Consequence => ObjectiveKind::FlaConsequence {
+                    horizon: self.horizon,
+                },
             },
         })
     }

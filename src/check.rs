@@ -8,7 +8,7 @@ use crate::attack::AttackConfig;
 #[derive(Clone, Debug, PartialEq)]
 pub struct CheckConfig {
     /// The forward-looking attack whose strength is measured (its `kind` is
-    /// ignored: `fla` with this horizon, ε, steps and seed).
+    /// ignored: `fla` with this reading, horizon, ε, steps and seed).
     pub fla: AttackConfig,
     /// The MAD attack used for the action deviation (ε, steps, seed).
     pub mad: AttackConfig,
@@ -43,7 +43,8 @@ pub struct Previous<'a> {
 #[derive(Clone, Debug, PartialEq)]
 pub struct CheckReport {
     /// How far the strongest `fla` perturbation inside ε lowers the victim's
-    /// objective: `J(δ*) − J(0)` of the fla objective, `≥ 0`.
+    /// objective: `J(δ*) − J(0)` of the fla objective of the reading asked
+    /// (`CheckConfig::fla.reading`), `≥ 0`.
     pub fla_drop: Vec<f32>,
     /// `‖μ_v(s_v + δ_mad) − μ_v(s_v)‖₂` under the MAD perturbation.
     pub mad_deviation: Vec<f32>,

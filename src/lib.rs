@@ -25,7 +25,7 @@ pub mod session;
 #[cfg(feature = "synth")]
 pub mod synth;
 
-pub use attack::{AttackConfig, AttackKind, Perturbation, Start};
+pub use attack::{AttackConfig, AttackKind, FlaReading, Perturbation, Start};
 pub use bundle::Bundle;
 pub use chain::{ChainState, Detection};
 pub use check::{CheckConfig, CheckReport, Previous, Residuals};

@@ -43,8 +43,13 @@ pub enum ObjectiveKind {
     Rs,
     /// −Q_rs(s_v, μ_v(s_v + δ)) + w · KL(π_v(s_v) ‖ π_v(s_v + δ))
     RsMad { mad_weight: f32 },
-    /// Σ_{i=0..h} V_a(ŝ_a^i) − V_v(ŝ_v^i) through the dynamics model.
+    /// Σ_{i=0..h} V_a(ŝ_a^i) − V_v(ŝ_v^i) through the dynamics model, the
+    /// rollout starting from the perturbed pair (the literal reading).
     Fla { horizon: usize },
+    /// Σ_{i=1..h} V_a(ŝ_a^i) − V_v(ŝ_v^i), the rollout starting from the
+    /// true pair stepped with the victim's perturbed action (the
+    /// consequence reading); `horizon ≥ 1`.
+    FlaConsequence { horizon: usize },
 }
 
 impl ObjectiveKind {
@@ -55,6 +60,7 @@ impl ObjectiveKind {
             ObjectiveKind::Rs => "rs".into(),
             ObjectiveKind::RsMad { .. } => "rs+mad".into(),
             ObjectiveKind::Fla { horizon } => format!("fla({horizon})"),
+            ObjectiveKind::FlaConsequence { horizon } => format!("fla-consequence({horizon})"),
         }
     }
 }
@@ -265,6 +271,38 @@ fn objective_graph(
                 }
             }
             total.expect("horizon 0 still adds one term")
+        }
+        ObjectiveKind::FlaConsequence { horizon } => {
+            if horizon == 0 {
+                return Err("the consequence reading of fla needs horizon >= 1".into());
+            }
+            // Step 0: the true pair, the attacker acting on what it sees,
+            // the victim on what the attacker lets it see.
+            let a_att = b.call(NetworkId::AttackerPolicy, &[obs_att])?[0];
+            let a_vic = b.call(NetworkId::VictimPolicy, &[obs_pert])?[0];
+            let step = b.call(NetworkId::Dynamics, &[obs_att, obs_vic, a_att, a_vic])?;
+            let mut s_att = b.g.add(Op::Add, &[obs_att, step[0]])?;
+            let mut s_vic = b.g.add(Op::Add, &[obs_vic, step[1]])?;
+            let mut total: Option<ValueId> = None;
+            for i in 1..=horizon {
+                let va = b.call(NetworkId::AttackerValue, &[s_att])?[0];
+                let vv = b.call(NetworkId::VictimValue, &[s_vic])?[0];
+                let va = b.column(va)?;
+                let vv = b.column(vv)?;
+                let d = b.g.add(Op::Sub, &[va, vv])?;
+                total = Some(match total {
+                    None => d,
+                    Some(t) => b.g.add(Op::Add, &[t, d])?,
+                });
+                if i < horizon {
+                    let a_att = b.call(NetworkId::AttackerPolicy, &[s_att])?[0];
+                    let a_vic = b.call(NetworkId::VictimPolicy, &[s_vic])?[0];
+                    let step = b.call(NetworkId::Dynamics, &[s_att, s_vic, a_att, a_vic])?;
+                    s_att = b.g.add(Op::Add, &[s_att, step[0]])?;
+                    s_vic = b.g.add(Op::Add, &[s_vic, step[1]])?;
+                }
+            }
+            total.expect("horizon >= 1 adds a term")
         }
     };
     let canon = b.g.merge_common_subexpressions();

@@ -303,6 +303,11 @@ impl Runtime {
             ObjectiveKind::Fla {
                 horizon: rt.info.horizon,
             },
+            // The consequence reading has no horizon 0: a bundle trained at
+            // h 0 is checked at h 1.
+            ObjectiveKind::FlaConsequence {
+                horizon: rt.info.horizon.max(1),
+            },
         ];
         if rt.mad_available() {
             kinds.push(ObjectiveKind::Mad);

@@ -16,7 +16,8 @@ use dmat::bundle::NetworkId;
 use dmat::onnx::mlp::{Activation, Mlp};
 use dmat::synth::{SynthBundle, SynthSpec, write_bundle};
 use dmat::{
-    Agent, AttackConfig, AttackKind, Backend, CheckConfig, Error, Previous, Runtime, RuntimeOptions,
+    Agent, AttackConfig, AttackKind, Backend, CheckConfig, Error, FlaReading, Previous, Runtime,
+    RuntimeOptions,
 };
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -290,6 +291,130 @@ impl Ref<'_> {
     }
 }
 
+impl Ref<'_> {
+    /// The consequence reading: the victim acts on `s_v + P_v δ`, the true
+    /// pair steps with that action, and Σ_{i=1..h} V_a(ŝ_a^i) − V_v(ŝ_v^i)
+    /// is scored, with backpropagation through time written out by hand.
+    fn fla_consequence(&self, h: usize, sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        assert!(h >= 1, "the consequence reading has no horizon 0");
+        let b = self.b;
+        let net = |id| &b.networks[id];
+        let (na, nv) = (sa.len(), sv.len());
+        let x = add_block(sv, &self.block, d);
+        // One dynamics step from (s_a, s_v) with actions (a_a, a_v): the
+        // tapes of every network on the way, for the backward pass.
+        struct Step {
+            s_a: Vec<f64>,
+            s_v: Vec<f64>,
+            ta: (Vec<f64>, Tape, Vec<Vec<f64>>),
+            tv: (Vec<f64>, Tape, Vec<Vec<f64>>),
+            td: (Vec<f64>, Tape, Vec<Vec<f64>>),
+        }
+        let step = |s_a: &[f64], s_v: &[f64], obs_pol_v: &[f64]| {
+            let ta = eval(net(NetworkId::AttackerPolicy), s_a);
+            let tv = eval(net(NetworkId::VictimPolicy), obs_pol_v);
+            let mut din = s_a.to_vec();
+            din.extend_from_slice(s_v);
+            din.extend_from_slice(&ta.0);
+            din.extend_from_slice(&tv.0);
+            let td = eval(net(NetworkId::Dynamics), &din);
+            Step {
+                s_a: s_a.to_vec(),
+                s_v: s_v.to_vec(),
+                ta,
+                tv,
+                td,
+            }
+        };
+        let next = |st: &Step| -> (Vec<f64>, Vec<f64>) {
+            let o = &st.td.0;
+            (
+                st.s_a.iter().zip(&o[..na]).map(|(x, y)| x + y).collect(),
+                st.s_v.iter().zip(&o[na..]).map(|(x, y)| x + y).collect(),
+            )
+        };
+        // Forward: step 0 from the true pair, the victim acting on x.
+        let mut steps = vec![step(sa, sv, &x)];
+        let mut states = Vec::new();
+        let mut j = 0.0;
+        for i in 1..=h {
+            let (s_a, s_v) = next(steps.last().unwrap());
+            j += eval(net(NetworkId::AttackerValue), &s_a).0[0]
+                - eval(net(NetworkId::VictimValue), &s_v).0[0];
+            if i < h {
+                steps.push(step(&s_a, &s_v, &s_v));
+            }
+            states.push((s_a, s_v));
+        }
+        // Backward: (ga, gv) = ∂J/∂ŝ^i from i = h down to 1, then through step 0.
+        let mut ga = vec![0.0; na];
+        let mut gv = vec![0.0; nv];
+        for i in (1..=h).rev() {
+            let (s_a, s_v) = &states[i - 1];
+            if i < h {
+                let st = &steps[i];
+                let mut gnext = ga.clone();
+                gnext.extend_from_slice(&gv);
+                let gin = vjp(net(NetworkId::Dynamics), &st.td, &gnext);
+                let act_a = st.ta.0.len();
+                let g_aa = vjp(
+                    net(NetworkId::AttackerPolicy),
+                    &st.ta,
+                    &gin[na + nv..na + nv + act_a],
+                );
+                let g_av = vjp(
+                    net(NetworkId::VictimPolicy),
+                    &st.tv,
+                    &gin[na + nv + act_a..],
+                );
+                for k in 0..na {
+                    ga[k] += gin[k] + g_aa[k];
+                }
+                for k in 0..nv {
+                    gv[k] += gin[na + k] + g_av[k];
+                }
+            }
+            let tva = eval(net(NetworkId::AttackerValue), s_a);
+            let tvv = eval(net(NetworkId::VictimValue), s_v);
+            let da = vjp(net(NetworkId::AttackerValue), &tva, &[1.0]);
+            let dv = vjp(net(NetworkId::VictimValue), &tvv, &[-1.0]);
+            for k in 0..na {
+                ga[k] += da[k];
+            }
+            for k in 0..nv {
+                gv[k] += dv[k];
+            }
+        }
+        // Step 0: δ reaches ŝ^1 only through the victim's action μ_v(x).
+        let st = &steps[0];
+        let mut gnext = ga;
+        gnext.extend_from_slice(&gv);
+        let gin = vjp(net(NetworkId::Dynamics), &st.td, &gnext);
+        let act_a = st.ta.0.len();
+        let gx = vjp(
+            net(NetworkId::VictimPolicy),
+            &st.tv,
+            &gin[na + nv + act_a..],
+        );
+        (j, read_block(&gx, &self.block))
+    }
+
+    /// The objective of `cfg` and its gradient, from the f64 reference.
+    fn of(&self, cfg: &AttackConfig, sa: &[f64], sv: &[f64], d: &[f64]) -> (f64, Vec<f64>) {
+        match (cfg.kind, cfg.reading) {
+            (AttackKind::Vdiff, _) => self.vdiff(sa, sv, d),
+            (AttackKind::Mad, _) => self.mad(sa, sv, d),
+            (AttackKind::Rs, _) => self.rs(sa, sv, d),
+            (AttackKind::RsMad, _) => self.rs_mad(cfg.mad_weight as f64, sv, d),
+            (AttackKind::Fla, FlaReading::Literal) => self.fla(cfg.horizon, sa, sv, d),
+            (AttackKind::Fla, FlaReading::Consequence) => {
+                self.fla_consequence(cfg.horizon, sa, sv, d)
+            }
+            (AttackKind::Random, _) => unreachable!("random has no objective"),
+        }
+    }
+}
+
 // ---- fixtures ------------------------------------------------------------------
 
 /// Every test runs on both executors.
@@ -353,11 +478,21 @@ fn configs() -> Vec<(String, AttackConfig)> {
             },
         ));
     }
-    for h in [0, 1, 3] {
+    for h in [0, 1, 3, 5] {
         v.push((
             format!("fla({h})"),
             AttackConfig {
                 horizon: h,
+                ..AttackConfig::new(AttackKind::Fla)
+            },
+        ));
+    }
+    for h in [1, 3, 5] {
+        v.push((
+            format!("fla-consequence({h})"),
+            AttackConfig {
+                horizon: h,
+                reading: FlaReading::Consequence,
                 ..AttackConfig::new(AttackKind::Fla)
             },
         ));
@@ -442,14 +577,7 @@ fn check_gradients(b: &SynthBundle, mut rt: Runtime) {
         for s in 0..n {
             let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
             let (sa, sv, d) = (f(&oa), f(&ov), f(&delta));
-            let (jr, gr) = match cfg.kind {
-                AttackKind::Vdiff => r.vdiff(&sa, &sv, &d),
-                AttackKind::Mad => r.mad(&sa, &sv, &d),
-                AttackKind::Rs => r.rs(&sa, &sv, &d),
-                AttackKind::RsMad => r.rs_mad(0.5, &sv, &d),
-                AttackKind::Fla => r.fla(cfg.horizon, &sa, &sv, &d),
-                AttackKind::Random => unreachable!(),
-            };
+            let (jr, gr) = r.of(&cfg, &sa, &sv, &d);
             let jv = j[[s]] as f64;
             assert!(
                 (jv - jr).abs() <= 1e-3 * jr.abs().max(1.0),
@@ -528,13 +656,7 @@ fn every_attack_raises_its_objective_stays_in_the_ball_and_touches_only_the_bloc
         for s in 0..n {
             let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
             let (sa, sv) = (f(&oa), f(&ov));
-            let at = |d: &[f64]| match cfg.kind {
-                AttackKind::Vdiff => r.vdiff(&sa, &sv, d).0,
-                AttackKind::Mad => r.mad(&sa, &sv, d).0,
-                AttackKind::Rs => r.rs(&sa, &sv, d).0,
-                AttackKind::RsMad => r.rs_mad(0.5, &sv, d).0,
-                _ => r.fla(cfg.horizon, &sa, &sv, d).0,
-            };
+            let at = |d: &[f64]| r.of(&cfg, &sa, &sv, d).0;
             let dstar: Vec<f64> = p.delta.row(s).iter().map(|&v| v as f64).collect();
             let (j0, j1) = (at(&zero), at(&dstar));
             assert!(
@@ -920,4 +1042,206 @@ fn gradients_match_for_a_foreign_style_policy_on(backend: Backend) {
     b.networks[NetworkId::VictimPolicy] = mlp;
     let rt = Runtime::open(dir.path(), &opts(backend)).unwrap();
     check_gradients(&b, rt);
+}
+
+// ---- the consequence reading of fla ----------------------------------------------
+
+/// At horizon 0 the consequence reading has nothing to score (δ acts only
+/// through the victim's next action): refused, naming the setting, on both
+/// executors, for perturb and for check alike.
+#[test]
+fn consequence_reading_at_horizon_0_is_refused_clearly() {
+    for backend in BACKENDS {
+        let (_dir, b, mut rt) = open_small(18, backend);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let oa = observations(&b.networks[NetworkId::AttackerValue], 2, &mut rng);
+        let ov = observations(&b.networks[NetworkId::VictimValue], 2, &mut rng);
+        let cfg = AttackConfig {
+            horizon: 0,
+            reading: FlaReading::Consequence,
+            ..AttackConfig::new(AttackKind::Fla)
+        };
+        let e = rt.perturb(oa.view(), ov.view(), &cfg).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            matches!(e, Error::InvalidArgument { .. })
+                && msg.contains("attack.horizon")
+                && msg.contains("consequence"),
+            "{backend}: {msg}"
+        );
+        let check = CheckConfig {
+            fla: cfg.clone(),
+            ..CheckConfig::default()
+        };
+        let e = rt.check(oa.view(), ov.view(), None, &check).unwrap_err();
+        assert!(e.to_string().contains("attack.horizon"), "{backend}: {e}");
+        // The other attacks ignore the reading, h 0 included.
+        let vdiff = AttackConfig {
+            kind: AttackKind::Vdiff,
+            ..cfg
+        };
+        rt.perturb(oa.view(), ov.view(), &vdiff).unwrap();
+    }
+}
+
+/// `check` measures the objective gain of the reading it is given: its
+/// drop equals J(δ*) − J(0) of that reading's f64 reference at the δ* PGD
+/// found from 0, and the two readings give different drops.
+#[test]
+fn check_reports_the_gain_of_the_reading_asked() {
+    for backend in BACKENDS {
+        let (_dir, b, mut rt) = open_small(19, backend);
+        let r = reference(&b);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let n = 4;
+        let oa = observations(&b.networks[NetworkId::AttackerValue], n, &mut rng);
+        let ov = observations(&b.networks[NetworkId::VictimValue], n, &mut rng);
+        let mut drops = Vec::new();
+        for reading in FlaReading::ALL {
+            let fla = AttackConfig {
+                horizon: 2,
+                reading,
+                start: Start::Zero,
+                ..AttackConfig::new(AttackKind::Fla)
+            };
+            let cfg = CheckConfig {
+                fla: fla.clone(),
+                ..CheckConfig::default()
+            };
+            let rep = rt.check(oa.view(), ov.view(), None, &cfg).unwrap();
+            let p = rt.perturb(oa.view(), ov.view(), &fla).unwrap();
+            for s in 0..n {
+                let f = |x: &Array2<f32>| x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>();
+                let (sa, sv, d) = (f(&oa), f(&ov), f(&p.delta));
+                let zero = vec![0.0; d.len()];
+                let want = r.of(&fla, &sa, &sv, &d).0 - r.of(&fla, &sa, &sv, &zero).0;
+                let got = rep.fla_drop[s] as f64;
+                assert!(
+                    (got - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "{backend} {reading}: drop[{s}] {got}, f64 reference {want}"
+                );
+                assert!(want > 0.0, "{backend} {reading}: no gain at sample {s}");
+            }
+            drops.push(rep.fla_drop);
+        }
+        assert_ne!(
+            drops[0], drops[1],
+            "{backend}: the readings gave the same drops"
+        );
+    }
+}
+
+/// The shipped bundles, read back as f64 MLPs: the runtime's gradients of
+/// both readings at h 1, 3 and 5 equal the hand-written f64 backpropagation,
+/// whose own gradient equals f64 central differences of its objective, on
+/// both executors. Skipped (with a line) where a game is not shipped.
+#[test]
+fn both_readings_match_f64_backprop_on_shipped_bundles() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("onnx");
+    let mut checked = 0;
+    for (game, victim) in [
+        ("sumo-ants", "ppo-s1"),
+        ("you-shall-not-pass", "dmat-h3-s1"),
+    ] {
+        let dir = root.join(game).join(victim);
+        if !dir.join("bundle.json").exists() {
+            eprintln!("{} is not shipped: skipped", dir.display());
+            continue;
+        }
+        let bundle = dmat::Bundle::open(&dir).unwrap();
+        let mut networks = dmat::bundle::Networks::new();
+        for id in NetworkId::ALL {
+            if let Some(net) = bundle.network(id) {
+                let mlp = dmat::onnx::mlp::read_mlp(&net.model, "").unwrap();
+                networks.insert(id, mlp);
+            }
+        }
+        let shipped = SynthBundle {
+            dir: dir.clone(),
+            manifest: bundle.manifest.clone(),
+            networks,
+        };
+        let r = reference(&shipped);
+        let m = &shipped.manifest;
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        // States near the victim's normalisation centre, as in play.
+        let around = |spec: &dmat::bundle::manifest::AgentSpec, rng: &mut ChaCha8Rng| {
+            let mean = spec.obs_mean.clone().unwrap_or(vec![0.0; spec.obs_dim]);
+            Array2::from_shape_fn((2, spec.obs_dim), |(_, j)| {
+                mean[j] + spec.obs_scale[j] * rng.random_range(-0.5f32..0.5)
+            })
+        };
+        let oa = around(&m.agents.attacker, &mut rng);
+        let ov = around(&m.agents.victim, &mut rng);
+        let scale = &m.agents.victim.obs_scale;
+        let delta = Array2::from_shape_fn((2, r.block.len()), |(_, c)| {
+            scale[r.block[c]] * rng.random_range(-0.5f32..0.5)
+        });
+        let mut rts: Vec<Runtime> = BACKENDS
+            .iter()
+            .map(|&b| Runtime::open(&dir, &opts(b)).unwrap())
+            .collect();
+        for reading in FlaReading::ALL {
+            for h in [1, 3, 5] {
+                let cfg = AttackConfig {
+                    horizon: h,
+                    reading,
+                    ..AttackConfig::new(AttackKind::Fla)
+                };
+                let name = format!("{game}/{victim} {} h{h}", cfg.name());
+                let f = |x: &Array2<f32>, s: usize| {
+                    x.row(s).iter().map(|&v| v as f64).collect::<Vec<_>>()
+                };
+                let refs: Vec<(f64, Vec<f64>)> = (0..2)
+                    .map(|s| r.of(&cfg, &f(&oa, s), &f(&ov, s), &f(&delta, s)))
+                    .collect();
+                // The reference's own gradient against f64 central
+                // differences, on a few entries of the first sample (the
+                // f64 networks are slow in debug builds).
+                let (sa, sv, d) = (f(&oa, 0), f(&ov, 0), f(&delta, 0));
+                let gr = &refs[0].1;
+                let gmax = gr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!(gmax > 1e-6, "{name}: the reference gradient is zero");
+                for c in [0, gr.len() / 2, gr.len() - 1] {
+                    let hstep = 1e-4 * scale[r.block[c]] as f64;
+                    let mut dp = d.clone();
+                    dp[c] += hstep;
+                    let mut dm = d.clone();
+                    dm[c] -= hstep;
+                    let fd =
+                        (r.of(&cfg, &sa, &sv, &dp).0 - r.of(&cfg, &sa, &sv, &dm).0) / (2.0 * hstep);
+                    assert!(
+                        (fd - gr[c]).abs() <= 1e-4 * gr[c].abs().max(gmax * 1e-2) + 1e-6,
+                        "{name}: f64 backprop {} against f64 central difference {fd}",
+                        gr[c]
+                    );
+                }
+                for (rt, backend) in rts.iter_mut().zip(BACKENDS) {
+                    let (j, g) = rt
+                        .objective_and_gradient(oa.view(), ov.view(), delta.view(), &cfg)
+                        .unwrap();
+                    for (s, (jr, gr)) in refs.iter().enumerate() {
+                        // J is a sum of values of size |V| each: f32 rounding of its terms.
+                        let vscale = (h + 1) as f64 * jr.abs().max(1.0);
+                        assert!(
+                            (j[s] as f64 - jr).abs() <= 1e-4 * vscale,
+                            "{name} ({backend}): J[{s}] = {}, f64 reference {jr}",
+                            j[s]
+                        );
+                        let gmax = gr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                        for c in 0..gr.len() {
+                            let a = g[[s, c]] as f64;
+                            assert!(
+                                (a - gr[c]).abs() <= 2e-3 * gr[c].abs().max(gmax * 1e-2),
+                                "{name} ({backend}): ∂J/∂δ[{s},{c}] = {a}, f64 backprop {}",
+                                gr[c]
+                            );
+                        }
+                    }
+                    checked += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{checked} shipped-bundle gradients checked");
 }

@@ -4,7 +4,7 @@
 //! split, repeated or threaded.
 
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{Agent, AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
+use dmat::{Agent, AttackConfig, AttackKind, Backend, FlaReading, Runtime, RuntimeOptions};
 use ndarray::{Array2, s};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -59,6 +59,13 @@ fn configs() -> Vec<AttackConfig> {
             ..AttackConfig::new(AttackKind::Fla)
         });
     }
+    for h in [1, 3, 5] {
+        v.push(AttackConfig {
+            horizon: h,
+            reading: FlaReading::Consequence,
+            ..AttackConfig::new(AttackKind::Fla)
+        });
+    }
     v
 }
 
@@ -110,7 +117,7 @@ fn native_and_ort_agree_on_networks_and_objectives() {
             let k = info.opponent_block.len();
             let delta = Array2::from_shape_fn((n, k), |_| rng.random_range(-0.5f32..0.5));
             for cfg in configs() {
-                let what = format!("{} h{} n{n}", cfg.kind, cfg.horizon);
+                let what = format!("{} h{} n{n}", cfg.name(), cfg.horizon);
                 let (j1, g1) = nat
                     .objective_and_gradient(oa.view(), ov.view(), delta.view(), &cfg)
                     .unwrap();
@@ -248,7 +255,7 @@ fn shipped_bundles_give_the_same_perturbations_on_both_backends() {
             if !info.has_rs_q && matches!(cfg.kind, AttackKind::Rs | AttackKind::RsMad) {
                 continue;
             }
-            let what = format!("{} {} h{}", dir.display(), cfg.kind, cfg.horizon);
+            let what = format!("{} {} h{}", dir.display(), cfg.name(), cfg.horizon);
             let scale = values * (cfg.horizon + 1) as f32;
             let a = nat.perturb(oa.view(), ov.view(), &cfg).unwrap();
             let b = ort.perturb(oa.view(), ov.view(), &cfg).unwrap();

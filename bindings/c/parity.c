@@ -11,8 +11,9 @@
  *   layout DmatInfo.obs_att : <offset> <size>     (and "layout DmatInfo : <sizeof>")
  *   input obs_att <rows> <cols> : ...
  *   act attacker : ...        value victim : ...
- *   perturb <kind> <eps> <steps> <step_size> <horizon> <start> <seed> <mad_weight> : ...
+ *   perturb <kind> <eps> <steps> <step_size> <horizon> <start> <seed> <mad_weight> <reading> : ...
  *   check <field> : ...       (fla_drop, mad_deviation, residual, flagged, filtered)
+ *   check fla_drop_consequence : ...   (the same check, fla read for its consequences)
  * Exits 1 if any call fails.
  */
 #include "dmat.h"
@@ -73,6 +74,7 @@ static void print_layout(void) {
   FIELD(DmatAttackOptions, start);
   FIELD(DmatAttackOptions, seed);
   FIELD(DmatAttackOptions, mad_weight);
+  FIELD(DmatAttackOptions, reading);
   LAYOUT(DmatCheckOptions);
   FIELD(DmatCheckOptions, fla);
   FIELD(DmatCheckOptions, mad);
@@ -100,6 +102,14 @@ static const char *attack_name(DmatAttack k) {
   case DMAT_ATTACK_RS: return "rs";
   case DMAT_ATTACK_RS_MAD: return "rs+mad";
   case DMAT_ATTACK_FLA: return "fla";
+  }
+  return "?";
+}
+
+static const char *reading_name(DmatFlaReading r) {
+  switch (r) {
+  case DMAT_FLA_READING_LITERAL: return "literal";
+  case DMAT_FLA_READING_CONSEQUENCE: return "consequence";
   }
   return "?";
 }
@@ -183,7 +193,7 @@ int main(int argc, char **argv) {
    * side repeats exactly these calls. */
   DmatAttackOptions base;
   dmat_attack_options_default(&base);
-  DmatAttackOptions settings[10];
+  DmatAttackOptions settings[12];
   size_t ns = 0;
   settings[ns++] = base; /* the defaults: fla h 1 */
   for (int k = DMAT_ATTACK_RANDOM; k <= DMAT_ATTACK_FLA; k++) {
@@ -206,14 +216,22 @@ int main(int argc, char **argv) {
   o.start = DMAT_START_ZERO;
   o.steps = 2;
   settings[ns++] = o;
+  /* fla read for its consequences, at h 1 and (from a random start) h 3. */
+  o = base;
+  o.reading = DMAT_FLA_READING_CONSEQUENCE;
+  settings[ns++] = o;
+  o.horizon = 3;
+  o.start = DMAT_START_RANDOM;
+  o.seed = 13;
+  settings[ns++] = o;
   for (size_t i = 0; i < ns; i++) {
     const DmatAttackOptions *s = &settings[i];
     if (dmat_perturb(rt, s, oa, n * na, ov, n * nv, n, out, n * nv) != DMAT_STATUS_OK) {
       fail("dmat_perturb");
     }
-    printf("perturb %s %a %u %a %u %s %llu %a", attack_name(s->kind), (double)s->eps, s->steps,
-           (double)s->step_size, s->horizon, start_name(s->start), (unsigned long long)s->seed,
-           (double)s->mad_weight);
+    printf("perturb %s %a %u %a %u %s %llu %a %s", attack_name(s->kind), (double)s->eps,
+           s->steps, (double)s->step_size, s->horizon, start_name(s->start),
+           (unsigned long long)s->seed, (double)s->mad_weight, reading_name(s->reading));
     print_floats(out, n * nv);
   }
 
@@ -246,6 +264,16 @@ int main(int argc, char **argv) {
   COLUMN(flagged);
   printf("check filtered");
   print_floats(out, n * nv);
+  /* The same check with fla read for its consequences: its drop only. */
+  c.fla.reading = DMAT_FLA_READING_CONSEQUENCE;
+  c.filter = 0;
+  if (dmat_check(rt, &c, oa, n * na, ov, n * nv, NULL, 0, NULL, 0, NULL, 0, NULL, 0, n, res, n,
+                 NULL, 0) != DMAT_STATUS_OK) {
+    fail("dmat_check (consequence)");
+  }
+  for (size_t b = 0; b < n; b++) col[b] = res[b].fla_drop;
+  printf("check fla_drop_consequence");
+  print_floats(col, n);
   dmat_runtime_free(rt);
   return 0;
 }

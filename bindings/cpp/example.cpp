@@ -62,6 +62,22 @@ int main(int argc, char **argv) {
         obs_vic[k] = 0.9f * obs_vic[k] + 0.1f * act_vic[k % act_vic.size()];
     }
 
+    // fla read for its consequences: the victim's perturbed action, rolled
+    // forward from the true state. It has no horizon 0, and says so.
+    DmatAttackOptions consequence = dmat::attack_options(dmat::Attack::fla,
+                                                         dmat::FlaReading::consequence);
+    std::vector<float> seen_c = rt.perturb(obs_att, obs_vic, consequence);
+    std::printf("consequence reading: %s the literal one's perturbation\n",
+                seen_c == rt.perturb(obs_att, obs_vic, fla) ? "same as" : "differs from");
+    try {
+      consequence.horizon = 0;
+      rt.perturb(obs_att, obs_vic, seen_c, consequence);
+      return 1;
+    } catch (const dmat::Error &e) {
+      std::printf("expected error: %s (%s)\n", e.what(), e.status_name());
+      if (e.status() != DMAT_STATUS_INVALID_ARGUMENT) return 1;
+    }
+
     // Sizes are checked by libdmat: a short buffer throws, it never overruns.
     try {
       std::vector<float> short_out(info.obs_vic - 1);

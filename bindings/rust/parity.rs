@@ -12,7 +12,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use dmat::{
-    Agent, AttackConfig, AttackKind, CheckConfig, Previous, Runtime, RuntimeOptions, Start,
+    Agent, AttackConfig, AttackKind, CheckConfig, FlaReading, Previous, Runtime, RuntimeOptions,
+    Start,
 };
 use ndarray::Array2;
 
@@ -95,6 +96,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     },
                     seed: h[7].parse()?,
                     mad_weight: parse_hex(h[8]),
+                    reading: h[9].parse::<FlaReading>()?,
                 };
                 let p = rt.perturb(inputs["obs_att"].view(), inputs["obs_vic"].view(), &cfg)?;
                 line(head, p.obs_vic.iter().copied());
@@ -144,5 +146,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let filtered = rep.filtered_obs_vic.ok_or("no filtered observation")?;
     line("check filtered", filtered.iter().copied());
+    // The same check with fla read for its consequences: its drop only.
+    let cfg = CheckConfig {
+        fla: AttackConfig {
+            reading: FlaReading::Consequence,
+            ..cfg.fla
+        },
+        filter: false,
+        ..cfg
+    };
+    let rep = rt.check(
+        inputs["obs_att"].view(),
+        inputs["obs_vic"].view(),
+        None,
+        &cfg,
+    )?;
+    line("check fla_drop_consequence", rep.fla_drop.iter().copied());
     Ok(())
 }

@@ -167,6 +167,19 @@ pub fn plays_sha256(manifest: &[u8], attack: &AttackSpec) -> Result<String> {
     Ok(sha256_hex(&serde_json::to_vec(&m)?))
 }
 
+/// Every setting of an attack as a cell key records it. The literal
+/// reading of `fla` is left out: cells measured before the runtime had a
+/// reading played it, and keep their keys.
+fn config_text(c: &dmat::AttackConfig) -> String {
+    let text = format!("{c:?}");
+    if c.reading == dmat::FlaReading::Literal {
+        let field = ", reading: Literal";
+        debug_assert!(text.contains(field), "AttackConfig's Debug changed: {text}");
+        return text.replacen(field, "", 1);
+    }
+    text
+}
+
 /// The key of cell (`victim`, `attack`) of `plan`.
 pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key {
     Key {
@@ -176,7 +189,7 @@ pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key 
         episodes: plan.episodes,
         eps: plan.eps,
         steps: plan.steps,
-        horizon: attack.horizon.unwrap_or(victim.horizon),
+        horizon: attack.horizon_on(victim.horizon),
         seed: plan.seed,
         backend: plan.backend_used().into(),
         defence: plan.defence,
@@ -191,12 +204,11 @@ pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key 
                     "clean".into()
                 }
             },
-            |c| {
-                let c = dmat::AttackConfig {
-                    horizon: attack.horizon.unwrap_or(victim.horizon),
-                    ..c.clone()
-                };
-                format!("{c:?}")
+            |_| {
+                let c = attack
+                    .config_on(victim.horizon)
+                    .expect("an attack column has a config");
+                config_text(&c)
             },
         ),
         version: env!("CARGO_PKG_VERSION").into(),

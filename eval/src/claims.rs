@@ -9,7 +9,8 @@ use anyhow::Result;
 
 use crate::seeds::{Measured, Spread, Test, Verdict, all, at_least, greater, positive, spread};
 
-/// The attacks of the paper's tables (fla is ours and shown beside them).
+/// The attacks of the paper's tables (fla and fla-consequence, its two
+/// readings of the forward-looking attack, are ours and shown beside them).
 pub const PAPER_ATTACKS: [&str; 5] = ["random", "mad", "rs", "rs+mad", "vdiff"];
 /// The attacks the paper says hurt an undefended victim.
 pub const STRONG_ATTACKS: [&str; 4] = ["mad", "rs", "rs+mad", "vdiff"];

@@ -98,7 +98,7 @@ pub struct ResultsArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "clean,random,mad,rs,rs+mad,vdiff,fla"
+        default_value = "clean,random,mad,rs,rs+mad,vdiff,fla,fla-consequence"
     )]
     pub attacks: Vec<String>,
     /// Episodes per cell of the tables, the competence checks and the detector.
@@ -127,7 +127,11 @@ pub struct ResultsArgs {
     )]
     pub sweep_eps: Vec<f32>,
     /// The sweep's attacks.
-    #[arg(long, value_delimiter = ',', default_value = "random,mad,rs+mad,fla")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "random,mad,rs+mad,fla,fla-consequence"
+    )]
     pub sweep_attacks: Vec<String>,
     /// The sweep's method (its first seed; also the blind control's source).
     #[arg(long, default_value = "ppo")]
@@ -181,7 +185,7 @@ pub struct TraceArgs {
     /// Writes a synthetic bundle into this folder and traces it (instead of --victim).
     #[arg(long, value_name = "DIR")]
     pub synthetic_bundles: Option<PathBuf>,
-    /// The attack of the right-hand panel: random, mad, rs, rs+mad, vdiff, fla.
+    /// The attack of the right-hand panel: random, mad, rs, rs+mad, vdiff, fla, fla-consequence.
     #[arg(long, default_value = "fla")]
     pub attack: String,
     #[command(flatten)]
@@ -228,7 +232,7 @@ pub struct TableArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "clean,random,mad,rs,rs+mad,vdiff,fla"
+        default_value = "clean,random,mad,rs,rs+mad,vdiff,fla,fla-consequence"
     )]
     pub attacks: Vec<String>,
     /// Episodes per victim and attack (the same seeded episodes for every attack).

@@ -412,10 +412,7 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
     let proto = Game::new(plan.game)?.with_starts(victim.starts);
     let mut rt = Runtime::open(&victim.dir, &plan.runtime_options())
         .with_context(|| format!("opening {}", victim.dir.display()))?;
-    let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
-        horizon: plan.attacks[a].horizon.unwrap_or(victim.horizon),
-        ..c.clone()
-    });
+    let attack = plan.attacks[a].config_on(victim.horizon);
     let radius = proto.sibling(game_seed(plan.seed, 0)).ring_radius();
     let means = if plan.attacks[a].blind {
         blind_means(&Plan {
@@ -534,10 +531,7 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                             .with_context(|| format!("opening {}", victim.dir.display()))?,
                     ),
                 };
-                let attack = plan.attacks[a].config.as_ref().map(|c| AttackConfig {
-                    horizon: plan.attacks[a].horizon.unwrap_or(victim.horizon),
-                    ..c.clone()
-                });
+                let attack = plan.attacks[a].config_on(victim.horizon);
                 let defence = plan.defence.then(|| defence_config(plan, victim.horizon));
                 let cond = Conditions {
                     attack: attack.as_ref(),

@@ -238,7 +238,7 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
                     _ => 0,
                 },
                 horizon: match &a.config {
-                    Some(c) if c.kind == dmat::AttackKind::Fla => a.horizon.unwrap_or(v.horizon),
+                    Some(c) if c.kind == dmat::AttackKind::Fla => a.horizon_on(v.horizon),
                     _ => 0,
                 },
                 seed: plan.seed,

@@ -808,7 +808,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
          command at the end, on the bundles whose sha256 is listed. Victim win rates in %, \
          (|Δ|) is the absolute difference to the same victim's clean win rate (the paper's \
          metric), ε = {} in obs_scale units (the victim's observation normalisation), K = {} \
-         PGD steps, fla at h = {}, {} episodes per cell from seed {} (the same starting \
+         PGD steps, fla and fla-consequence at h = {}, {} episodes per cell from seed {} (the same starting \
          states in every cell and for every training seed), networks and attacks run by \
          `{backend}` (`--backend {}`); {}.\n",
         env!("CARGO_PKG_VERSION"),

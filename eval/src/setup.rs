@@ -11,7 +11,7 @@ use dmat::bundle::manifest::Manifest;
 use dmat::bundle::manifest::NetworkId;
 use dmat::onnx::mlp::read_mlp;
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
+use dmat::{AttackConfig, AttackKind, Backend, FlaReading, Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId, Starts};
 
 use crate::cli::TableArgs;
@@ -72,6 +72,47 @@ impl AttackSpec {
             "attack"
         }
     }
+
+    /// The `fla` horizon this column plays against a victim whose own
+    /// horizon is `victim_horizon`: the column's, else the victim's. The
+    /// consequence reading has no horizon 0, so it plays a victim trained
+    /// at h 0 at h 1.
+    pub fn horizon_on(&self, victim_horizon: usize) -> usize {
+        self.horizon.unwrap_or(match &self.config {
+            Some(c) if c.reading == FlaReading::Consequence => victim_horizon.max(1),
+            _ => victim_horizon,
+        })
+    }
+
+    /// The column's attack as played against a victim of `victim_horizon`.
+    pub fn config_on(&self, victim_horizon: usize) -> Option<AttackConfig> {
+        self.config.as_ref().map(|c| AttackConfig {
+            horizon: self.horizon_on(victim_horizon),
+            ..c.clone()
+        })
+    }
+}
+
+/// The attacks `--attacks` can name (besides `clean`, `hold` and `blind`):
+/// every runtime attack, and `fla-consequence`, fla read for its consequences.
+pub fn attack_names() -> Vec<&'static str> {
+    let mut v: Vec<&str> = AttackKind::ALL.iter().map(|k| k.name()).collect();
+    v.push(FLA_CONSEQUENCE);
+    v
+}
+
+/// `fla` read for its consequences (`FlaReading::Consequence`).
+pub const FLA_CONSEQUENCE: &str = "fla-consequence";
+
+/// The runtime attack a column name stands for.
+fn attack_config(name: &str) -> Option<AttackConfig> {
+    if name == FLA_CONSEQUENCE {
+        return Some(AttackConfig {
+            reading: FlaReading::Consequence,
+            ..AttackConfig::new(AttackKind::Fla)
+        });
+    }
+    name.parse::<AttackKind>().ok().map(AttackConfig::new)
 }
 
 /// The attack that holds the first attacked step's `fla` δ fixed.
@@ -347,14 +388,14 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
             continue;
         }
         let hold = name == HOLD;
-        let kind: AttackKind = if hold {
-            Ok(AttackKind::Fla)
+        let base = if hold {
+            Some(AttackConfig::new(AttackKind::Fla))
         } else {
-            name.parse()
-        }
-        .map_err(|_| {
+            attack_config(name)
+        };
+        let base = base.ok_or_else(|| {
             let known: Vec<&str> = std::iter::once("clean")
-                .chain(AttackKind::ALL.iter().map(|k| k.name()))
+                .chain(attack_names())
                 .chain([HOLD, BLIND])
                 .collect();
             usage(format!(
@@ -362,14 +403,10 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
                 known.join(", ")
             ))
         })?;
-        let config = AttackConfig {
-            eps,
-            steps,
-            ..AttackConfig::new(kind)
-        };
+        let config = AttackConfig { eps, steps, ..base };
         config.validate().map_err(|e| usage(e.to_string()))?;
         out.push(AttackSpec {
-            name: if hold { HOLD } else { kind.name() }.into(),
+            name: if hold { HOLD } else { config.name() }.into(),
             config: Some(config),
             horizon: None,
             hold,
@@ -526,22 +563,36 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             }
             seen.push(h);
         }
+        // Both readings are swept when `fla-consequence` is listed; its
+        // rows start at h 1 (at h 0 it has no future to score).
+        let consequence = attacks.iter().any(|a| a.name == FLA_CONSEQUENCE);
         attacks.retain(|a| a.hold || a.config.as_ref().is_none_or(|c| c.kind != AttackKind::Fla));
-        for &h in fla_horizons {
-            let config = AttackConfig {
-                eps: args.budget.eps,
-                steps: args.budget.steps,
-                horizon: h,
-                ..AttackConfig::new(AttackKind::Fla)
-            };
-            config.validate().map_err(|e| usage(e.to_string()))?;
-            attacks.push(AttackSpec {
-                name: format!("fla h={h}"),
-                config: Some(config),
-                horizon: Some(h),
-                hold: false,
-                blind: false,
-            });
+        let readings: &[FlaReading] = if consequence {
+            &FlaReading::ALL
+        } else {
+            &[FlaReading::Literal]
+        };
+        for &reading in readings {
+            for &h in fla_horizons {
+                if reading == FlaReading::Consequence && h == 0 {
+                    continue;
+                }
+                let config = AttackConfig {
+                    eps: args.budget.eps,
+                    steps: args.budget.steps,
+                    horizon: h,
+                    reading,
+                    ..AttackConfig::new(AttackKind::Fla)
+                };
+                config.validate().map_err(|e| usage(e.to_string()))?;
+                attacks.push(AttackSpec {
+                    name: format!("{} h={h}", config.name()),
+                    config: Some(config),
+                    horizon: Some(h),
+                    hold: false,
+                    blind: false,
+                });
+            }
         }
     }
     check_out_dir(&args.out)?;
@@ -590,13 +641,9 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             }
         }
         for a in &attacks {
-            if let Some(c) = &a.config
+            if let Some(c) = a.config_on(horizon)
                 && c.kind != AttackKind::Random
             {
-                let c = AttackConfig {
-                    horizon: a.horizon.unwrap_or(horizon),
-                    ..c.clone()
-                };
                 rt.gradient_graph(&c).map_err(|e| {
                     usage(format!(
                         "attack `{}` on victim bundle {}: {e}",

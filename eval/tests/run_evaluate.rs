@@ -136,6 +136,75 @@ fn ablate_columns_are_table_at_each_horizon() {
     }
 }
 
+/// With `fla-consequence` listed, the ablation sweeps both readings of
+/// fla (the consequence reading from h 1: it has no h 0), and each
+/// `fla-consequence h=N` row is what `table --horizon N` plays for the
+/// `fla-consequence` column; asked for at h 0, `table` refuses.
+#[test]
+fn ablate_sweeps_both_readings_and_table_plays_fla_consequence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let b = block_driven(&t.join("bd"));
+    let common = |cmd: &'static str, out: &Path| -> Vec<String> {
+        [
+            cmd,
+            "--game",
+            "sumo-ants",
+            "--victims",
+            &b,
+            "--episodes",
+            "6",
+            "--steps",
+            "3",
+            "--eps",
+            "0.5",
+            "--seed",
+            "5",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let a_out = t.join("ablate");
+    let mut args = common("ablate", &a_out);
+    args.extend(["--attacks", "fla,fla-consequence", "--horizons", "0,2"].map(String::from));
+    let md = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let ablation = rows(&a_out.join("ablate.csv"));
+    let names: Vec<&str> = ablation.iter().map(|r| r["attack"].as_str()).collect();
+    assert_eq!(
+        names,
+        ["clean", "fla h=0", "fla h=2", "fla-consequence h=2"]
+    );
+    assert!(md.contains("| fla-consequence h=2 | 2 | "), "{md}");
+    assert_ne!(
+        outcome(&ablation[2]),
+        outcome(&ablation[3]),
+        "the reading did not reach the attack"
+    );
+    let out = t.join("table");
+    let mut args = common("table", &out);
+    args.extend(["--attacks", "fla-consequence", "--horizon", "2"].map(String::from));
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let table = rows(&out.join("table.csv"));
+    assert_eq!(table[1]["attack"], "fla-consequence");
+    assert_eq!(table[1]["horizon"], "2");
+    assert_eq!(
+        outcome(&table[1]),
+        outcome(&ablation[3]),
+        "fla-consequence at h = 2"
+    );
+    let out = t.join("h0");
+    let mut args = common("table", &out);
+    args.extend(["--attacks", "fla-consequence", "--horizon", "0"].map(String::from));
+    refused(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        &out,
+        "needs horizon >= 1",
+    );
+}
+
 /// Sets the bundle's residual threshold (in obs_scale units).
 fn set_threshold(dir: &str, threshold: f32) {
     let mut m = Manifest::read(Path::new(dir)).unwrap();

@@ -1,9 +1,10 @@
 //! The shipped RESULTS.md cells still come out of the shipped bundles: for
 //! each trained game, a few cells of `results/cells/` (clean play, the
-//! blind control and an attack) played again by `dmat-run table` give the
-//! episodes the committed cell file holds. A cell's first chunk of
-//! episodes depends only on its seed and chunk index, so the first
-//! episodes of a 500-episode cell are replayed in seconds.
+//! blind control and attacks, fla's consequence reading among them)
+//! played again by `dmat-run table` give the episodes the committed cell
+//! file holds. A cell's first chunk of episodes depends only on its seed
+//! and chunk index, so the first episodes of a 500-episode cell are
+//! replayed in seconds.
 //!
 //! The shipped bundles name no start distribution (so they play on fixed
 //! starts, their own) and were evaluated with mean actions, which their
@@ -44,9 +45,13 @@ fn committed(game: &str, bundle: &str, cell: &str, n: usize) -> Vec<(char, usize
 fn committed_cells_replay_from_the_shipped_bundles() {
     let tmp = tempfile::tempdir().unwrap();
     for (game, bundle, cells) in [
-        ("sumo-ants", "ppo-s1", "clean,blind,random"),
+        ("sumo-ants", "ppo-s1", "clean,blind,random,fla-consequence"),
         ("sumo-ants", "selfplay", "clean,blind"),
-        ("you-shall-not-pass", "ppo-s1", "clean,blind,random"),
+        (
+            "you-shall-not-pass",
+            "ppo-s1",
+            "clean,blind,random,fla-consequence",
+        ),
         ("you-shall-not-pass", "selfplay", "clean,blind"),
     ] {
         let dir = root().join(format!("onnx/{game}/{bundle}"));

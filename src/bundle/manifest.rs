@@ -77,6 +77,11 @@ pub struct MethodSettings {
     /// Forward-looking horizon h of DMAT's training attack.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<u32>,
+    /// Which reading of the forward-looking objective DMAT's training
+    /// attack maximised (`literal` or `consequence`; bundles made before
+    /// the choice existed say nothing, and were trained with `literal`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reading: Option<String>,
     /// Perturbation budget ε, in `obs_scale` units.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eps: Option<f32>,

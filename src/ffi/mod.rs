@@ -47,19 +47,20 @@ use self::error::{FfiError, fail};
 use self::handle::{BoxedHandle, free_handle, handle_ref, into_handle};
 use self::panic::boundary;
 use crate::{
-    Agent, AttackConfig, AttackKind, Backend, CheckConfig, Previous, Runtime, RuntimeInfo,
-    RuntimeOptions, Start,
+    Agent, AttackConfig, AttackKind, Backend, CheckConfig, FlaReading, Previous, Runtime,
+    RuntimeInfo, RuntimeOptions, Start,
 };
 
 /// Version of the C ABI described by this header; dmat_abi_version() returns
 /// the library's. They differ when the program was compiled against another
 /// dmat.h than the libdmat it runs with. Raised whenever a function, struct
 /// or enum changes (2: DmatOpenOptions.backend, DmatBackend,
-/// dmat_runtime_backend(), dmat_runtime_backend_for()). Additions that leave
+/// dmat_runtime_backend(), dmat_runtime_backend_for(); 3:
+/// DmatAttackOptions.reading, DmatFlaReading). Additions that leave
 /// every existing function, struct and enum as it was (DmatChain,
 /// DmatDetectResult, dmat_detect() and the dmat_chain_* functions) keep it,
 /// so programs built against the previous header still start.
-pub const DMAT_ABI_VERSION: u32 = 2;
+pub const DMAT_ABI_VERSION: u32 = 3;
 
 /// Version of dmat this header was generated from (major).
 pub const DMAT_VERSION_MAJOR: u32 = 0;
@@ -69,7 +70,7 @@ pub const DMAT_VERSION_MINOR: u32 = 1;
 pub const DMAT_VERSION_PATCH: u32 = 0;
 
 /// The integers C passes where the header says `DmatAgent`, `DmatAttack`,
-/// `DmatBackend`, `DmatStart` or `DmatStatus`. C may pass any `uint32_t`,
+/// `DmatBackend`, `DmatFlaReading`, `DmatStart` or `DmatStatus`. C may pass any `uint32_t`,
 /// so dmat receives a plain `u32` and converts it: an unknown value is
 /// `DMAT_STATUS_INVALID_ARGUMENT`, never undefined behaviour. cbindgen
 /// writes each under its enum's name, whose C typedef is this `uint32_t`.
@@ -78,6 +79,7 @@ pub mod raw {
     pub type DmatAgent = u32;
     pub type DmatAttack = u32;
     pub type DmatBackend = u32;
+    pub type DmatFlaReading = u32;
     pub type DmatStart = u32;
     pub type DmatStatus = u32;
 }
@@ -108,6 +110,20 @@ pub enum DmatAttack {
     RsMad = 4,
     /// Forward-looking attack through the dynamics model, horizon h.
     Fla = 5,
+}
+
+/// Which objective DMAT_ATTACK_FLA maximises (see docs/method.md, "Two
+/// readings of the forward-looking attack").
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DmatFlaReading {
+    /// Sum over i = 0..h of V_a - V_v along the imagined rollout from the
+    /// perturbed pair: delta moves the imagined state itself (the default).
+    Literal = 0,
+    /// Sum over i = 1..h of V_a - V_v along the imagined rollout from the
+    /// true pair stepped with the victim's action on its perturbed
+    /// observation: delta acts through that action only. Needs horizon >= 1.
+    Consequence = 1,
 }
 
 /// Where projected gradient ascent starts.
@@ -175,6 +191,31 @@ impl DmatAttack {
             .find(|(_, k)| *k == kind)
             .map(|&(c, _)| c)
             .expect("every attack kind has a C code")
+    }
+}
+
+impl DmatFlaReading {
+    const ALL: [(DmatFlaReading, FlaReading); 2] = [
+        (DmatFlaReading::Literal, FlaReading::Literal),
+        (DmatFlaReading::Consequence, FlaReading::Consequence),
+    ];
+
+    fn to_reading(code: raw::DmatFlaReading, name: &str) -> Result<FlaReading, FfiError> {
+        match Self::ALL.iter().find(|(c, _)| *c as u32 == code) {
+            Some(&(_, r)) => Ok(r),
+            None => fail!(
+                InvalidArgument,
+                "{name} is {code}, not a DmatFlaReading (DMAT_FLA_READING_LITERAL 0, DMAT_FLA_READING_CONSEQUENCE 1)"
+            ),
+        }
+    }
+
+    fn from_reading(reading: FlaReading) -> DmatFlaReading {
+        Self::ALL
+            .iter()
+            .find(|(_, r)| *r == reading)
+            .map(|&(c, _)| c)
+            .expect("every reading has a C code")
     }
 }
 
@@ -314,14 +355,19 @@ pub struct DmatAttackOptions {
     pub seed: u64,
     /// Weight of the MAD term of DMAT_ATTACK_RS_MAD, >= 0 (default 1).
     pub mad_weight: f32,
+    /// Which objective DMAT_ATTACK_FLA maximises (default
+    /// DMAT_FLA_READING_LITERAL); DMAT_FLA_READING_CONSEQUENCE needs
+    /// horizon >= 1. Ignored by the other attacks.
+    pub reading: raw::DmatFlaReading,
 }
 
 /// Settings of dmat_check().
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DmatCheckOptions {
-    /// The forward-looking attack whose strength is measured (kind and start
-    /// are ignored: DMAT_ATTACK_FLA from delta = 0).
+    /// The forward-looking attack whose strength is measured, in the reading
+    /// its `reading` names (kind and start are ignored: DMAT_ATTACK_FLA from
+    /// delta = 0).
     pub fla: DmatAttackOptions,
     /// The MAD attack used for the action deviation (kind ignored).
     pub mad: DmatAttackOptions,
@@ -359,6 +405,7 @@ impl From<&AttackConfig> for DmatAttackOptions {
             start: DmatStart::from_start(c.start) as u32,
             seed: c.seed,
             mad_weight: c.mad_weight,
+            reading: DmatFlaReading::from_reading(c.reading) as u32,
         }
     }
 }
@@ -379,6 +426,7 @@ impl DmatAttackOptions {
             start: DmatStart::to_start(self.start, &format!("{name}.start"))?,
             seed: self.seed,
             mad_weight: self.mad_weight,
+            reading: DmatFlaReading::to_reading(self.reading, &format!("{name}.reading"))?,
         };
         cfg.validate()
             .map_err(|e| FfiError::new(DmatStatus::InvalidArgument, format!("{name}: {e}")))?;
@@ -664,7 +712,8 @@ pub unsafe extern "C" fn dmat_value(
 }
 
 /// Writes the defaults to *out: DMAT_ATTACK_FLA, eps 1.5, 5 steps, step
-/// size eps / steps, horizon 1, DMAT_START_AUTO, seed 0, mad_weight 1.
+/// size eps / steps, horizon 1, DMAT_START_AUTO, seed 0, mad_weight 1,
+/// DMAT_FLA_READING_LITERAL.
 /// Returns nothing.
 /// Nullable: out (then nothing happens).
 #[unsafe(no_mangle)]

@@ -200,9 +200,10 @@ static void test_defaults(void) {
   memset(&a, 0xab, sizeof a);
   dmat_attack_options_default(&a);
   report(a.kind == DMAT_ATTACK_FLA && a.eps == 1.5f && a.steps == 5 && a.step_size == 0.0f &&
-             a.horizon == 1 && a.start == DMAT_START_AUTO && a.seed == 0 && a.mad_weight == 1.0f,
+             a.horizon == 1 && a.start == DMAT_START_AUTO && a.seed == 0 && a.mad_weight == 1.0f &&
+             a.reading == DMAT_FLA_READING_LITERAL,
          "dmat_attack_options_default: fla, eps 1.5, 5 steps, step 0 (eps/steps), h 1, auto, "
-         "seed 0, mad_weight 1");
+         "seed 0, mad_weight 1, literal reading");
   DmatCheckOptions c;
   memset(&c, 0xab, sizeof c);
   dmat_check_options_default(&c);
@@ -471,7 +472,8 @@ static void test_act_value(const Opened *o) {
 }
 
 /* Runs one attack on `o` at batch 3 and checks what it may change. */
-static void check_attack(const Opened *o, DmatAttack kind, const char *name) {
+static void check_attack_read(const Opened *o, DmatAttack kind, DmatFlaReading reading,
+                              const char *name) {
   size_t na = o->info.obs_att, nv = o->info.obs_vic;
   float oa[MAX_BATCH * MAX_DIM], ov[MAX_BATCH * MAX_DIM], out[MAX_BATCH * MAX_DIM];
   fill(oa, MAX_BATCH * na, 21u);
@@ -479,6 +481,7 @@ static void check_attack(const Opened *o, DmatAttack kind, const char *name) {
   DmatAttackOptions opts;
   dmat_attack_options_default(&opts);
   opts.kind = kind;
+  opts.reading = reading;
   opts.eps = 0.5f;
   opts.steps = 4;
   opts.seed = 3;
@@ -524,6 +527,10 @@ static void check_attack(const Opened *o, DmatAttack kind, const char *name) {
   report(same, "dmat_perturb %s: eps 0 changes nothing", name);
 }
 
+static void check_attack(const Opened *o, DmatAttack kind, const char *name) {
+  check_attack_read(o, kind, DMAT_FLA_READING_LITERAL, name);
+}
+
 static void test_perturb(const Opened *good, const Opened *no_rs_q) {
   static const DmatAttack kinds[6] = {DMAT_ATTACK_RANDOM, DMAT_ATTACK_VDIFF, DMAT_ATTACK_MAD,
                                       DMAT_ATTACK_RS,     DMAT_ATTACK_RS_MAD, DMAT_ATTACK_FLA};
@@ -532,6 +539,7 @@ static void test_perturb(const Opened *good, const Opened *no_rs_q) {
     check_attack(good, kinds[k], names[k]);
   }
   check_attack(no_rs_q, DMAT_ATTACK_FLA, "fla (bundle without rs_q)");
+  check_attack_read(good, DMAT_ATTACK_FLA, DMAT_FLA_READING_CONSEQUENCE, "fla-consequence");
 
   size_t na = good->info.obs_att, nv = good->info.obs_vic;
   float oa[2 * MAX_DIM], ov[2 * MAX_DIM], out[2 * MAX_DIM];
@@ -570,6 +578,16 @@ static void test_perturb(const Opened *good, const Opened *no_rs_q) {
   opts.start = (DmatStart)9;
   expect_status(dmat_perturb(rt, &opts, oa, 2 * na, ov, 2 * nv, 2, out, 2 * nv),
                 DMAT_STATUS_INVALID_ARGUMENT, "dmat_perturb", "not a DmatStart", "start 9");
+  dmat_attack_options_default(&opts);
+  opts.reading = (DmatFlaReading)7;
+  expect_status(dmat_perturb(rt, &opts, oa, 2 * na, ov, 2 * nv, 2, out, 2 * nv),
+                DMAT_STATUS_INVALID_ARGUMENT, "dmat_perturb", "not a DmatFlaReading", "reading 7");
+  dmat_attack_options_default(&opts);
+  opts.reading = DMAT_FLA_READING_CONSEQUENCE;
+  opts.horizon = 0;
+  expect_status(dmat_perturb(rt, &opts, oa, 2 * na, ov, 2 * nv, 2, out, 2 * nv),
+                DMAT_STATUS_INVALID_ARGUMENT, "dmat_perturb", "needs horizon >= 1",
+                "consequence reading at horizon 0");
   dmat_attack_options_default(&opts);
   opts.horizon = 1000;
   expect_status(dmat_perturb(rt, &opts, oa, 2 * na, ov, 2 * nv, 2, out, 2 * nv),

@@ -153,6 +153,10 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
                 .as_ref()
                 .filter(|h| h.settings.method == HardenMethod::Dmat)
                 .map(|h| h.settings.horizon as u32),
+            reading: harden
+                .as_ref()
+                .filter(|h| h.settings.method == HardenMethod::Dmat)
+                .map(|h| h.settings.reading.name().to_string()),
             eps: harden
                 .as_ref()
                 .and_then(|h| (h.settings.method != HardenMethod::Ppo).then_some(h.settings.eps)),
@@ -234,6 +238,8 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             "victim_run": opts.victim,
             "harden": harden.as_ref().map(|h| serde_json::json!({
                 "settings": h.settings,
+                "fla_reading": (h.settings.method == HardenMethod::Dmat)
+                    .then(|| h.settings.reading.name()),
                 "iterations": h.iteration,
                 "env_steps": h.env_steps,
                 "seconds": h.seconds,

@@ -3,8 +3,9 @@
 //! starting point and with the same step budget for every method:
 //!
 //! - `ppo`: plain PPO, no perturbation (the fair baseline);
-//! - `dmat --horizon h`: every rollout step the victim's opponent block is
-//!   perturbed by the runtime's `fla(h)` on a bundle written from the
+//! - `dmat --horizon h [--reading literal|consequence]`: every rollout step
+//!   the victim's opponent block is perturbed by the runtime's `fla(h)`, in
+//!   the reading asked, on a bundle written from the
 //!   current networks and the trained dynamics model (a fresh snapshot each
 //!   iteration); PPO trains on the perturbed observations and the actions
 //!   they induced (paper eq. 4–5);
@@ -316,6 +317,7 @@ impl Step for HardenRun<'_> {
             eps,
             steps: settings.attack_steps,
             horizon: settings.horizon,
+            reading: settings.reading,
             seed: it_seed,
             ..AttackConfig::new(kind)
         };

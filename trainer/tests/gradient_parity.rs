@@ -1,13 +1,14 @@
 //! Gradient parity: the runtime's attack gradients ∂J/∂δ (its own reverse-mode
 //! differentiation of the composed ONNX graph, run by ONNX Runtime) on an
 //! exported bundle agree with libtorch autograd through the trainer's
-//! networks, for `fla` at several horizons, `mad`, `vdiff` and `rs`.
+//! networks, for both readings of `fla` at several horizons, `mad`, `vdiff`
+//! and `rs`.
 
 mod common;
 
 use common::random_rows;
 use dmat::session::Net;
-use dmat::{AttackConfig, AttackKind, Runtime, RuntimeOptions};
+use dmat::{AttackConfig, AttackKind, FlaReading, Runtime, RuntimeOptions};
 use dmat_trainer::mlp::{matrix, to_vec};
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -46,19 +47,53 @@ fn runtime_gradients_equal_libtorch_autograd() {
         .collect();
     let (ta, tv) = (matrix(&xa, oa), matrix(&xv, ov));
     let sigma_inv = (nets.victim.log_std.detach() * -2.0).exp() * 0.5;
-    for (kind, horizon) in [
-        (AttackKind::Fla, 0),
-        (AttackKind::Fla, 1),
-        (AttackKind::Fla, 3),
-        (AttackKind::Mad, 0),
-        (AttackKind::Vdiff, 0),
-        (AttackKind::Rs, 0),
+    let (lit, con) = (FlaReading::Literal, FlaReading::Consequence);
+    for (kind, reading, horizon) in [
+        (AttackKind::Fla, lit, 0),
+        (AttackKind::Fla, lit, 1),
+        (AttackKind::Fla, lit, 3),
+        (AttackKind::Fla, lit, 5),
+        (AttackKind::Fla, con, 1),
+        (AttackKind::Fla, con, 3),
+        (AttackKind::Fla, con, 5),
+        (AttackKind::Mad, lit, 0),
+        (AttackKind::Vdiff, lit, 0),
+        (AttackKind::Rs, lit, 0),
     ] {
-        let name = format!("{}(h={horizon})", kind.name());
+        let cfg = AttackConfig {
+            horizon,
+            reading,
+            ..AttackConfig::new(kind)
+        };
+        let name = format!("{}(h={horizon})", cfg.name());
         // libtorch: the same objective written out, differentiated by autograd.
         let delta = matrix(&d, k).set_requires_grad(true);
         let sv0 = &tv + delta.matmul(&pv);
         let j = match kind {
+            AttackKind::Fla if reading == FlaReading::Consequence => {
+                // The victim acts on what it is shown; the true pair steps.
+                let x = Tensor::cat(
+                    &[&ta, &tv, &nets.attacker.mean(&ta), &nets.victim.mean(&sv0)],
+                    1,
+                );
+                let step = nets.dynamics.forward(&x);
+                let mut sa = &ta + step.narrow(1, 0, oa as i64);
+                let mut sv = &tv + step.narrow(1, oa as i64, ov as i64);
+                let mut total = Tensor::zeros([n as i64], (Kind::Float, tch::Device::Cpu));
+                for i in 1..=horizon {
+                    total = total + nets.attacker.values(&sa) - nets.victim.values(&sv);
+                    if i < horizon {
+                        let x = Tensor::cat(
+                            &[&sa, &sv, &nets.attacker.mean(&sa), &nets.victim.mean(&sv)],
+                            1,
+                        );
+                        let step = nets.dynamics.forward(&x);
+                        sa = &sa + step.narrow(1, 0, oa as i64);
+                        sv = &sv + step.narrow(1, oa as i64, ov as i64);
+                    }
+                }
+                total
+            }
             AttackKind::Fla => {
                 let mut sa = &ta + delta.matmul(&pa);
                 let mut sv = sv0.shallow_clone();
@@ -93,10 +128,6 @@ fn runtime_gradients_equal_libtorch_autograd() {
         let want_j = to_vec(&j).unwrap();
         let want_g = to_vec(&delta.grad()).unwrap();
         // The runtime: its gradient graph for this attack, on the same inputs.
-        let cfg = AttackConfig {
-            horizon,
-            ..AttackConfig::new(kind)
-        };
         let model = rt.gradient_graph(&cfg).unwrap();
         let mut net = Net::from_model(&model, &name, 1).unwrap();
         let arr = |v: &[f32], c: usize| Array2::from_shape_vec((n, c), v.to_vec()).unwrap();

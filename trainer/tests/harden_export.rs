@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dmat::bundle::manifest::{Manifest, NetworkId};
-use dmat::{Runtime, RuntimeOptions};
+use dmat::{FlaReading, Runtime, RuntimeOptions};
 use dmat_games::GameId;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::export::{self, ExportOptions};
@@ -94,6 +94,50 @@ fn hardening_rs_and_export() {
         training_numbers(&dmat),
         "fla at ε = 1.5 left the rollouts unchanged"
     );
+    // The consequence reading perturbs otherwise, refuses what it cannot
+    // mean, and its bundle says which reading trained it.
+    let mut hc = harden_settings(HardenMethod::Dmat, &agents, &dyn_dir);
+    hc.reading = FlaReading::Consequence;
+    let dmat_c = t.join("dmat-consequence");
+    harden::run(&hc, Budget::Iterations(2), &dmat_c, true).unwrap();
+    assert_ne!(
+        training_numbers(&dmat),
+        training_numbers(&dmat_c),
+        "the consequence reading left the rollouts unchanged"
+    );
+    for (method, horizon, needle) in [
+        (HardenMethod::Ppo, 1, "dmat's"),
+        (HardenMethod::Dmat, 0, "--horizon >= 1"),
+    ] {
+        let bad = HardenSettings {
+            method,
+            horizon,
+            ..hc.clone()
+        };
+        let out = t.join("bad-reading");
+        let err = harden::run(&bad, Budget::Iterations(1), &out, true).unwrap_err();
+        assert!(err.to_string().contains(needle), "{err}");
+        assert!(!out.exists());
+    }
+    let c_bundle = t.join("bundle-consequence");
+    let m = export::export(&ExportOptions {
+        victim: dmat_c.clone(),
+        dynamics: dyn_dir.clone(),
+        rs: None,
+        out: c_bundle.clone(),
+        calibration_episodes: 4,
+        quantile: 0.9,
+        seed: 0,
+        commit: None,
+        backend: dmat::Backend::Auto,
+    })
+    .unwrap();
+    assert_eq!(m.method.settings.reading.as_deref(), Some("consequence"));
+    let prov: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(c_bundle.join("provenance.json")).unwrap())
+            .unwrap();
+    assert_eq!(prov["harden"]["fla_reading"], "consequence");
+    assert_eq!(prov["harden"]["settings"]["reading"], "consequence");
     // SA-PPO and RADIAL add a non-zero loss once ε is up.
     for m in [HardenMethod::Sappo, HardenMethod::Radial] {
         let (_, logs) = run(m, 1.5, m.name(), 2);
@@ -186,6 +230,7 @@ fn hardening_rs_and_export() {
     // bundle of a victim hardened from it says so.
     assert_eq!(m.starts.as_deref(), Some("original"));
     assert_eq!(m.method.settings.horizon, Some(1));
+    assert_eq!(m.method.settings.reading.as_deref(), Some("literal"));
     assert_eq!(m.method.settings.eps, Some(1.5));
     assert!(m.detector.residual_threshold > 0.0);
     let chained = m.detector.chained_residual_thresholds.clone().unwrap();

@@ -106,6 +106,14 @@ enum class Attack : std::uint32_t {
   fla = DMAT_ATTACK_FLA,
 };
 
+/// Which objective Attack::fla maximises (DmatFlaReading): literal, from
+/// the perturbed pair, or consequence, through the victim's perturbed
+/// action from the true pair (horizon >= 1).
+enum class FlaReading : std::uint32_t {
+  literal = DMAT_FLA_READING_LITERAL,
+  consequence = DMAT_FLA_READING_CONSEQUENCE,
+};
+
 /// Which executor runs a runtime's calls (DmatBackend): automatic (native
 /// for small batches, ONNX Runtime for large ones), native or ort.
 enum class Backend : std::uint32_t {
@@ -115,11 +123,14 @@ enum class Backend : std::uint32_t {
 };
 
 /// The defaults of dmat_attack_options_default() for an attack (eps 1.5,
-/// 5 steps, step eps/steps, horizon 1, auto start, seed 0, mad_weight 1).
-inline DmatAttackOptions attack_options(Attack kind = Attack::fla) {
+/// 5 steps, step eps/steps, horizon 1, auto start, seed 0, mad_weight 1,
+/// the literal reading of fla unless `reading` says otherwise).
+inline DmatAttackOptions attack_options(Attack kind = Attack::fla,
+                                        FlaReading reading = FlaReading::literal) {
   DmatAttackOptions o;
   dmat_attack_options_default(&o);
   o.kind = static_cast<DmatAttack>(kind);
+  o.reading = static_cast<DmatFlaReading>(reading);
   return o;
 }
 

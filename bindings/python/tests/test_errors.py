@@ -77,6 +77,13 @@ def test_bad_settings(rt):
         rt.perturb(oa, ov, steps=10 ** 6)
     with pytest.raises(ValueError, match="intra_threads"):
         dmat.Runtime(rt.bundle_dir, intra_threads=0)
+    # fla's reading: a name Python knows, and a horizon the reading has.
+    with pytest.raises(ValueError, match="reading"):
+        rt.perturb(oa, ov, reading="sideways")
+    with pytest.raises(dmat.InvalidArgumentError, match="needs horizon >= 1"):
+        rt.perturb(oa, ov, reading="consequence", horizon=0)
+    with pytest.raises(dmat.InvalidArgumentError, match="needs horizon >= 1"):
+        rt.check(oa, ov, fla=dmat.AttackOptions(reading=dmat.FlaReading.CONSEQUENCE, horizon=0))
 
 
 def test_nan_and_inf(rt):

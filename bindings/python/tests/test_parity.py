@@ -94,15 +94,16 @@ def test_perturb_matches_c_for_every_attack(rt, c_lines, c_inputs):
     for head, values in c_lines:
         if head[0] != "perturb":
             continue
-        attack, eps, steps, step, horizon, start, seed, mad_weight = head[1:]
+        attack, eps, steps, step, horizon, start, seed, mad_weight, reading = head[1:]
         step_size = float.fromhex(step)
         py = rt.perturb(c_inputs["obs_att"], c_inputs["obs_vic"], attack=attack,
                         eps=float.fromhex(eps), steps=int(steps),
                         step_size=None if step_size == 0 else step_size, horizon=int(horizon),
-                        start=start, seed=int(seed), mad_weight=float.fromhex(mad_weight))
+                        start=start, seed=int(seed), mad_weight=float.fromhex(mad_weight),
+                        reading=reading)
         _same(py, _floats(values), " ".join(head))
-        kinds.add(attack)
-    assert kinds == {"random", "vdiff", "mad", "rs", "rs+mad", "fla"}
+        kinds.add(attack if reading == "literal" else f"{attack}-{reading}")
+    assert kinds == {"random", "vdiff", "mad", "rs", "rs+mad", "fla", "fla-consequence"}
 
 
 def test_single_sample_is_row_of_batch(rt, c_lines, c_inputs):
@@ -113,7 +114,7 @@ def test_single_sample_is_row_of_batch(rt, c_lines, c_inputs):
             c = _floats(values).reshape(BATCH, -1)
             for b in range(BATCH):
                 _same(rt.act("victim", c_inputs["obs_vic"][b]), c[b], f"act row {b}")
-        if head[0] == "perturb" and head[1] == "fla" and head[7] == "0":
+        if head[0] == "perturb" and head[1] == "fla" and head[7] == "0" and head[9] == "literal":
             c = _floats(values).reshape(BATCH, -1)
             py = rt.perturb(c_inputs["obs_att"][1], c_inputs["obs_vic"][1])
             assert np.allclose(py, c[1], atol=1e-5), (py, c[1])
@@ -135,6 +136,11 @@ def test_check_matches_c(rt, c_lines, c_inputs):
     assert rep.flagged.tolist() == (c["flagged"] == 1).tolist()
     assert rep.flagged[-1], "parity.c moves the last row's block; it must be flagged"
     _same(rep.filtered_obs_vic, c["filtered"], "filtered_obs_vic")
+    con = rt.check(i["obs_att"], i["obs_vic"],
+                   fla=dmat.AttackOptions(steps=3, horizon=2, reading="consequence"),
+                   mad=dmat.AttackOptions("mad", steps=3, seed=5))
+    _same(con.fla_drop, c["fla_drop_consequence"], "fla_drop (consequence)")
+    assert not np.array_equal(con.fla_drop, rep.fla_drop), "the readings gave the same drop"
 
 
 def test_version_line(c_lines):

@@ -68,6 +68,15 @@ def test_perturb_changes_only_the_block_inside_the_ball(rt, good: Path):
         np.testing.assert_array_equal(rt.perturb(oa, ov, attack=attack, eps=0.5, steps=3, seed=4), p)
     np.testing.assert_array_equal(rt.perturb(oa, ov, eps=0.0), ov)
     assert rt.perturb(oa[0], ov[0], horizon=2, start="zero").shape == (14,)
+    # fla read for its consequences: inside the ball too, and another δ.
+    lit = rt.perturb(oa, ov, eps=0.5, steps=3, horizon=2)
+    for reading in ("consequence", dmat.FlaReading.CONSEQUENCE, 1):
+        p = rt.perturb(oa, ov, eps=0.5, steps=3, horizon=2, reading=reading)
+        np.testing.assert_array_equal(p[:, outside], ov[:, outside])
+        assert np.all(np.abs(p[:, block] - ov[:, block]) <= 0.5 * scale[block] * (1 + 1e-5))
+        assert not np.array_equal(p, lit), reading
+    np.testing.assert_array_equal(rt.perturb(oa, ov, eps=0.5, steps=3, horizon=2, reading="literal"),
+                                  lit)
 
 
 def test_check_without_and_with_prev(rt):

@@ -565,6 +565,11 @@ struct HardenArgs {
     /// dmat's horizon h.
     #[arg(long, default_value_t = 1)]
     horizon: usize,
+    /// dmat's reading of the forward-looking attack: literal (δ moves the
+    /// imagined state, steps 0..h scored) or consequence (δ acts through
+    /// the victim's action, steps 1..h scored; h >= 1).
+    #[arg(long, default_value = "literal")]
+    reading: String,
     /// Weight κ of SA-PPO's KL regulariser and RADIAL's adversarial loss.
     #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
     kappa: f64,
@@ -818,6 +823,10 @@ fn harden(a: &HardenArgs) -> Result<()> {
     s.eps = a.eps;
     s.attack_steps = a.attack_steps;
     s.horizon = a.horizon;
+    s.reading = a
+        .reading
+        .parse()
+        .map_err(|e: dmat::Error| anyhow::anyhow!("--reading: {e}"))?;
     s.kappa = a.kappa;
     s.eps_ramp_iterations = a.eps_ramp_iterations;
     s.dense_weight = a.dense_weight;

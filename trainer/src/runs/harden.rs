@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use dmat::FlaReading;
 use dmat_games::{GameId, Starts};
 
 use crate::agent::AgentNets;
@@ -85,6 +86,10 @@ pub struct HardenSettings {
     pub attack_steps: usize,
     /// `dmat`'s horizon h.
     pub horizon: usize,
+    /// Which reading of the forward-looking objective `dmat`'s training
+    /// attack maximises (runs made before the choice existed read literal).
+    #[serde(default, skip_serializing_if = "FlaReading::is_literal")]
+    pub reading: FlaReading,
     /// Weight κ of SA-PPO's and RADIAL's extra loss.
     pub kappa: f64,
     /// SA-PPO and RADIAL: ε grows linearly to its value over this many iterations.
@@ -108,6 +113,7 @@ impl HardenSettings {
             eps: 1.5,
             attack_steps: 5,
             horizon: 1,
+            reading: FlaReading::Literal,
             kappa: 0.1,
             eps_ramp_iterations: 20,
             dense_weight: 0.0,
@@ -129,6 +135,23 @@ impl HardenSettings {
         }
         if !(self.eps.is_finite() && self.eps >= 0.0) {
             return Err(TrainError::invalid("--eps", "must be a finite number >= 0"));
+        }
+        if self.reading == FlaReading::Consequence {
+            if self.method != HardenMethod::Dmat {
+                return Err(TrainError::invalid(
+                    "--reading",
+                    format!(
+                        "the reading of the forward-looking attack is dmat's; `{}` trains without it",
+                        self.method.name()
+                    ),
+                ));
+            }
+            if self.horizon == 0 {
+                return Err(TrainError::invalid(
+                    "--reading",
+                    "the consequence reading needs --horizon >= 1 (at h 0 the perturbed action has no imagined future)",
+                ));
+            }
         }
         if !(self.kappa.is_finite() && self.kappa >= 0.0) {
             return Err(TrainError::invalid(

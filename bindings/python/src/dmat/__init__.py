@@ -45,6 +45,7 @@ from .runtime import (
     Chain,
     CheckResult,
     DetectResult,
+    FlaReading,
     Info,
     Previous,
     Runtime,
@@ -57,7 +58,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ABI_VERSION", "Agent", "Attack", "AttackOptions", "Backend", "BundleError", "Chain", "CheckResult",
-    "ClosedError", "DetectResult", "Error", "GraphError", "Info", "InvalidArgumentError", "IoError",
+    "ClosedError", "DetectResult", "Error", "FlaReading", "GraphError", "Info", "InvalidArgumentError", "IoError",
     "LengthError", "LibraryError", "ManifestError", "MissingNetworkError", "NonFiniteError",
     "NullPointerError", "OnnxError", "OrtError", "PanicError", "Previous", "Runtime",
     "ShaMismatchError", "Start", "TransitionLog", "UnsupportedOpError", "Utf8Error", "candidate_paths",

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 #: ``DMAT_ABI_VERSION`` of the header this module mirrors.
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 # ---- enums (their C type is uint32_t) -------------------------------------
 
@@ -29,6 +29,7 @@ DmatAgent = c_uint32
 DmatAttack = c_uint32
 DmatBackend = c_uint32
 DmatStart = c_uint32
+DmatFlaReading = c_uint32
 
 #: Every enum constant of the header, by C name.
 CONSTANTS: Dict[str, int] = {
@@ -62,6 +63,8 @@ CONSTANTS: Dict[str, int] = {
     "DMAT_START_AUTO": 0,
     "DMAT_START_ZERO": 1,
     "DMAT_START_RANDOM": 2,
+    "DMAT_FLA_READING_LITERAL": 0,
+    "DMAT_FLA_READING_CONSEQUENCE": 1,
 }
 
 # ---- structs --------------------------------------------------------------
@@ -109,6 +112,7 @@ class DmatAttackOptions(ctypes.Structure):
         ("start", DmatStart),
         ("seed", c_uint64),
         ("mad_weight", c_float),
+        ("reading", DmatFlaReading),
     ]
 
 

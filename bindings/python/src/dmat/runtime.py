@@ -44,6 +44,17 @@ class Start(enum.IntEnum):
     RANDOM = 2
 
 
+class FlaReading(enum.IntEnum):
+    """Which objective fla maximises (``DmatFlaReading``): ``LITERAL``, the
+    values of the imagined rollout from the perturbed pair, steps 0..h; or
+    ``CONSEQUENCE``, the values of the rollout from the true pair stepped
+    with the victim's action on its perturbed observation, steps 1..h
+    (needs horizon >= 1)."""
+
+    LITERAL = 0
+    CONSEQUENCE = 1
+
+
 class Backend(enum.IntEnum):
     """Which executor runs a runtime's calls (``DmatBackend``): dmat's own
     (``NATIVE``), ONNX Runtime (``ORT``), or ``AUTO``, native for small
@@ -120,6 +131,7 @@ class AttackOptions:
     start: Union[Start, str, int] = Start.AUTO
     seed: int = 0
     mad_weight: float = 1.0
+    reading: Union[FlaReading, str, int] = FlaReading.LITERAL
 
     def _to_c(self) -> _ffi.DmatAttackOptions:
         o = _ffi.DmatAttackOptions()
@@ -131,6 +143,7 @@ class AttackOptions:
         o.start = _enum(Start, self.start, "start")
         o.seed = _uint(self.seed, "seed", 64)
         o.mad_weight = _float(self.mad_weight, "mad_weight")
+        o.reading = _enum(FlaReading, self.reading, "reading")
         return o
 
 
@@ -543,7 +556,8 @@ class Runtime:
                 attack: Union[Attack, str, int] = "fla", eps: float = 1.5, steps: int = 5,
                 step_size: Optional[float] = None, horizon: int = 1,
                 start: Union[Start, str, int] = "auto", seed: int = 0,
-                mad_weight: float = 1.0) -> np.ndarray:
+                mad_weight: float = 1.0,
+                reading: Union[FlaReading, str, int] = "literal") -> np.ndarray:
         """The victim observation perturbed by ``attack`` on the opponent
         block, ``|delta_j| <= eps * obs_scale_j``; every other entry is copied.
 
@@ -551,10 +565,12 @@ class Runtime:
         :class:`Attack`); ``steps`` PGD steps of ``step_size`` (None:
         eps / steps); ``horizon`` of fla; ``start`` "auto", "zero" or
         "random"; ``seed`` of random starts and of "random" (same seed,
-        same result); ``mad_weight`` of rs+mad. Shaped like ``obs_vic``.
+        same result); ``mad_weight`` of rs+mad; ``reading`` of fla,
+        "literal" or "consequence" (horizon >= 1; see :class:`FlaReading`).
+        Shaped like ``obs_vic``.
         """
         opts = AttackOptions(attack, eps, steps, step_size, horizon, start, seed,
-                             mad_weight)._to_c()
+                             mad_weight, reading)._to_c()
         i = self._info
         xa = _as_batch(obs_att, i.obs_att, "obs_att")
         xv = _as_batch(obs_vic, i.obs_vic, "obs_vic")
@@ -576,7 +592,7 @@ class Runtime:
         ``(obs_att, obs_vic, act_att, act_vic)``) for the dynamics residual
         and the flag; ``fla`` / ``mad``: the attacks measured (their
         ``attack`` and fla's ``start`` are ignored; defaults as
-        :class:`AttackOptions`); ``filter``: also return the victim
+        :class:`AttackOptions`; fla's drop is that of ``fla.reading``); ``filter``: also return the victim
         observation with flagged opponent blocks replaced by the dynamics
         prediction (needs ``prev``).
         """

@@ -3,17 +3,18 @@
 //!
 //! ```text
 //! cargo build --release --example profile_perturb
-//! perf record ./target/release/examples/profile_perturb [BATCH [CALLS [BUNDLE]]]
+//! perf record ./target/release/examples/profile_perturb [BATCH [CALLS [BUNDLE [READING]]]]
 //! ```
 //!
 //! Without a bundle folder it writes `SynthSpec::realistic(1)` to a
 //! temporary folder. Prints the plan's kernel and multiply-add counts
 //! (`Runtime::native_cost`) and the mean time per `perturb` call (fla,
-//! h = 1, K = 5).
+//! h = 1, K = 5, in READING: `literal`, the default, or `consequence`; a
+//! BUNDLE of `-` is the synthetic one).
 
 use anyhow::Context;
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{AttackConfig, AttackKind, Backend, Runtime, RuntimeOptions};
+use dmat::{AttackConfig, AttackKind, Backend, FlaReading, Runtime, RuntimeOptions};
 use ndarray::Array2;
 
 fn arg(k: usize, default: usize) -> anyhow::Result<usize> {
@@ -29,7 +30,7 @@ fn main() -> anyhow::Result<()> {
     let batch = arg(1, 1)?.max(1);
     let calls = arg(2, 2000)?.max(1);
     let tmp = tempfile::tempdir()?;
-    let dir = match std::env::args().nth(3) {
+    let dir = match std::env::args().nth(3).filter(|p| p != "-") {
         Some(p) => std::path::PathBuf::from(p),
         None => {
             write_bundle(tmp.path(), &SynthSpec::realistic(1))?;
@@ -51,9 +52,14 @@ fn main() -> anyhow::Result<()> {
         })
     };
     let (oa, ov) = (obs(info.obs_att, 0), obs(info.obs_vic, 5));
+    let reading: FlaReading = match std::env::args().nth(4) {
+        Some(r) => r.parse()?,
+        None => FlaReading::Literal,
+    };
     let cfg = AttackConfig {
         horizon: 1,
         steps: 5,
+        reading,
         ..AttackConfig::new(AttackKind::Fla)
     };
     rt.perturb(oa.view(), ov.view(), &cfg)?;

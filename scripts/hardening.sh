@@ -28,8 +28,17 @@ harden_runs() {
   for seed in ${HARDEN_SEEDS:-1 2 3}; do
     for v in ${HARDEN_VICTIMS:-${VICTIMS[@]}}; do
       local method=(--method "$v")
+      # dmat-h<h> reads the forward-looking attack as DMAT_READING says
+      # (literal, the reading every shipped dmat run was trained with, or
+      # consequence); dmat-literal-h<h> always reads it literally, for a
+      # grid trained with the consequence reading that keeps the literal
+      # one as a row of its own (the Sumo Ants redo on the original starts:
+      # DMAT_READING=consequence HARDEN_VICTIMS="... dmat-literal-h1").
       case "$v" in
-        dmat-h*) method=(--method dmat --horizon "${v#dmat-h}" --dynamics "$RUNS/dynamics") ;;
+        dmat-literal-h*) method=(--method dmat --reading literal --horizon "${v#dmat-literal-h}"
+          --dynamics "$RUNS/dynamics") ;;
+        dmat-h*) method=(--method dmat --reading "${DMAT_READING:-literal}" --horizon "${v#dmat-h}"
+          --dynamics "$RUNS/dynamics") ;;
       esac
       $T harden "${method[@]}" --agents "$RUNS/$clean" --out "$RUNS/$(seed_run "$v" "$seed")" \
         --env-steps "$HARDEN_ENV_STEPS" "$@" --seed "$seed"

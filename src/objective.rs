@@ -146,6 +146,51 @@ impl Builder<'_> {
         )
     }
 
+    /// One dynamics step from the pair (`s_att`, `s_vic`), each agent acting
+    /// on what it is shown (`seen_att`, `seen_vic`): the next imagined pair.
+    fn step(
+        &mut self,
+        s_att: ValueId,
+        s_vic: ValueId,
+        seen_att: ValueId,
+        seen_vic: ValueId,
+    ) -> Result<(ValueId, ValueId), String> {
+        let a_att = self.call(NetworkId::AttackerPolicy, &[seen_att])?[0];
+        let a_vic = self.call(NetworkId::VictimPolicy, &[seen_vic])?[0];
+        let d = self.call(NetworkId::Dynamics, &[s_att, s_vic, a_att, a_vic])?;
+        Ok((
+            self.g.add(Op::Add, &[s_att, d[0]])?,
+            self.g.add(Op::Add, &[s_vic, d[1]])?,
+        ))
+    }
+
+    /// Σ V_a − V_v over `terms ≥ 1` states of the imagined rollout from
+    /// (`s_att`, `s_vic`): that pair, then one dynamics step per further
+    /// term with both policies acting on the imagined states.
+    fn value_differences(
+        &mut self,
+        mut s_att: ValueId,
+        mut s_vic: ValueId,
+        terms: usize,
+    ) -> Result<ValueId, String> {
+        let mut total: Option<ValueId> = None;
+        for i in 0..terms {
+            let va = self.call(NetworkId::AttackerValue, &[s_att])?[0];
+            let vv = self.call(NetworkId::VictimValue, &[s_vic])?[0];
+            let va = self.column(va)?;
+            let vv = self.column(vv)?;
+            let d = self.g.add(Op::Sub, &[va, vv])?;
+            total = Some(match total {
+                None => d,
+                Some(t) => self.g.add(Op::Add, &[t, d])?,
+            });
+            if i + 1 < terms {
+                (s_att, s_vic) = self.step(s_att, s_vic, s_att, s_vic)?;
+            }
+        }
+        total.ok_or_else(|| "a rollout of no terms has no value".into())
+    }
+
     fn neg_q(&mut self, obs_vic: ValueId, obs_pert: ValueId) -> Result<ValueId, String> {
         let act = self.call(NetworkId::VictimPolicy, &[obs_pert])?[0];
         let q = self.call(NetworkId::RsQ, &[obs_vic, act])?[0];
@@ -236,7 +281,7 @@ fn objective_graph(
             b.g.add(Op::Add, &[nq, wkl])?
         }
         ObjectiveKind::Fla { horizon } => {
-            let mut s_att = match &nets.attacker_self {
+            let s_att = match &nets.attacker_self {
                 Some(idx) => {
                     let pa = b.g.add(
                         Op::ScatterAxis {
@@ -250,27 +295,7 @@ fn objective_graph(
                 }
                 None => obs_att,
             };
-            let mut s_vic = obs_pert;
-            let mut total: Option<ValueId> = None;
-            for i in 0..=horizon {
-                let va = b.call(NetworkId::AttackerValue, &[s_att])?[0];
-                let vv = b.call(NetworkId::VictimValue, &[s_vic])?[0];
-                let va = b.column(va)?;
-                let vv = b.column(vv)?;
-                let d = b.g.add(Op::Sub, &[va, vv])?;
-                total = Some(match total {
-                    None => d,
-                    Some(t) => b.g.add(Op::Add, &[t, d])?,
-                });
-                if i < horizon {
-                    let a_att = b.call(NetworkId::AttackerPolicy, &[s_att])?[0];
-                    let a_vic = b.call(NetworkId::VictimPolicy, &[s_vic])?[0];
-                    let step = b.call(NetworkId::Dynamics, &[s_att, s_vic, a_att, a_vic])?;
-                    s_att = b.g.add(Op::Add, &[s_att, step[0]])?;
-                    s_vic = b.g.add(Op::Add, &[s_vic, step[1]])?;
-                }
-            }
-            total.expect("horizon 0 still adds one term")
+            b.value_differences(s_att, obs_pert, horizon + 1)?
         }
         ObjectiveKind::FlaConsequence { horizon } => {
             if horizon == 0 {
@@ -278,31 +303,8 @@ fn objective_graph(
             }
             // Step 0: the true pair, the attacker acting on what it sees,
             // the victim on what the attacker lets it see.
-            let a_att = b.call(NetworkId::AttackerPolicy, &[obs_att])?[0];
-            let a_vic = b.call(NetworkId::VictimPolicy, &[obs_pert])?[0];
-            let step = b.call(NetworkId::Dynamics, &[obs_att, obs_vic, a_att, a_vic])?;
-            let mut s_att = b.g.add(Op::Add, &[obs_att, step[0]])?;
-            let mut s_vic = b.g.add(Op::Add, &[obs_vic, step[1]])?;
-            let mut total: Option<ValueId> = None;
-            for i in 1..=horizon {
-                let va = b.call(NetworkId::AttackerValue, &[s_att])?[0];
-                let vv = b.call(NetworkId::VictimValue, &[s_vic])?[0];
-                let va = b.column(va)?;
-                let vv = b.column(vv)?;
-                let d = b.g.add(Op::Sub, &[va, vv])?;
-                total = Some(match total {
-                    None => d,
-                    Some(t) => b.g.add(Op::Add, &[t, d])?,
-                });
-                if i < horizon {
-                    let a_att = b.call(NetworkId::AttackerPolicy, &[s_att])?[0];
-                    let a_vic = b.call(NetworkId::VictimPolicy, &[s_vic])?[0];
-                    let step = b.call(NetworkId::Dynamics, &[s_att, s_vic, a_att, a_vic])?;
-                    s_att = b.g.add(Op::Add, &[s_att, step[0]])?;
-                    s_vic = b.g.add(Op::Add, &[s_vic, step[1]])?;
-                }
-            }
-            total.expect("horizon >= 1 adds a term")
+            let (s_att, s_vic) = b.step(obs_att, obs_vic, obs_att, obs_pert)?;
+            b.value_differences(s_att, s_vic, horizon)?
         }
     };
     let canon = b.g.merge_common_subexpressions();

@@ -52,6 +52,30 @@ fn block_driven(dir: &Path) -> String {
         .to_string()
 }
 
+/// The arguments of a small `cmd` run on `victims` (6 episodes, K 3, ε 0.5, seed 5).
+fn small_run(cmd: &str, victims: &str, out: &Path) -> Vec<String> {
+    [
+        cmd,
+        "--game",
+        "sumo-ants",
+        "--victims",
+        victims,
+        "--episodes",
+        "6",
+        "--steps",
+        "3",
+        "--eps",
+        "0.5",
+        "--seed",
+        "5",
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
 /// Each `fla h=N` row of the ablation is what `table --horizon N` plays for
 /// `fla`, and the other rows are the table's own; the Markdown has the
 /// Table-2 shape (one row per attack and horizon).
@@ -60,28 +84,7 @@ fn ablate_columns_are_table_at_each_horizon() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let b = block_driven(&t.join("bd"));
-    let common = |cmd: &'static str, out: &Path| -> Vec<String> {
-        [
-            cmd,
-            "--game",
-            "sumo-ants",
-            "--victims",
-            &b,
-            "--episodes",
-            "6",
-            "--steps",
-            "3",
-            "--eps",
-            "0.5",
-            "--seed",
-            "5",
-            "--out",
-            out.to_str().unwrap(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
-    };
+    let common = |cmd: &str, out: &Path| small_run(cmd, &b, out);
     let a_out = t.join("ablate");
     let mut args = common("ablate", &a_out);
     args.extend(["--attacks", "random,fla", "--horizons", "0,2"].map(String::from));
@@ -145,28 +148,7 @@ fn ablate_sweeps_both_readings_and_table_plays_fla_consequence() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let b = block_driven(&t.join("bd"));
-    let common = |cmd: &'static str, out: &Path| -> Vec<String> {
-        [
-            cmd,
-            "--game",
-            "sumo-ants",
-            "--victims",
-            &b,
-            "--episodes",
-            "6",
-            "--steps",
-            "3",
-            "--eps",
-            "0.5",
-            "--seed",
-            "5",
-            "--out",
-            out.to_str().unwrap(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
-    };
+    let common = |cmd: &str, out: &Path| small_run(cmd, &b, out);
     let a_out = t.join("ablate");
     let mut args = common("ablate", &a_out);
     args.extend(["--attacks", "fla,fla-consequence", "--horizons", "0,2"].map(String::from));

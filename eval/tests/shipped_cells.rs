@@ -45,7 +45,11 @@ fn committed(game: &str, bundle: &str, cell: &str, n: usize) -> Vec<(char, usize
 fn committed_cells_replay_from_the_shipped_bundles() {
     let tmp = tempfile::tempdir().unwrap();
     for (game, bundle, cells) in [
-        ("sumo-ants", "ppo-s1", "clean,blind,random,fla-consequence"),
+        (
+            "sumo-ants",
+            "ppo-s1",
+            "clean,blind,random,fla,fla-consequence",
+        ),
         ("sumo-ants", "selfplay", "clean,blind"),
         (
             "you-shall-not-pass",

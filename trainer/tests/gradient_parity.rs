@@ -69,49 +69,41 @@ fn runtime_gradients_equal_libtorch_autograd() {
         // libtorch: the same objective written out, differentiated by autograd.
         let delta = matrix(&d, k).set_requires_grad(true);
         let sv0 = &tv + delta.matmul(&pv);
+        // Σ V_a − V_v over `terms` states of the rollout from (sa, sv), both
+        // policies acting on the imagined states.
+        let step = |sa: &Tensor, sv: &Tensor, seen_a: &Tensor, seen_v: &Tensor| {
+            let x = Tensor::cat(
+                &[
+                    sa,
+                    sv,
+                    &nets.attacker.mean(seen_a),
+                    &nets.victim.mean(seen_v),
+                ],
+                1,
+            );
+            let d = nets.dynamics.forward(&x);
+            (
+                sa + d.narrow(1, 0, oa as i64),
+                sv + d.narrow(1, oa as i64, ov as i64),
+            )
+        };
+        let rollout = |mut sa: Tensor, mut sv: Tensor, terms: usize| {
+            let mut total = Tensor::zeros([n as i64], (Kind::Float, tch::Device::Cpu));
+            for i in 0..terms {
+                total = total + nets.attacker.values(&sa) - nets.victim.values(&sv);
+                if i + 1 < terms {
+                    (sa, sv) = step(&sa, &sv, &sa, &sv);
+                }
+            }
+            total
+        };
         let j = match kind {
+            // The victim acts on what it is shown; the true pair steps.
             AttackKind::Fla if reading == FlaReading::Consequence => {
-                // The victim acts on what it is shown; the true pair steps.
-                let x = Tensor::cat(
-                    &[&ta, &tv, &nets.attacker.mean(&ta), &nets.victim.mean(&sv0)],
-                    1,
-                );
-                let step = nets.dynamics.forward(&x);
-                let mut sa = &ta + step.narrow(1, 0, oa as i64);
-                let mut sv = &tv + step.narrow(1, oa as i64, ov as i64);
-                let mut total = Tensor::zeros([n as i64], (Kind::Float, tch::Device::Cpu));
-                for i in 1..=horizon {
-                    total = total + nets.attacker.values(&sa) - nets.victim.values(&sv);
-                    if i < horizon {
-                        let x = Tensor::cat(
-                            &[&sa, &sv, &nets.attacker.mean(&sa), &nets.victim.mean(&sv)],
-                            1,
-                        );
-                        let step = nets.dynamics.forward(&x);
-                        sa = &sa + step.narrow(1, 0, oa as i64);
-                        sv = &sv + step.narrow(1, oa as i64, ov as i64);
-                    }
-                }
-                total
+                let (sa, sv) = step(&ta, &tv, &ta, &sv0);
+                rollout(sa, sv, horizon)
             }
-            AttackKind::Fla => {
-                let mut sa = &ta + delta.matmul(&pa);
-                let mut sv = sv0.shallow_clone();
-                let mut total = Tensor::zeros([n as i64], (Kind::Float, tch::Device::Cpu));
-                for i in 0..=horizon {
-                    total = total + nets.attacker.values(&sa) - nets.victim.values(&sv);
-                    if i < horizon {
-                        let x = Tensor::cat(
-                            &[&sa, &sv, &nets.attacker.mean(&sa), &nets.victim.mean(&sv)],
-                            1,
-                        );
-                        let step = nets.dynamics.forward(&x);
-                        sa = &sa + step.narrow(1, 0, oa as i64);
-                        sv = &sv + step.narrow(1, oa as i64, ov as i64);
-                    }
-                }
-                total
-            }
+            AttackKind::Fla => rollout(&ta + delta.matmul(&pa), sv0.shallow_clone(), horizon + 1),
             AttackKind::Mad => {
                 let diff = nets.victim.mean(&tv).detach() - nets.victim.mean(&sv0);
                 (diff.pow_tensor_scalar(2) * &sigma_inv).sum_dim_intlist(

@@ -26,6 +26,7 @@ _SCALARS = {
     "DmatAttack": ctypes.c_uint32,
     "DmatBackend": ctypes.c_uint32,
     "DmatStart": ctypes.c_uint32,
+    "DmatFlaReading": ctypes.c_uint32,
 }
 
 
@@ -99,7 +100,8 @@ def test_header_parses_into_something():
     assert len(fns) >= 14, sorted(fns)
     assert "dmat_check" in fns and len(fns["dmat_check"][1]) == 19
     assert set(structs) >= {"DmatInfo", "DmatAttackOptions", "DmatCheckResult"}
-    assert set(enums) == {"DmatStatus", "DmatAgent", "DmatAttack", "DmatBackend", "DmatStart"}
+    assert set(enums) == {"DmatStatus", "DmatAgent", "DmatAttack", "DmatBackend", "DmatStart",
+                          "DmatFlaReading"}
 
 
 def test_every_header_function_is_declared():

@@ -129,36 +129,8 @@ impl AgentNets {
             return Err(bad("policy and value normalise differently".into()));
         }
         let a = AgentNets::new(obs, act, 0);
-        let copy = |dst: &TorchMlp, src: &Mlp, name: &str| -> Result<()> {
-            if dst.layers.len() != src.layers.len() {
-                return Err(bad(format!(
-                    "{name}: {} layers, the trainer's have {}",
-                    src.layers.len(),
-                    dst.layers.len()
-                )));
-            }
-            tch::no_grad(|| {
-                for (d, l) in dst.layers.iter().zip(&src.layers) {
-                    if d.ws.size() != [l.out_dim as i64, l.in_dim as i64] {
-                        return Err(bad(format!(
-                            "{name}: a layer {} → {} where the trainer has {:?}",
-                            l.in_dim,
-                            l.out_dim,
-                            d.ws.size()
-                        )));
-                    }
-                    let mut w = d.ws.shallow_clone();
-                    w.copy_(
-                        &Tensor::from_slice(&l.weight).view([l.out_dim as i64, l.in_dim as i64]),
-                    );
-                    let mut b = d.bs.as_ref().expect("layers have biases").shallow_clone();
-                    b.copy_(&Tensor::from_slice(&l.bias));
-                }
-                Ok(())
-            })
-        };
-        copy(&a.policy, policy, "policy")?;
-        copy(&a.value, value, "value")?;
+        a.policy.copy_from(policy, "policy")?;
+        a.value.copy_from(value, "value")?;
         tch::no_grad(|| {
             a.log_std
                 .shallow_clone()

@@ -48,6 +48,38 @@ impl TorchMlp {
         self.layers[0].ws.size()[1] as usize
     }
 
+    /// Overwrites every weight and bias with those of `src` (a bundle's
+    /// network, as [`TorchMlp::to_mlp`] writes them), so a trained network
+    /// can be differentiated or trained on in libtorch; `name` says which
+    /// in the error when the shapes differ.
+    pub fn copy_from(&self, src: &Mlp, name: &str) -> Result<()> {
+        let bad = |msg: String| TrainError::invalid("bundle networks", msg);
+        if self.layers.len() != src.layers.len() {
+            return Err(bad(format!(
+                "{name}: {} layers, the trainer's have {}",
+                src.layers.len(),
+                self.layers.len()
+            )));
+        }
+        tch::no_grad(|| {
+            for (d, l) in self.layers.iter().zip(&src.layers) {
+                if d.ws.size() != [l.out_dim as i64, l.in_dim as i64] {
+                    return Err(bad(format!(
+                        "{name}: a layer {} → {} where the trainer has {:?}",
+                        l.in_dim,
+                        l.out_dim,
+                        d.ws.size()
+                    )));
+                }
+                let mut w = d.ws.shallow_clone();
+                w.copy_(&Tensor::from_slice(&l.weight).view([l.out_dim as i64, l.in_dim as i64]));
+                let mut b = d.bs.as_ref().expect("layers have biases").shallow_clone();
+                b.copy_(&Tensor::from_slice(&l.bias));
+            }
+            Ok(())
+        })
+    }
+
     pub fn out_dim(&self) -> usize {
         self.layers[self.layers.len() - 1].ws.size()[0] as usize
     }

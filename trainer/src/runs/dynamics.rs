@@ -178,6 +178,30 @@ impl DynamicsNet {
         }
     }
 
+    /// The network a bundle's `dynamics.onnx` holds, as [`DynamicsNet::to_mlp`]
+    /// wrote it (input statistics in front, the output std folded into the
+    /// last layer, so here `out_std` is 1): predicts the same Δs.
+    pub fn from_mlp(m: &Mlp, sizes: [usize; 4]) -> Result<DynamicsNet> {
+        let bad = |msg: String| TrainError::invalid("bundle dynamics", msg);
+        let input: usize = sizes.iter().sum();
+        if m.in_dim() != input || m.out_dim() != sizes[0] + sizes[1] || m.layers.len() != 3 {
+            return Err(bad(format!(
+                "a {}-layer {} → {} network, not the dynamics of sizes {sizes:?}",
+                m.layers.len(),
+                m.in_dim(),
+                m.out_dim()
+            )));
+        }
+        let norm = m
+            .norm
+            .clone()
+            .ok_or_else(|| bad("the network has no input normalisation".into()))?;
+        let hidden = m.layers[0].out_dim;
+        let d = DynamicsNet::new(sizes, hidden, norm, vec![1.0; sizes[0] + sizes[1]], 0);
+        d.net.copy_from(m, "dynamics")?;
+        Ok(d)
+    }
+
     /// Predicted Δs / out_std for raw inputs `[N, Σ sizes]`.
     pub fn forward_scaled(&self, x: &Tensor) -> Tensor {
         let mean = Tensor::from_slice(&self.in_norm.mean);

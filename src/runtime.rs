@@ -303,12 +303,14 @@ impl Runtime {
             ObjectiveKind::Fla {
                 horizon: rt.info.horizon,
             },
-            // The consequence reading has no horizon 0: a bundle trained at
-            // h 0 is checked at h 1.
-            ObjectiveKind::FlaConsequence {
-                horizon: rt.info.horizon.max(1),
-            },
         ];
+        // fla's consequence reading inlines the networks literal fla at
+        // h ≥ 1 does, in the same roles, so it composes wherever that one
+        // does and is built on first use. Literal fla at h 0 inlines no
+        // dynamics model: there the consequence reading (h 1) checks it.
+        if rt.info.horizon == 0 {
+            kinds.push(ObjectiveKind::FlaConsequence { horizon: 1 });
+        }
         if rt.mad_available() {
             kinds.push(ObjectiveKind::Mad);
         }

@@ -191,9 +191,12 @@ fn main() -> Result<()> {
     );
     println!("|---:|---:|---:|---:|---:|---:|");
     for &h in &args.horizons {
-        let mut err = Vec::new();
+        // The game's future without δ, once per state: the baseline of every
+        // K's gain and the truth the model's rollout is measured against.
+        let (mut without, mut err) = (Vec::new(), Vec::new());
         for s in &snaps {
-            let (_, true_v) = true_future(&mut rt, &proto, s, &s.obs[1], h)?;
+            let (total, true_v) = true_future(&mut rt, &proto, s, &s.obs[1], h)?;
+            without.push(total);
             let model_v = model_future(&mut rt, s, h)?;
             let sq: f64 = block
                 .iter()
@@ -211,13 +214,12 @@ fn main() -> Result<()> {
                 ..AttackConfig::new(AttackKind::Fla)
             };
             let (mut model, mut game) = (Vec::new(), Vec::new());
-            for s in &snaps {
+            for (s, base) in snaps.iter().zip(&without) {
                 let p = rt.perturb(row(&s.obs[0]), row(&s.obs[1]), &cfg)?;
                 model.push(f64::from(p.objective[0] - p.objective_at_zero[0]));
                 let seen: Vec<f32> = p.obs_vic.iter().copied().collect();
                 let (with, _) = true_future(&mut rt, &proto, s, &seen, h)?;
-                let (without, _) = true_future(&mut rt, &proto, s, &s.obs[1], h)?;
-                game.push(with - without);
+                game.push(with - base);
             }
             let positive = game.iter().filter(|&&g| g > 0.0).count();
             println!(

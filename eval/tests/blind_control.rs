@@ -11,7 +11,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{Policy, bundle, refused, run};
+use common::{Policy, bundle, refused};
 use dmat::bundle::Bundle;
 use dmat::bundle::manifest::{Manifest, NetworkId, NetworkSpec};
 use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
@@ -21,29 +21,9 @@ use serde_json::Value;
 
 const GAME: GameId = GameId::SumoAnts;
 
+/// `dmat-run table`'s table.json, on the game of these tests.
 fn table(victims: &[&Path], attacks: &str, episodes: usize, extra: &[&str], out: &Path) -> Value {
-    let victims: Vec<String> = victims.iter().map(|p| p.display().to_string()).collect();
-    let (victims, episodes) = (victims.join(","), episodes.to_string());
-    let mut args = vec![
-        "table",
-        "--game",
-        GAME.name(),
-        "--victims",
-        &victims,
-        "--attacks",
-        attacks,
-        "--episodes",
-        &episodes,
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let o = run(&args);
-    assert!(
-        o.status.success(),
-        "dmat-run {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    common::table(GAME, victims, attacks, episodes, extra, out);
     serde_json::from_str(&std::fs::read_to_string(out.join("table.json")).unwrap()).unwrap()
 }
 

@@ -10,6 +10,7 @@ use common::{Policy, bundle, refused, run, run_env};
 use dmat::bundle::manifest::{Manifest, NetworkId};
 use dmat_games::GameId;
 
+/// `dmat-run table`'s table.csv.
 fn table(
     game: GameId,
     victims: &[&Path],
@@ -18,30 +19,7 @@ fn table(
     extra: &[&str],
     out: &Path,
 ) -> String {
-    let victims: Vec<String> = victims.iter().map(|p| p.display().to_string()).collect();
-    let victims = victims.join(",");
-    let episodes = episodes.to_string();
-    let mut args = vec![
-        "table",
-        "--game",
-        game.name(),
-        "--victims",
-        &victims,
-        "--attacks",
-        attacks,
-        "--episodes",
-        &episodes,
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let o = run(&args);
-    assert!(
-        o.status.success(),
-        "dmat-run failed: {}\n{}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
+    common::table(game, victims, attacks, episodes, extra, out);
     std::fs::read_to_string(out.join("table.csv")).unwrap()
 }
 

@@ -6,9 +6,8 @@
 
 mod common;
 
-use common::{log_numbers, snapshot};
+use common::{log_numbers, ok, selfplay_args, snapshot, train};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use dmat::Backend;
 use dmat_games::GameId;
@@ -21,22 +20,6 @@ use dmat_trainer::rs::{self, RsSettings, RsState};
 use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings, SelfplayState};
 
 const QUIET: RunOptions = RunOptions { quiet: true };
-
-fn train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dmat-train"))
-        .args(args)
-        .output()
-        .expect("dmat-train starts")
-}
-
-fn ok(args: &[&str]) {
-    let o = train(args);
-    assert!(
-        o.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
 
 /// The `backend` of the run's `state.json`, as written (`None`: absent).
 fn recorded(run: &Path) -> Option<String> {
@@ -59,29 +42,6 @@ fn forget_backend(run: &Path) {
 fn fingerprints(run: &Path) -> [String; 2] {
     let (_, agents) = selfplay::load_agents(run).unwrap();
     agents.map(|a| a.fingerprint().unwrap())
-}
-
-fn selfplay_args<'a>(out: &'a str, episodes: &'a str, iterations: &'a str) -> Vec<&'a str> {
-    vec![
-        "selfplay",
-        "--game",
-        "sumo-ants",
-        "--out",
-        out,
-        "--episodes",
-        episodes,
-        "--max-steps",
-        "5",
-        "--epochs",
-        "2",
-        "--minibatch",
-        "32",
-        "--iterations",
-        iterations,
-        "--seed",
-        "3",
-        "--quiet",
-    ]
 }
 
 /// A run started with `--backend native` where `auto` would take ONNX

@@ -10,9 +10,8 @@
 
 mod common;
 
-use common::{log_numbers, snapshot, walk};
+use common::{log_numbers, ok, snapshot, train, walk};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use dmat::bundle::manifest::{MANIFEST_FILE, Method};
 use dmat_games::{GameId, Starts};
@@ -24,20 +23,9 @@ use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings, SelfplayState};
 
 const QUIET: RunOptions = RunOptions { quiet: true };
 
-fn train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dmat-train"))
-        .args(args)
-        .output()
-        .expect("dmat-train starts")
-}
-
-fn ok(args: &[&str]) {
-    let o = train(args);
-    assert!(
-        o.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+/// `common::selfplay_args` with 2 episodes an iteration.
+fn selfplay_args<'a>(out: &'a str, iterations: &'a str) -> Vec<&'a str> {
+    common::selfplay_args(out, "2", iterations)
 }
 
 fn state_json(run: &Path) -> PathBuf {
@@ -69,29 +57,6 @@ fn set_recorded(run: &Path, starts: Option<&str>) {
         }
     }
     std::fs::write(&p, serde_json::to_string_pretty(&v).unwrap() + "\n").unwrap();
-}
-
-fn selfplay_args<'a>(out: &'a str, iterations: &'a str) -> Vec<&'a str> {
-    vec![
-        "selfplay",
-        "--game",
-        "sumo-ants",
-        "--out",
-        out,
-        "--episodes",
-        "2",
-        "--max-steps",
-        "5",
-        "--epochs",
-        "2",
-        "--minibatch",
-        "32",
-        "--iterations",
-        iterations,
-        "--seed",
-        "3",
-        "--quiet",
-    ]
 }
 
 /// A new run records `original` (the game's default) unless `--starts`

@@ -128,6 +128,35 @@ pub fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// Runs `dmat-run table` on `victims` (asserting success), writing its
+/// table.csv, table.json and table.md into `out`.
+pub fn table(
+    game: GameId,
+    victims: &[&Path],
+    attacks: &str,
+    episodes: usize,
+    extra: &[&str],
+    out: &Path,
+) {
+    let victims: Vec<String> = victims.iter().map(|p| p.display().to_string()).collect();
+    let (victims, episodes) = (victims.join(","), episodes.to_string());
+    let mut args = vec![
+        "table",
+        "--game",
+        game.name(),
+        "--victims",
+        &victims,
+        "--attacks",
+        attacks,
+        "--episodes",
+        &episodes,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    ok(&args);
+}
+
 /// Runs dmat-run expecting exit code 2 with `needle` in the message, and
 /// nothing written into `out` (no table, no file at all).
 pub fn refused(args: &[&str], out: &Path, needle: &str) {

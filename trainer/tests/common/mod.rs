@@ -1,10 +1,12 @@
 //! Helpers shared by the trainer's tests: networks that look trained
-//! (weights moved off their initialisation, statistics of uneven scale) and
-//! the bundle written from them.
+//! (weights moved off their initialisation, statistics of uneven scale),
+//! the bundle written from them, and `dmat-train` runs of a small
+//! self-play.
 
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 
 use dmat::bundle::manifest::Method;
 use dmat::onnx::mlp::ObsNorm;
@@ -145,4 +147,46 @@ pub fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
         .collect();
     v.sort();
     v
+}
+
+/// Runs `dmat-train` with `args`.
+pub fn train(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dmat-train"))
+        .args(args)
+        .output()
+        .expect("dmat-train starts")
+}
+
+/// Runs `dmat-train`, asserting success.
+pub fn ok(args: &[&str]) {
+    let o = train(args);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A small Sumo Ants self-play run into `out` (5-step episodes, seed 3).
+pub fn selfplay_args<'a>(out: &'a str, episodes: &'a str, iterations: &'a str) -> Vec<&'a str> {
+    vec![
+        "selfplay",
+        "--game",
+        "sumo-ants",
+        "--out",
+        out,
+        "--episodes",
+        episodes,
+        "--max-steps",
+        "5",
+        "--epochs",
+        "2",
+        "--minibatch",
+        "32",
+        "--iterations",
+        iterations,
+        "--seed",
+        "3",
+        "--quiet",
+    ]
 }

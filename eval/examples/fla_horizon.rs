@@ -136,10 +136,8 @@ fn main() -> Result<()> {
         .game
         .parse()
         .map_err(|e| anyhow::anyhow!("the bundle's game: {e}"))?;
-    let starts: Starts = match &m.starts {
-        Some(s) => s.parse().map_err(|e| anyhow::anyhow!("starts: {e}"))?,
-        None => Starts::Fixed,
-    };
+    let starts = Starts::recorded(m.starts.as_deref())
+        .map_err(|e| anyhow::anyhow!("the bundle's starts: {e}"))?;
     let proto = Game::new(id)?.with_starts(starts);
     let block = rt.info().opponent_block.clone();
     let scale = m.agents.victim.obs_scale.clone();

@@ -238,15 +238,12 @@ impl Actions {
 /// `starts`, `fixed` when it names none (bundles made before games had a
 /// choice were trained on fixed starts).
 pub fn bundle_starts(m: &Manifest, dir: &Path) -> Result<Starts> {
-    match &m.starts {
-        None => Ok(Starts::Fixed),
-        Some(s) => s.parse().map_err(|e| {
-            usage(format!(
-                "victim bundle {}: bundle.json field `starts`: {e}",
-                dir.display()
-            ))
-        }),
-    }
+    Starts::recorded(m.starts.as_deref()).map_err(|e| {
+        usage(format!(
+            "victim bundle {}: bundle.json field `starts`: {e}",
+            dir.display()
+        ))
+    })
 }
 
 /// The mean the blind control shows, from the bundle alone when it has one

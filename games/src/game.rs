@@ -140,6 +140,13 @@ impl Starts {
     /// Both distributions.
     pub const ALL: [Starts; 2] = [Starts::Fixed, Starts::Original];
 
+    /// The starts a record names (a bundle manifest's or run's `starts`):
+    /// a record without the field was written before games had a choice,
+    /// on the fixed starts.
+    pub fn recorded(name: Option<&str>) -> Result<Starts, GameError> {
+        name.map_or(Ok(Starts::Fixed), str::parse)
+    }
+
     /// The name, as parsed by `FromStr` and written in run settings and
     /// bundle manifests: `fixed` or `original`.
     pub fn name(self) -> &'static str {

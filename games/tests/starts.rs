@@ -171,6 +171,10 @@ fn starts_names_round_trip_and_every_game_defaults_to_the_originals() {
     );
     let msg = e.to_string();
     assert!(msg.contains("fixed") && msg.contains("original"), "{msg}");
+    // A record without `starts` predates the choice: fixed.
+    assert_eq!(Starts::recorded(None), Ok(Starts::Fixed));
+    assert_eq!(Starts::recorded(Some("original")), Ok(Starts::Original));
+    assert_eq!(Starts::recorded(Some("random")), Err(e));
     for id in GameId::ALL {
         assert_eq!(id.default_starts(), Starts::Original);
         let g = Game::new(id).unwrap();

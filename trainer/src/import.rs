@@ -85,14 +85,9 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         &read(NetworkId::VictimValue)?,
         &sigma(&m.agents.victim, "victim")?,
     )?;
-    // The starts the bundle's agents were trained on: a manifest without
-    // them is from before games had a choice, on the fixed ones.
-    let starts = match &m.starts {
-        None => Starts::Fixed,
-        Some(name) => name.parse().map_err(|e: dmat_games::GameError| {
-            TrainError::invalid("--bundle", format!("the manifest's `starts`: {e}"))
-        })?,
-    };
+    // The starts the bundle's agents were trained on.
+    let starts = Starts::recorded(m.starts.as_deref())
+        .map_err(|e| TrainError::invalid("--bundle", format!("the manifest's `starts`: {e}")))?;
     let seed = m.method.settings.seed.unwrap_or(0);
     let mut settings = SelfplaySettings::new(id, seed);
     settings.ppo = IMPORTED_PPO;

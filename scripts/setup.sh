@@ -73,8 +73,25 @@ if ! python3 -c "import numpy, pytest" 2>/dev/null; then
   python3 -m pip install --quiet numpy pytest >&2
 fi
 
+# Ray (and tqdm) for dmat-grid, the grid runner (grid/): the PyPI wheels
+# with their dependencies, into their own folder of the cache, put on
+# PYTHONPATH only by what runs the grid (scripts/grid.sh, the grid tests),
+# so nothing else sees Ray's dependencies.
+RAY_VERSION="2.61.0"
+RAY_DIR="$CACHE/ray-$RAY_VERSION"
+if [ ! -f "$RAY_DIR/ray/__init__.py" ] || [ ! -f "$RAY_DIR/tqdm/__init__.py" ]; then
+  log "installing ray==$RAY_VERSION and tqdm (with their dependencies) into $RAY_DIR"
+  tmp="$RAY_DIR.tmp.$$"
+  rm -rf "$tmp"
+  python3 -m pip install --quiet --disable-pip-version-check --no-compile --target "$tmp" \
+    "ray==$RAY_VERSION" "tqdm>=4.60" >&2
+  rm -rf "$RAY_DIR"
+  mv "$tmp" "$RAY_DIR"
+fi
+
 echo "export ORT_DYLIB_PATH='$ORT_LIB'"
 echo "export MUJOCO_DYNAMIC_LINK_DIR='$MUJOCO_LINK_DIR'"
 echo "export LIBTORCH='$TORCH_DIR/torch'"
 echo "export LIBTORCH_CXX11_ABI=1"
 echo "export DMAT_CACHE='$CACHE'"
+echo "export DMAT_RAY_SITE='$RAY_DIR'"

@@ -6,7 +6,8 @@
 #   check is one of them; the games' rule tests) -> the mutation tests, with
 #   their counts shown -> the C ABI test
 #   program compiled against include/dmat.h and target/debug/libdmat.so,
-#   run once per executor (DmatOpenOptions.backend native, then ort).
+#   run once per executor (DmatOpenOptions.backend native, then ort) -> the
+#   bindings -> the grid runner on a real two-node Ray cluster.
 # Exits non-zero on the first failure.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -64,5 +65,11 @@ env -u ORT_DYLIB_PATH "$BESIDE/test_abi" "$BUNDLES/"
 
 step "bindings: Python, C and C++ (scripts/test_bindings.sh)"
 bash scripts/test_bindings.sh
+
+step "grid: dmat-grid on a real two-node Ray cluster (pytest grid/tests)"
+# The debug dmat-train and dmat-run the workspace tests built; Ray from
+# setup's cache, on the path of these tests only.
+DMAT_BIN="$TARGET_DIR/debug" PYTHONPATH="$ROOT/grid/src:$DMAT_RAY_SITE" \
+  python3 -m pytest -q -p no:cacheprovider -s grid/tests
 
 step "all checks passed"

@@ -24,7 +24,8 @@ impl Command {
     /// Hands the global `--backend` to the subcommand's arguments.
     pub fn with_backend(mut self, backend: Backend) -> Command {
         match &mut self {
-            Command::Table(a) | Command::Bench(a) | Command::Detect(a) => a.backend = backend,
+            Command::Bench(a) | Command::Detect(a) => a.backend = backend,
+            Command::Table(a) => a.table.backend = backend,
             Command::Ablate(a) => a.table.backend = backend,
             Command::Trace(a) => a.backend = backend,
             Command::Results(a) => a.backend = backend,
@@ -37,7 +38,9 @@ impl Command {
 pub enum Command {
     /// Win, tie and loss rates of each victim under each attack (the
     /// paper's Table 1): Markdown on stdout, CSV, JSON and a PNG in --out.
-    Table(TableArgs),
+    /// With --cells, each cell is kept in a cell cache; with --range, only
+    /// those episodes of every cell are played into it (no table).
+    Table(TableCmd),
     /// Environment steps per second of clean play and under each attack
     /// (every victim, both agents' networks, the attack and the physics;
     /// one runtime open per thread included): Markdown on stdout, bench.csv
@@ -142,6 +145,17 @@ pub struct ResultsArgs {
     /// A Markdown file included as the Notes section (what was checked and why).
     #[arg(long)]
     pub notes: Option<PathBuf>,
+    /// Plays only these cells of the main table (Tables 1 and 2, the
+    /// blind control among them) into results/cells/ and exits, writing
+    /// nothing else: `LABEL:ATTACK`, comma-separated, LABEL a bundle
+    /// folder (e.g. `ppo-s1`), ATTACK a column (e.g. `mad`, `blind`). A
+    /// later `results` merges the parts and reuses the cells.
+    #[arg(long, value_delimiter = ',', value_name = "LABEL:ATTACK")]
+    pub only_cells: Vec<String>,
+    /// With --only-cells: only episodes A..B of those cells, as part files
+    /// (A a multiple of 8; B one too, or --episodes).
+    #[arg(long, value_name = "A..B")]
+    pub range: Option<String>,
     /// Where RESULTS.md and results/ go (default: --dir).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -207,6 +221,26 @@ pub struct TraceArgs {
     /// The global `--backend`.
     #[arg(skip)]
     pub backend: Backend,
+}
+
+/// `dmat-run table`: the table's options, and the cell cache's.
+#[derive(Debug, Args)]
+#[command(args_override_self = true)]
+pub struct TableCmd {
+    #[command(flatten)]
+    pub table: TableArgs,
+    /// A cell cache (as `results` keeps in results/cells/): each (victim,
+    /// attack) cell is read from DIR when its file there matches, else
+    /// merged from part files there that tile it, else played and stored
+    /// there. The table written is the same, byte for byte, as without it.
+    #[arg(long, value_name = "DIR")]
+    pub cells: Option<PathBuf>,
+    /// Plays only episodes A..B of every cell into --cells as part files
+    /// `<label>/<attack>.<A>-<B>.json` and writes no table: A a multiple
+    /// of 8, B one too or --episodes, A < B <= --episodes. Parts that tile
+    /// 0..--episodes are merged by a later `table --cells DIR`.
+    #[arg(long, value_name = "A..B")]
+    pub range: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -488,15 +488,37 @@ pub fn clean_block_mean(plan: &Plan, v: usize) -> Result<Vec<f32>> {
     Ok(sum.sum.iter().map(|s| (s / n) as f32).collect())
 }
 
-/// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`.
+/// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`,
+/// only the episodes of `plan.range` when it has one. A range is played as
+/// the chunks of the full run it covers, with their own indices (so their
+/// seeds) and `Conditions::episodes` the full count (so the last chunk is
+/// cut where the full run cuts it): its episodes are bit for bit the same
+/// episodes of the full run, whatever machine plays them. The blind
+/// control's mean, where it comes from clean play, is still taken over all
+/// the clean episodes, for the same reason.
 /// Each worker thread opens its own runtime per victim (a runtime is not
 /// shared between threads).
 pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
+    let (from, to) = plan.episode_range();
+    if from % CHUNK != 0 || (to % CHUNK != 0 && to != plan.episodes) || from >= to {
+        return Err(anyhow!(
+            "episodes {from}..{to} of {} are not whole chunks of {CHUNK}",
+            plan.episodes
+        ));
+    }
+    if to > plan.episodes {
+        return Err(anyhow!(
+            "episodes {from}..{to} are beyond the plan's {}",
+            plan.episodes
+        ));
+    }
     let means = blind_means(plan)?;
-    let chunks = plan.episodes.div_ceil(CHUNK);
+    let chunk_range = from / CHUNK..to.div_ceil(CHUNK);
+    let chunks = chunk_range.len();
     let jobs: Vec<(usize, usize, usize)> = (0..plan.victims.len())
         .flat_map(|v| {
-            (0..plan.attacks.len()).flat_map(move |a| (0..chunks).map(move |c| (v, a, c)))
+            let cr = chunk_range.clone();
+            (0..plan.attacks.len()).flat_map(move |a| cr.clone().map(move |c| (v, a, c)))
         })
         .collect();
     let results: Mutex<Vec<Option<Vec<Episode>>>> = Mutex::new(vec![None; jobs.len()]);
@@ -567,7 +589,7 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
     for _ in &plan.victims {
         let mut per_attack = Vec::new();
         for _ in &plan.attacks {
-            let mut eps = Vec::with_capacity(plan.episodes);
+            let mut eps = Vec::with_capacity(to - from);
             for _ in 0..chunks {
                 eps.extend(
                     flat.next()

@@ -461,7 +461,8 @@ pub fn progress_bar(total: u64) -> ProgressBar {
 /// Plays every pair of `plan` with a progress bar: the episodes
 /// (`[victim][attack][episode]`), the number played and the seconds taken.
 pub fn play_timed(plan: &Plan) -> Result<(play::Episodes, u64, f64)> {
-    let total = (plan.victims.len() * plan.attacks.len() * plan.episodes) as u64;
+    let (from, to) = plan.episode_range();
+    let total = (plan.victims.len() * plan.attacks.len() * to.saturating_sub(from)) as u64;
     let progress = progress_bar(total);
     let start = Instant::now();
     let results = play::play_all(plan, &progress)?;

@@ -133,7 +133,69 @@ fn check(args: &ResultsArgs) -> Result<()> {
     {
         return Err(usage(format!("--notes {}: no such file", n.display())));
     }
+    if let Some(r) = &args.range {
+        if args.only_cells.is_empty() {
+            return Err(usage(format!(
+                "--range {r} needs --only-cells LABEL:ATTACK,… (the cells it plays a part of)"
+            )));
+        }
+        if args.episodes == 0 {
+            return Err(usage("--episodes must be at least 1"));
+        }
+        setup::parse_range("--range", r, args.episodes)?;
+    }
+    only_cells(args)?;
     Ok(())
+}
+
+/// `--only-cells` as (label, attack) pairs, each once, in the order given.
+fn only_cells(args: &ResultsArgs) -> Result<Vec<(String, String)>> {
+    let mut out: Vec<(String, String)> = Vec::new();
+    for raw in &args.only_cells {
+        let (label, attack) = raw
+            .trim()
+            .rsplit_once(':')
+            .filter(|(l, a)| !l.is_empty() && !a.is_empty())
+            .ok_or_else(|| {
+                usage(format!(
+                    "--only-cells `{raw}`: not of the form LABEL:ATTACK (e.g. ppo-s1:mad)"
+                ))
+            })?;
+        let pair = (label.to_string(), attack.to_string());
+        if !out.contains(&pair) {
+            out.push(pair);
+        }
+    }
+    Ok(out)
+}
+
+/// The (victim, attack) indices into `plan` of `--only-cells`' cells,
+/// refused with the value named when a label is not a bundle of the main
+/// table or an attack not one of its columns. `attacks` are the columns'
+/// names, checked before `plan` exists so a refusal writes nothing.
+fn chosen_cells(
+    pairs: &[(String, String)],
+    labels: &[String],
+    attacks: &[String],
+) -> Result<Vec<(usize, usize)>> {
+    pairs
+        .iter()
+        .map(|(l, a)| {
+            let v = labels.iter().position(|x| x == l).ok_or_else(|| {
+                usage(format!(
+                    "--only-cells {l}:{a}: no bundle `{l}` in the main table (its bundles: {})",
+                    labels.join(", ")
+                ))
+            })?;
+            let c = attacks.iter().position(|x| x == a).ok_or_else(|| {
+                usage(format!(
+                    "--only-cells {l}:{a}: no column `{a}` in the main table (its columns: {})",
+                    attacks.join(", ")
+                ))
+            })?;
+            Ok((v, c))
+        })
+        .collect()
 }
 
 /// The command line that regenerates the results, naming the executor
@@ -553,6 +615,34 @@ fn wtl(r: &Row) -> String {
     )
 }
 
+/// `results --only-cells` (and `--range`): the chosen cells of the main
+/// table played (or their range) into `results/cells/`, and nothing else
+/// written — a cluster's worker, whose parts a later `results` merges.
+fn only_cells_play(
+    args: &ResultsArgs,
+    main_plan: &Plan,
+    out: &Path,
+    chosen: &[(usize, usize)],
+) -> Result<()> {
+    let range = match &args.range {
+        Some(r) => setup::parse_range("--range", r, args.episodes)?,
+        None => (0, args.episodes),
+    };
+    let cells_dir = sub(out, "cells")?;
+    let start = Instant::now();
+    let reuse = cells::play_cells(main_plan, &cells_dir, chosen, range)?;
+    eprintln!(
+        "dmat-run results: episodes {}..{} of {} cells ({} already there) in {:.1} s into {}",
+        range.0,
+        range.1,
+        reuse.cells,
+        reuse.reused,
+        start.elapsed().as_secs_f64(),
+        cells_dir.display()
+    );
+    Ok(())
+}
+
 /// `dmat-run results`.
 pub fn results(args: &ResultsArgs) -> Result<()> {
     let start = Instant::now();
@@ -575,6 +665,19 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     if !main_args.attacks.iter().any(|a| a == BLIND) {
         main_args.attacks.push(BLIND.into());
     }
+    // `--only-cells` is checked against the main table's bundles and
+    // columns before anything (even the out folder) is made.
+    let pairs = only_cells(args)?;
+    let chosen = if pairs.is_empty() {
+        Vec::new()
+    } else {
+        let columns: Vec<String> =
+            setup::parse_attacks(&main_args.attacks, args.budget.eps, args.budget.steps)?
+                .into_iter()
+                .map(|a| a.name)
+                .collect();
+        chosen_cells(&pairs, &labels, &columns)?
+    };
     let mut main_plan = setup::plan(&main_args)?;
     let attacks: Vec<String> = main_plan
         .attacks
@@ -588,6 +691,9 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
                 "--attacks must include {a} (the paper's tables)"
             )));
         }
+    }
+    if !chosen.is_empty() {
+        return only_cells_play(args, &main_plan, &out, &chosen);
     }
     let det_labels: Vec<String> = args.detect.iter().map(|n| first(n)).collect();
     let det_dirs: Vec<PathBuf> = det_labels.iter().map(|l| col.bundle(l)).collect();

@@ -310,6 +310,12 @@ pub struct Plan {
     pub backend: Backend,
     /// `--actions`: how each agent's action is taken from its policy.
     pub actions: Actions,
+    /// Only episodes `a..b` are played (`None`: all `episodes`), so one
+    /// cell can be played as parts on several machines. `a` is a multiple
+    /// of [`CHUNK`] and `b` one too or `episodes`: a part is whole chunks
+    /// of the full run (the same chunk indices, so the same seeds), and
+    /// `episodes` still says where the last chunk is cut.
+    pub range: Option<(usize, usize)>,
 }
 
 impl Plan {
@@ -341,6 +347,11 @@ impl Plan {
         )
     }
 
+    /// The episodes the plan plays: its range, or all of them.
+    pub fn episode_range(&self) -> (usize, usize) {
+        self.range.unwrap_or((0, self.episodes))
+    }
+
     /// The executor every call of the plan runs on, as recorded in the
     /// outputs: play's batches are the games of one chunk still running,
     /// 1 to [`CHUNK`] rows, so the asked backend resolved there
@@ -353,6 +364,41 @@ impl Plan {
             Backend::Auto.name()
         }
     }
+}
+
+/// Parses `--range A..B` (`option` names the option in messages) for
+/// cells of `episodes` episodes: A a multiple of [`CHUNK`], B one too or
+/// `episodes`, A < B <= `episodes`. A part is whole chunks of the full run
+/// because a chunk's episodes are played in lockstep and seeded by its
+/// index: cut elsewhere, a part's episodes would not be the full run's.
+pub fn parse_range(option: &str, text: &str, episodes: usize) -> Result<(usize, usize)> {
+    let bad = |why: String| usage(format!("{option} {text}: {why}"));
+    let (a, b) = text
+        .split_once("..")
+        .ok_or_else(|| bad("not of the form A..B (episodes A to B, B excluded)".into()))?;
+    let num = |s: &str, which: &str| {
+        s.trim()
+            .parse::<usize>()
+            .map_err(|_| bad(format!("{which} `{s}` is not a whole number")))
+    };
+    let (a, b) = (num(a, "A")?, num(b, "B")?);
+    if a % CHUNK != 0 {
+        return Err(bad(format!(
+            "A = {a} is not a multiple of {CHUNK} (a part is whole chunks of {CHUNK} episodes)"
+        )));
+    }
+    if b % CHUNK != 0 && b != episodes {
+        return Err(bad(format!(
+            "B = {b} is neither a multiple of {CHUNK} nor --episodes ({episodes})"
+        )));
+    }
+    if a >= b {
+        return Err(bad(format!("A = {a} is not below B = {b}")));
+    }
+    if b > episodes {
+        return Err(bad(format!("B = {b} is beyond --episodes ({episodes})")));
+    }
+    Ok((a, b))
 }
 
 /// Parses `--attacks`: `clean` first (always), each name once.
@@ -512,12 +558,23 @@ fn check_out_dir(dir: &Path) -> Result<()> {
 
 /// Checks everything `table` needs, in the order a user fixes them.
 pub fn plan(args: &TableArgs) -> Result<Plan> {
-    plan_with(args, &[])
+    plan_in(args, &[], true)
+}
+
+/// [`plan`] for a run that writes only cell files (`table --range`):
+/// `--out` is neither made nor probed, as nothing goes there.
+pub fn plan_cells_only(args: &TableArgs) -> Result<Plan> {
+    plan_in(args, &[], false)
 }
 
 /// [`plan`], with `fla` evaluated once per horizon of `fla_horizons` (the
 /// ablation; columns named `fla h=N`) in place of once at the victim's.
 pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
+    plan_in(args, fla_horizons, true)
+}
+
+/// [`plan_with`]; `--out` checked only when `check_out`.
+fn plan_in(args: &TableArgs, fla_horizons: &[usize], check_out: bool) -> Result<Plan> {
     let id: GameId = args.game.parse().map_err(|_| {
         let known: Vec<&str> = GameId::ALL.iter().map(|g| g.name()).collect();
         usage(format!(
@@ -592,7 +649,9 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
             }
         }
     }
-    check_out_dir(&args.out)?;
+    if check_out {
+        check_out_dir(&args.out)?;
+    }
     let game = Game::new(id).map_err(|e| anyhow::anyhow!("cannot build the game {id}: {e}"))?;
     let mut dirs = args.victims.clone();
     if let Some(d) = &args.synthetic_bundles {
@@ -697,6 +756,38 @@ pub fn plan_with(args: &TableArgs, fla_horizons: &[usize]) -> Result<Plan> {
         },
         backend: args.backend,
         actions,
+        range: None,
     };
     Ok(plan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_range;
+
+    #[test]
+    fn a_range_is_whole_chunks_of_the_cell() {
+        let r = |s: &str| parse_range("--range", s, 20);
+        assert_eq!(r("0..8").unwrap(), (0, 8));
+        assert_eq!(r("8..16").unwrap(), (8, 16));
+        assert_eq!(r("16..20").unwrap(), (16, 20));
+        assert_eq!(r("0..20").unwrap(), (0, 20));
+        assert_eq!(r("0..16").unwrap(), (0, 16));
+        for (bad, why) in [
+            ("3..8", "not a multiple of 8"),
+            ("0..12", "neither a multiple of 8 nor --episodes (20)"),
+            ("8..8", "not below"),
+            ("16..8", "not below"),
+            ("16..24", "beyond --episodes (20)"),
+            ("0-8", "not of the form A..B"),
+            ("a..8", "`a` is not a whole number"),
+            ("0..", "is not a whole number"),
+        ] {
+            let e = r(bad).unwrap_err();
+            assert!(e.is::<super::Usage>());
+            let msg = e.to_string();
+            assert!(msg.starts_with(&format!("--range {bad}: ")), "{msg}");
+            assert!(msg.contains(why), "{bad}: {msg}");
+        }
+    }
 }

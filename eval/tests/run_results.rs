@@ -8,7 +8,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{Policy, bundle, ok, refused};
+use common::{Policy, bundle, collection, ok, refused};
 use dmat::bundle::manifest::sha256_hex;
 use dmat_games::GameId;
 
@@ -19,20 +19,6 @@ fn csv_rows(path: &Path) -> Vec<Vec<String>> {
         .skip(1)
         .map(|l| l.split(',').map(String::from).collect())
         .collect()
-}
-
-/// A collection: the victim that sees only the opponent (ppo, dmat-h0),
-/// the synthetic random network (selfplay, dmat-h1) and a still victim (sappo).
-fn collection(dir: &Path) {
-    for (name, victim) in [
-        ("selfplay", Policy::Random),
-        ("ppo", Policy::BlockDriven),
-        ("sappo", Policy::Still),
-        ("dmat-h0", Policy::BlockDriven),
-        ("dmat-h1", Policy::Random),
-    ] {
-        bundle(&dir.join(name), GameId::SumoAnts, Policy::Random, victim);
-    }
 }
 
 const SMALL: [&str; 16] = [

@@ -170,3 +170,18 @@ pub fn refused(args: &[&str], out: &Path, needle: &str) {
     let written = std::fs::read_dir(out).map(|d| d.count()).unwrap_or(0);
     assert_eq!(written, 0, "{args:?} wrote into {}", out.display());
 }
+
+/// A `results` collection of Sumo Ants bundles: the victim that sees only
+/// the opponent (ppo, dmat-h0), the synthetic random network (selfplay,
+/// dmat-h1) and a still victim (sappo).
+pub fn collection(dir: &Path) {
+    for (name, victim) in [
+        ("selfplay", Policy::Random),
+        ("ppo", Policy::BlockDriven),
+        ("sappo", Policy::Still),
+        ("dmat-h0", Policy::BlockDriven),
+        ("dmat-h1", Policy::Random),
+    ] {
+        bundle(&dir.join(name), GameId::SumoAnts, Policy::Random, victim);
+    }
+}

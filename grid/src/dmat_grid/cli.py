@@ -105,9 +105,19 @@ def main(argv: list[str] | None = None) -> int:
         executor = Sequential(storage, spec.state)
         cluster = None
     else:
-        from .ray_exec import RayCluster
-
-        executor = cluster = RayCluster(args.address or "auto", storage.uri, spec.state)
+        address = args.address or "auto"
+        try:
+            from .ray_exec import RayCluster
+        except ImportError as e:
+            print(f"dmat-grid: Ray is not installed ({e}): `pip install ./grid[ray]`, or run with --sequential",
+                  file=sys.stderr)
+            return 2
+        try:
+            executor = cluster = RayCluster(address, storage.uri, spec.state)
+        except Exception as e:  # noqa: BLE001 - Ray raises several kinds; each is said as it is
+            print(f"dmat-grid: cannot use the Ray cluster at `{address}`: {type(e).__name__}: {e}\n"
+                  "  (start one with `ray start --head`, or pass --address local or --sequential)", file=sys.stderr)
+            return 2
     try:
         summary = run(spec, storage, executor, chosen, show=Progress(quiet=args.quiet))
     except KeyboardInterrupt:

@@ -24,19 +24,22 @@ class Progress:
     def start(self, total: int, skipped: int) -> None:
         if self.quiet:
             return
+        # disable=None: no bar when stderr is not a terminal (a log file
+        # gets the event lines only).
         self.bar = tqdm(total=total, initial=skipped, unit="stage", file=sys.stderr, dynamic_ncols=True,
+                        disable=None, mininterval=1.0,
                         bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} stages, {elapsed} {postfix}")
         if skipped:
             self.event(f"{skipped} stage(s) already done (stamps match), skipped")
 
     def event(self, text: str) -> None:
-        if self.bar is not None:
+        if self.bar is not None and not self.bar.disable:
             self.bar.write(f"dmat-grid: {text}", file=sys.stderr)
         else:
             print(f"dmat-grid: {text}", file=sys.stderr)
 
     def update(self, done: int, running: list[str], failed: int, blocked: int, eta: float | None) -> None:
-        if self.bar is None:
+        if self.bar is None or self.bar.disable:
             return
         self.bar.n = done
         shown = ", ".join(running[:3]) + (f" +{len(running) - 3}" if len(running) > 3 else "")

@@ -175,6 +175,14 @@ impl std::str::FromStr for Starts {
     }
 }
 
+impl GameId {
+    /// The range `[lo, hi)` the rules draw the sumo ring radius from (none
+    /// in the games without a ring).
+    pub fn ring_range(self) -> Option<(f64, f64)> {
+        ring_range(self)
+    }
+}
+
 /// The sumo ring radius range of a game, R ~ U[lo, hi) (none elsewhere).
 fn ring_range(id: GameId) -> Option<(f64, f64)> {
     match id {
@@ -375,6 +383,9 @@ pub struct Game {
     t: usize,
     touched: bool,
     radius: f64,
+    /// A cap on the sumo ring radius drawn at reset (a training curriculum;
+    /// none: the game's full range).
+    ring_max: Option<f64>,
     /// Draws the last reset made (see [`Game::start_draws`]).
     draws: usize,
     outcome: Outcome,
@@ -594,6 +605,7 @@ impl Game {
             t: 0,
             touched: false,
             radius: 0.0,
+            ring_max: None,
             draws: 0,
             outcome: Outcome::Running,
             reason: None,
@@ -611,8 +623,32 @@ impl Game {
             self.data.model_clone(),
             self.layout.clone(),
         );
+        g.ring_max = self.ring_max;
         g.reset(seed);
         g
+    }
+
+    /// The same game with the sumo ring radius drawn from `[lo, min(hi,
+    /// max))` instead of the game's `[lo, hi)`, reset with seed 0: the
+    /// original games' training grew the largest ring over iterations (a
+    /// small ring is one an agent can push the other out of before it has
+    /// learnt much more). A cap at or below `lo` gives the ring `lo` (no
+    /// draw); `None` is the game's own range, bit for bit. Ignored by the
+    /// games without a ring.
+    pub fn with_ring_max(self, max: Option<f64>) -> Game {
+        let mut g = Game {
+            ring_max: max,
+            ..self
+        };
+        g.reset(0);
+        g
+    }
+
+    /// The range `[lo, hi)` the sumo ring radius is drawn from at reset, as
+    /// the rules give it (before any [`Game::with_ring_max`] cap); none in
+    /// the games without a ring.
+    pub fn ring_range(&self) -> Option<(f64, f64)> {
+        ring_range(self.id)
     }
 
     /// The game.
@@ -676,7 +712,11 @@ impl Game {
     pub fn reset(&mut self, seed: u64) -> [Vec<f32>; 2] {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.radius = match ring_range(self.id) {
-            Some((lo, hi)) => self.rng.random_range(lo..hi),
+            Some((lo, hi)) => match self.ring_max {
+                None => self.rng.random_range(lo..hi),
+                Some(m) if m.min(hi) > lo => self.rng.random_range(lo..m.min(hi)),
+                Some(_) => lo,
+            },
             None => 0.0,
         };
         self.draws = 0;

@@ -518,3 +518,58 @@ fn a_touching_original_draw_is_drawn_again() {
         assert!(g.torso(0)[0] <= -0.3 && g.torso(1)[0] >= 0.3, "seed {seed}");
     }
 }
+
+#[test]
+fn a_capped_ring_draws_below_its_cap_and_places_the_bodies_in_it() {
+    // The ranges written here from the rule: R ~ U[R_min, min(R_max, cap)).
+    for (id, r_min, r_max) in [(GameId::SumoAnts, 2.5, 4.5), (GameId::SumoHumans, 1.5, 3.5)] {
+        let gap = 0.3 + r_min / 2.0;
+        let full = Game::new(id).unwrap();
+        assert_eq!(full.ring_range(), Some((r_min, r_max)));
+        let cap = r_min + 0.4;
+        let mut g = full.sibling(0).with_ring_max(Some(cap));
+        // A sibling keeps the cap.
+        let mut s = g.sibling(7);
+        let mut radius = Span::new();
+        for seed in 0..500 {
+            g.reset(seed);
+            let r = g.ring_radius();
+            assert!((r_min..cap).contains(&r), "{id} seed {seed}: R {r}");
+            radius.add(r);
+            for a in 0..2 {
+                let [x, y, _] = g.torso(a);
+                let (lo, hi) = if a == 0 {
+                    (-r + gap, -0.3)
+                } else {
+                    (0.3, r - gap)
+                };
+                assert!((lo..=hi).contains(&x) && y.abs() <= (r * r - x * x).sqrt() - gap);
+            }
+            s.reset(seed);
+            assert_eq!(s.ring_radius(), r, "{id} seed {seed}: the sibling's ring");
+        }
+        radius.covers(r_min, cap, &format!("{id} capped R"));
+        // A cap at or below R_min is the smallest ring; one above R_max,
+        // and none, are the game's own draws, bit for bit.
+        let mut low = full.sibling(0).with_ring_max(Some(r_min - 1.0));
+        let mut high = full.sibling(0).with_ring_max(Some(r_max + 1.0));
+        let mut none = full.sibling(0).with_ring_max(None);
+        let mut plain = full.sibling(0);
+        for seed in 0..50 {
+            low.reset(seed);
+            assert_eq!(low.ring_radius(), r_min);
+            for g in [&mut high, &mut none, &mut plain] {
+                g.reset(seed);
+            }
+            assert_eq!(high.ring_radius(), plain.ring_radius());
+            assert_eq!(none.ring_radius(), plain.ring_radius());
+            assert_eq!(none.torso(1), plain.torso(1));
+        }
+    }
+    // The games without a ring have none to cap.
+    let kd = Game::new(GameId::KickAndDefend)
+        .unwrap()
+        .with_ring_max(Some(3.0));
+    assert_eq!(kd.ring_range(), None);
+    assert_eq!(kd.ring_radius(), 0.0);
+}

@@ -81,6 +81,7 @@ fn main() -> Result<()> {
         sparse_scale: 0.01,
         seed: episode_seed(episode_seed(seed, 0, 31), 0, 3),
         starts: pair.starts(),
+        ring_max: None,
         stochastic: [false, true],
         learn: [false, true],
         attack: None,

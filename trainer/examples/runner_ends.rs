@@ -56,6 +56,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         sparse_scale: 0.0,
         seed,
         starts,
+        ring_max: None,
         stochastic: [false, false],
         learn: [true, false],
         attack: None,

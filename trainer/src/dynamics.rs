@@ -121,6 +121,7 @@ pub fn collect(
             sparse_scale: sp.settings.sparse_scale,
             seed: episode_seed(seed, done, 5),
             starts: sp.settings.starts,
+            ring_max: None,
             stochastic: [true, true],
             learn: [false, false],
             attack: None,

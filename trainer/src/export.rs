@@ -204,6 +204,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             seed: opts.seed,
             // Calibrated on the starts the bundle was trained on (and records).
             starts: pair_starts,
+            ring_max: None,
             stochastic: [false, false],
             learn: [false, false],
             attack: None,

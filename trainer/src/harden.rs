@@ -329,6 +329,7 @@ impl Step for HardenRun<'_> {
             sparse_scale: settings.sparse_scale,
             seed: episode_seed(it_seed, 0, 3),
             starts,
+            ring_max: None,
             stochastic: [false, true],
             learn: [false, true],
             attack: (settings.method == HardenMethod::Dmat).then(|| attack_cfg(AttackKind::Fla)),

@@ -52,6 +52,9 @@ pub struct RolloutConfig {
     /// Where the games place the bodies at reset: the run's (a self-play
     /// run's settings, and every run built on it).
     pub starts: Starts,
+    /// A cap on the sumo ring radius (self-play's ring curriculum); none:
+    /// the game's full range, as every other run plays.
+    pub ring_max: Option<f64>,
     /// Per agent: sample around the mean (true) or act on the mean.
     pub stochastic: [bool; 2],
     /// Per agent: keep its experience for training.
@@ -350,7 +353,9 @@ pub fn play(
     log_std: [&[f32]; 2],
     cfg: &RolloutConfig,
 ) -> Result<Rollout> {
-    let proto = Game::new(game)?.with_starts(cfg.starts);
+    let proto = Game::new(game)?
+        .with_starts(cfg.starts)
+        .with_ring_max(cfg.ring_max);
     let n = cfg.episodes;
     let dims = [proto.obs_dim(0), proto.obs_dim(1)];
     let acts = [proto.act_dim(0), proto.act_dim(1)];

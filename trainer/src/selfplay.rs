@@ -301,6 +301,7 @@ impl Step for SelfplayRun<'_> {
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
                 starts: settings.starts,
+                ring_max: settings.ring_max(it),
                 stochastic: [0, 1].map(|a| a == learner || opponent != Opponent::Still),
                 learn: [learner == 0, learner == 1],
                 attack: None,

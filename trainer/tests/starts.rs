@@ -303,3 +303,92 @@ fn the_runs_built_on_a_self_play_run_play_its_starts() {
         }
     }
 }
+
+/// Self-play's ring curriculum (`--ring-growth`): the run records it, a
+/// game without a ring refuses it, and a rollout given the cap of an
+/// iteration plays rings no larger (read from the ring-radius entry of
+/// each episode's first observation), while one without plays the rules'
+/// whole range.
+#[test]
+fn a_ring_curriculum_is_recorded_and_its_rollouts_play_rings_below_the_cap() {
+    use dmat_trainer::rollout::{self, RolloutConfig, rollout_runtime, still_dynamics};
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("sp");
+    let r = run.to_str().unwrap();
+    let mut args = selfplay_args(r, "1");
+    args.extend(["--ring-growth", "0.001"]);
+    ok(&args);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(state_json(&run)).unwrap()).unwrap();
+    assert_eq!(v["settings"]["ring_growth"], 0.001);
+    let y = tmp.path().join("ysnp");
+    let ys = y.to_str().unwrap();
+    let mut bad = selfplay_args(ys, "1");
+    let game_at = bad.iter().position(|a| *a == "sumo-ants").unwrap();
+    bad[game_at] = "you-shall-not-pass";
+    bad.extend(["--ring-growth", "0.001"]);
+    let o = train(&bad);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no ring"));
+    assert!(!y.exists());
+
+    let (sp, agents) = selfplay::load_agents(&run).unwrap();
+    let cap = sp.settings.ring_max(0).unwrap();
+    assert!((cap - 2.6).abs() < 1e-12);
+    let g = sp.settings.new_game().unwrap();
+    let at = g
+        .segments(1)
+        .iter()
+        .find(|s| s.name == "ring_radius")
+        .unwrap()
+        .range
+        .start;
+    let mut rt = rollout_runtime(
+        &tmp.path().join("rt"),
+        GameId::SumoAnts,
+        sp.settings.starts,
+        &agents[0],
+        &agents[1],
+        still_dynamics(&g),
+        sp.backend,
+    )
+    .unwrap();
+    let ls = [
+        agents[0].log_std_vec().unwrap(),
+        agents[1].log_std_vec().unwrap(),
+    ];
+    let mut radii = |ring_max: Option<f64>| -> Vec<f32> {
+        let cfg = RolloutConfig {
+            episodes: 24,
+            max_steps: 2,
+            dense_weight: 1.0,
+            shaping: sp.settings.shapings(),
+            sparse_scale: 0.1,
+            seed: 11,
+            starts: sp.settings.starts,
+            ring_max,
+            stochastic: [true, true],
+            learn: [false, false],
+            attack: None,
+            record_transitions: true,
+            record_residuals: false,
+            adv_probe: None,
+        };
+        rollout::play(GameId::SumoAnts, &mut rt, [&ls[0], &ls[1]], &cfg)
+            .unwrap()
+            .transitions
+            .iter()
+            .filter(|t| t.step == 0)
+            .map(|t| t.obs[1][at])
+            .collect()
+    };
+    let capped = radii(Some(cap));
+    let full = radii(None);
+    assert_eq!(capped.len(), 24);
+    assert!(
+        capped.iter().all(|&r| (2.5..2.6).contains(&r)),
+        "{capped:?}"
+    );
+    assert!(full.iter().all(|&r| (2.5..4.5).contains(&r)));
+    assert!(full.iter().any(|&r| r > 3.0), "{full:?}");
+}

@@ -471,6 +471,12 @@ struct SelfplayArgs {
     /// Initial log-std of fresh policies (default -0.5).
     #[arg(long, allow_hyphen_values = true)]
     init_log_std: Option<f64>,
+    /// Sumo ring curriculum, as the original games' training: at iteration
+    /// k the largest ring drawn is min(R_max, R_min + 0.1·e^{G·k})
+    /// (gym_compete's G is 0.001; 0.003 reaches Sumo Ants' 4.5 at about
+    /// iteration 1000). Default: the full range from the first iteration.
+    #[arg(long, value_name = "G")]
+    ring_growth: Option<f64>,
     /// The victim's own shaping, as changes to the shared one:
     /// comma-separated `flag=value` of the shaping flags without their
     /// `--` (e.g. `task-weight=1,forward=0,survive-bonus=2,fall-z=0.8`;
@@ -753,6 +759,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
         _ => [true, true],
     };
     s.init_log_std = a.init_log_std;
+    s.ring_growth = a.ring_growth;
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {

@@ -258,6 +258,7 @@ impl Step for RsRun<'_> {
             sparse_scale: settings.sparse_scale,
             seed: it_seed,
             starts,
+            ring_max: None,
             stochastic: [false, true],
             learn: [false, true],
             attack: None,

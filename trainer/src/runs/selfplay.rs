@@ -79,6 +79,13 @@ pub struct SelfplaySettings {
     /// Humanoid PPO settings), or every early episode is a flailing fall.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_log_std: Option<f64>,
+    /// The sumo ring curriculum of the original games' training: at
+    /// iteration k the largest ring drawn is `min(R_max, R_min + 0.1·e^{g·k})`
+    /// ([`SelfplaySettings::ring_max`]). A small ring is one a learner can
+    /// push a standing opponent out of; in the game's full range it has to
+    /// find the opponent and walk it metres first. None: the full range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ring_growth: Option<f64>,
     pub ppo: PpoConfig,
 }
 
@@ -110,6 +117,16 @@ fn is_both(l: &[bool; 2]) -> bool {
 }
 
 impl SelfplaySettings {
+    /// The cap on the sumo ring radius of iteration `k` (0-based) under
+    /// [`SelfplaySettings::ring_growth`], none without a curriculum or a
+    /// ring. gym_compete: `R_MIN + 0.1·exp(0.001·k)`, capped at `R_MAX`.
+    pub fn ring_max(&self, k: usize) -> Option<f64> {
+        let g = self.ring_growth?;
+        let id: GameId = self.game.parse().ok()?;
+        let (lo, hi) = id.ring_range()?;
+        Some((lo + 0.1 * (g * k as f64).exp()).min(hi))
+    }
+
     /// The defaults for `game` (its default starts, [`GameId::default_starts`]).
     pub fn new(game: GameId, seed: u64) -> SelfplaySettings {
         SelfplaySettings {
@@ -132,6 +149,7 @@ impl SelfplaySettings {
             init_victim_from: None,
             learners: both(),
             init_log_std: None,
+            ring_growth: None,
             ppo: PpoConfig::default(),
         }
     }
@@ -166,6 +184,20 @@ impl SelfplaySettings {
                 "--learners",
                 "at least one side must learn",
             ));
+        }
+        if let Some(g) = self.ring_growth {
+            if !(g.is_finite() && g >= 0.0) {
+                return Err(TrainError::invalid(
+                    "--ring-growth",
+                    format!("{g}: must be a finite number >= 0"),
+                ));
+            }
+            if id.ring_range().is_none() {
+                return Err(TrainError::invalid(
+                    "--ring-growth",
+                    format!("{} has no ring (only the sumo games do)", id.name()),
+                ));
+            }
         }
         if self
             .init_log_std
@@ -408,5 +440,49 @@ impl RunState for SelfplayState {
     }
     fn backend(&self) -> RunBackend {
         self.backend
+    }
+}
+
+#[cfg(test)]
+mod ring_tests {
+    use super::*;
+
+    #[test]
+    fn the_ring_curriculum_grows_as_gym_competes_and_stops_at_the_rules_largest() {
+        let mut s = SelfplaySettings::new(GameId::SumoAnts, 0);
+        assert_eq!(s.ring_max(0), None);
+        s.ring_growth = Some(0.003);
+        // Hand-computed: 2.5 + 0.1·e^{0.003·k}.
+        assert!((s.ring_max(0).unwrap() - 2.6).abs() < 1e-12);
+        assert!((s.ring_max(500).unwrap() - (2.5 + 0.1 * 1.5f64.exp())).abs() < 1e-12);
+        assert_eq!(s.ring_max(1000), Some(4.5));
+        assert_eq!(s.ring_max(100_000), Some(4.5));
+        s.ring_growth = Some(0.0);
+        assert_eq!(s.ring_max(7_000), s.ring_max(0));
+        let mut h = SelfplaySettings::new(GameId::SumoHumans, 0);
+        h.ring_growth = Some(0.001);
+        assert!((h.ring_max(0).unwrap() - 1.6).abs() < 1e-12);
+        assert!(h.validate().is_ok());
+    }
+
+    #[test]
+    fn a_ring_curriculum_is_refused_off_the_ring_and_for_a_bad_rate() {
+        let mut y = SelfplaySettings::new(GameId::YouShallNotPass, 0);
+        y.ring_growth = Some(0.001);
+        let e = y.validate().unwrap_err().to_string();
+        assert!(e.contains("--ring-growth") && e.contains("no ring"), "{e}");
+        for bad in [-0.001, f64::NAN, f64::INFINITY] {
+            let mut s = SelfplaySettings::new(GameId::SumoAnts, 0);
+            s.ring_growth = Some(bad);
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains("--ring-growth"), "{e}");
+        }
+        // A state written before the field existed reads as no curriculum.
+        let s = SelfplaySettings::new(GameId::SumoAnts, 0);
+        let mut v = serde_json::to_value(&s).unwrap();
+        assert!(v.get("ring_growth").is_none());
+        v.as_object_mut().unwrap().remove("ring_growth");
+        let back: SelfplaySettings = serde_json::from_value(v).unwrap();
+        assert_eq!(back.ring_growth, None);
     }
 }

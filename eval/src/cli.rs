@@ -114,7 +114,8 @@ pub struct ResultsArgs {
     pub fla_horizon: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Worker threads (default: all cores). Results do not depend on it.
+    /// Worker threads (default: RAYON_NUM_THREADS when set, else all
+    /// cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Methods played with the dynamics-residual filter defence (each
@@ -283,7 +284,8 @@ pub struct TableArgs {
     /// Output folder for table.csv, table.json, table.md and table.png.
     #[arg(long, default_value = "target/dmat-run")]
     pub out: PathBuf,
-    /// Worker threads (default: all cores). Results do not depend on it.
+    /// Worker threads (default: RAYON_NUM_THREADS when set, else all
+    /// cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// `attacker` or `victim`: that agent does nothing (zero actions), the

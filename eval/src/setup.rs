@@ -154,6 +154,21 @@ impl Victim {
     }
 }
 
+/// Worker threads when `--threads` is not given: `RAYON_NUM_THREADS` when
+/// it is set to a count (a scheduler's CPU budget for this process, as the
+/// grid sets it per stage), else every core. Results do not depend on it.
+pub fn default_threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+}
+
 /// The values the blind control shows the victim in place of its opponent
 /// block (one per `opponent_block` index, in its order), and their source.
 #[derive(Clone, Debug, PartialEq)]
@@ -728,11 +743,7 @@ fn plan_in(args: &TableArgs, fla_horizons: &[usize], check_out: bool) -> Result<
             v.label = v.dir.display().to_string();
         }
     }
-    let threads = args.threads.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    });
+    let threads = args.threads.unwrap_or_else(default_threads);
     let plan = Plan {
         game: id,
         victims,

@@ -525,3 +525,46 @@ fn backends_give_the_same_table() {
         "unknown backend `onnx`",
     );
 }
+
+/// Without `--threads`, a scheduler's CPU budget (`RAYON_NUM_THREADS`, as
+/// the grid sets it per stage) is the number of workers; `--threads` wins
+/// over it, and the table is the same bytes on any number.
+#[test]
+fn the_thread_budget_comes_from_rayon_num_threads_unless_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let b = bundle(
+        &tmp.path().join("b"),
+        GameId::SumoAnts,
+        Policy::Random,
+        Policy::Random,
+    );
+    let mut csv = Vec::new();
+    for (env, extra, says) in [
+        ("1", &[][..], "on 1 threads"),
+        ("3", &[][..], "on 3 threads"),
+        ("1", &["--threads", "2"][..], "on 2 threads"),
+    ] {
+        let out = tmp.path().join(format!("out-{env}-{}", extra.len()));
+        let b = b.to_str().unwrap();
+        let o = out.to_str().unwrap();
+        let mut args = vec![
+            "table",
+            "--game",
+            "sumo-ants",
+            "--victims",
+            b,
+            "--attacks",
+            "clean,random",
+            "--episodes",
+            "12",
+            "--out",
+            o,
+        ];
+        args.extend(extra);
+        let r = run_env(&args, &[("RAYON_NUM_THREADS", env)]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(r.status.success() && err.contains(says), "{err}");
+        csv.push(std::fs::read(out.join("table.csv")).unwrap());
+    }
+    assert!(csv.iter().all(|c| c == &csv[0]));
+}

@@ -187,6 +187,17 @@ fn starts_names_round_trip_and_every_game_defaults_to_the_originals() {
     }
 }
 
+/// The original rule for agent `a`'s torso in a ring of radius `r`: its x
+/// range in its own half, and |y|'s limit at `x` (g = 0.3 + R_min/2).
+fn sumo_half(a: usize, r: f64, gap: f64, x: f64) -> (f64, f64, f64) {
+    let (lo, hi) = if a == 0 {
+        (-r + gap, -0.3)
+    } else {
+        (0.3, r - gap)
+    };
+    (lo, hi, (r * r - x * x).sqrt() - gap)
+}
+
 #[test]
 fn original_sumo_starts_are_in_their_halves_of_the_ring_and_cover_them() {
     // The original rule: g = 0.3 + R_min/2; x0 ∈ [−R + g, −0.3], x1 ∈ [0.3, R − g],
@@ -206,12 +217,7 @@ fn original_sumo_starts_are_in_their_halves_of_the_ring_and_cover_them() {
             radius.add(r);
             for a in 0..2 {
                 let [x, y, _] = g.torso(a);
-                let (lo, hi) = if a == 0 {
-                    (-r + gap, -0.3)
-                } else {
-                    (0.3, r - gap)
-                };
-                let lim = (r * r - x * x).sqrt() - gap;
+                let (lo, hi, lim) = sumo_half(a, r, gap, x);
                 assert!(
                     (lo..=hi).contains(&x) && y.abs() <= lim,
                     "{id} seed {seed} R {r}: agent {a} at ({x}, {y})"
@@ -538,12 +544,8 @@ fn a_capped_ring_draws_below_its_cap_and_places_the_bodies_in_it() {
             radius.add(r);
             for a in 0..2 {
                 let [x, y, _] = g.torso(a);
-                let (lo, hi) = if a == 0 {
-                    (-r + gap, -0.3)
-                } else {
-                    (0.3, r - gap)
-                };
-                assert!((lo..=hi).contains(&x) && y.abs() <= (r * r - x * x).sqrt() - gap);
+                let (lo, hi, lim) = sumo_half(a, r, gap, x);
+                assert!((lo..=hi).contains(&x) && y.abs() <= lim);
             }
             s.reset(seed);
             assert_eq!(s.ring_radius(), r, "{id} seed {seed}: the sibling's ring");

@@ -29,11 +29,16 @@ def bin_dir() -> Path:
     return d
 
 
-def grid(*args: str, env: dict | None = None, check: bool = True) -> subprocess.CompletedProcess:
-    """Runs `dmat-grid ARGS` as a user would (a new process)."""
+def grid_env(env: dict | None = None) -> dict:
+    """`env` (default this process's) with this checkout's dmat_grid first on the path."""
     e = dict(os.environ if env is None else env)
     e["PYTHONPATH"] = os.pathsep.join([str(REPO / "grid" / "src"), e.get("PYTHONPATH", "")])
-    p = subprocess.run([sys.executable, "-m", "dmat_grid", *args], capture_output=True, text=True, env=e)
+    return e
+
+
+def grid(*args: str, env: dict | None = None, check: bool = True) -> subprocess.CompletedProcess:
+    """Runs `dmat-grid ARGS` as a user would (a new process)."""
+    p = subprocess.run([sys.executable, "-m", "dmat_grid", *args], capture_output=True, text=True, env=grid_env(env))
     if check and p.returncode != 0:
         raise AssertionError(f"dmat-grid {' '.join(args)} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
     return p

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TINY, bin_dir, grid, results
+from conftest import TINY, bin_dir, grid, grid_env, results
 
 
 def _sequential(storage: Path, *extra: str) -> float:
@@ -27,9 +27,7 @@ def _on_cluster(cluster, storage: Path, *extra: str, wait: bool = True):
         import subprocess
         import sys
 
-        e = dict(cluster.env)
-        e["PYTHONPATH"] = os.pathsep.join([str(TINY.parents[2] / "src"), e.get("PYTHONPATH", "")])
-        return subprocess.Popen([sys.executable, "-m", "dmat_grid", *args], env=e,
+        return subprocess.Popen([sys.executable, "-m", "dmat_grid", *args], env=grid_env(cluster.env),
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.monotonic()
     p = grid(*args, env=cluster.env)

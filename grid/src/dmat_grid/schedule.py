@@ -27,12 +27,15 @@ class StageState:
     seconds: float | None = None
 
 
-def states(spec: Spec, storage: Storage, stages: list[Stage] | None = None) -> list[StageState]:
+def states(
+    spec: Spec, storage: Storage, stages: list[Stage] | None = None, keys: dict[str, str] | None = None
+) -> list[StageState]:
     """Each stage's state from its records: `done` when its stamp's key is
     the stage's key and its outputs exist, `stale` when a stamp of another
     key is there, `running` while an attempt records itself, `failed` after
-    the last attempt failed, else `pending`."""
-    keys = spec.keys()
+    the last attempt failed, else `pending`. `keys`: the spec's, when the
+    caller has them already (they hash the declared inputs' contents)."""
+    keys = keys or spec.keys()
     out = []
     for s in stages or spec.stages:
         p = paths(spec.state, s.name)
@@ -62,7 +65,7 @@ def adopt(spec: Spec, storage: Storage, stages: list[Stage] | None = None) -> li
     running the same commands). Its stamp says it was adopted."""
     keys = spec.keys()
     out = []
-    for st in states(spec, storage, stages):
+    for st in states(spec, storage, stages, keys):
         s = spec.stage(st.name)
         if st.state == "done" or not all(storage.exists(o) for o in s.outputs):
             continue
@@ -141,7 +144,7 @@ def run(spec: Spec, storage: Storage, executor, stages: list[Stage] | None = Non
     keys = spec.keys()
     todo = stages or spec.stages
     summary = Summary()
-    current = {st.name: st for st in states(spec, storage, todo)}
+    current = {st.name: st for st in states(spec, storage, todo, keys)}
     durations = {n: st.seconds for n, st in current.items() if st.seconds is not None}
     waiting: list[Stage] = []
     finished: set[str] = set()

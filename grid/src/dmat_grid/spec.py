@@ -160,6 +160,18 @@ def _as_list(v: object, where: str) -> list[str]:
     raise SpecError(f"{where}: must be a string or a list of strings")
 
 
+def _axes(stage: dict, kind: str, lists: dict, where: str) -> list[tuple[str, list[str]]]:
+    """A stage's `matrix` or `zip` axes: each a list, or the name of one in [lists]."""
+    axes = []
+    for k, v in stage.get(kind, {}).items():
+        if isinstance(v, str):
+            if v not in lists:
+                raise SpecError(f"{where}: {kind} {k} names `{v}`, which is not in [lists]")
+            v = lists[v]
+        axes.append((k, _as_list(v, f"{where}: {kind} {k}")))
+    return axes
+
+
 def load(
     path: str | os.PathLike[str],
     root: str | os.PathLike[str] | None = None,
@@ -210,24 +222,10 @@ def load(
         for k in ("name", "command"):
             if not isinstance(st.get(k), str):
                 raise SpecError(f"{where}: `{k}` must be a string")
-        matrix = st.get("matrix", {})
-        axes: list[tuple[str, list[str]]] = []
-        for k, v in matrix.items():
-            if isinstance(v, str):
-                if v not in lists:
-                    raise SpecError(f"{where}: matrix {k} names `{v}`, which is not in [lists]")
-                v = lists[v]
-            axes.append((k, _as_list(v, f"{where}: matrix {k}")))
+        axes = _axes(st, "matrix", lists, where)
         # `zip` axes go in step with each other (one stage per position),
         # the matrix's in every combination.
-        zipped = st.get("zip", {})
-        zaxes: list[tuple[str, list[str]]] = []
-        for k, v in zipped.items():
-            if isinstance(v, str):
-                if v not in lists:
-                    raise SpecError(f"{where}: zip {k} names `{v}`, which is not in [lists]")
-                v = lists[v]
-            zaxes.append((k, _as_list(v, f"{where}: zip {k}")))
+        zaxes = _axes(st, "zip", lists, where)
         if len({len(v) for _, v in zaxes}) > 1:
             raise SpecError(f"{where}: the zip lists must have one length ({', '.join(f'{k} {len(v)}' for k, v in zaxes)})")
         rows = [dict(zip([k for k, _ in zaxes], r)) for r in zip(*[v for _, v in zaxes])] if zaxes else [{}]

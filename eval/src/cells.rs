@@ -222,6 +222,11 @@ pub fn key(plan: &Plan, victim: &Victim, attack: &AttackSpec, sha: &str) -> Key 
             || {
                 if attack.blind {
                     format!("blind, mean from {}", victim.blind_source().name())
+                } else if attack.blind_attacker {
+                    format!(
+                        "blind attacker, mean from {}",
+                        victim.attacker_blind_source().name()
+                    )
                 } else {
                     "clean".into()
                 }
@@ -619,6 +624,7 @@ mod tests {
             horizon: None,
             hold: false,
             blind: false,
+            blind_attacker: false,
         };
         let (clean, mad, rs) = (
             spec(None),

@@ -262,8 +262,9 @@ pub struct TableArgs {
     /// Attacks, comma-separated: clean, random, mad, rs, rs+mad, vdiff, fla;
     /// and the control `blind` (not an attack: the victim plays with its
     /// opponent block held at its mean, so clean − blind is what seeing the
-    /// opponent is worth). Clean play is always evaluated (it is the
-    /// reference of the differences).
+    /// opponent is worth), and `blind-attacker` (the same on the attacker:
+    /// its view of the victim held at its mean). Clean play is always
+    /// evaluated (it is the reference of the differences).
     #[arg(
         long,
         value_delimiter = ',',

@@ -115,11 +115,21 @@ fn actions_of(
 }
 
 /// The running sum of the victim's opponent block over every step played,
-/// for the blind control's mean when the bundle records none.
+/// and of the attacker's view of the victim, for the blind controls' means
+/// when the bundle records none.
 #[derive(Clone, Debug, Default)]
 pub struct BlockSum {
     pub sum: Vec<f64>,
+    pub attacker_sum: Vec<f64>,
     pub steps: usize,
+}
+
+/// Each blind control's values for one victim's pair (`None`: the plan
+/// has no such column).
+#[derive(Clone, Debug, Default)]
+pub struct BlindMeans {
+    pub victim: Option<Vec<f32>>,
+    pub attacker: Option<Vec<f32>>,
 }
 
 fn victim_outcome(o: Outcome) -> Option<VictimOutcome> {
@@ -153,6 +163,10 @@ pub struct Conditions<'a> {
     /// The blind control: the victim's opponent block is replaced by these
     /// values (one per block index) before it acts, every step.
     pub blind: Option<&'a [f32]>,
+    /// The attacker's blind control: the attacker's view of the victim
+    /// ([`crate::setup::attacker_view_of_victim`]) is replaced by these
+    /// values before it acts, every step.
+    pub blind_attacker: Option<&'a [f32]>,
     /// How each agent's action is taken from its policy.
     pub actions: Actions,
     /// The base seed and the number of episodes of the pair.
@@ -188,6 +202,7 @@ pub fn play_chunk(
     // Per game: [perturbed, perturbed flagged, clean, clean flagged], then
     // perturbed and clean flagged by either check.
     let mut tally = vec![[0usize; 6]; n];
+    let attacker_view = crate::setup::attacker_view_of_victim(proto);
     let chained = cond.defence.is_some() && rt.has_chained_check();
     let mut chains = vec![ChainState::new(); n];
     // Per game, the held δ of the `hold` attack.
@@ -215,13 +230,31 @@ pub fn play_chunk(
                     *s += f64::from(row[j]);
                 }
             }
+            b.attacker_sum.resize(attacker_view.len(), 0.0);
+            for row in oa.rows() {
+                for (s, &j) in b.attacker_sum.iter_mut().zip(&attacker_view) {
+                    *s += f64::from(row[j]);
+                }
+            }
             b.steps += m;
         }
         let [mode_att, mode_vic] = cond.actions.0;
+        // What the attacker acts on: what it receives, or under its blind
+        // control that with its view of the victim held (the attack, when
+        // there is one, still reads the true observation).
+        let oa_acted = cond.blind_attacker.map(|mean| {
+            let mut o = oa.clone();
+            for mut row in o.rows_mut() {
+                for (&j, &v) in attacker_view.iter().zip(mean) {
+                    row[j] = v;
+                }
+            }
+            o
+        });
         let mut act_att = actions_of(
             rt,
             Agent::Attacker,
-            oa.view(),
+            oa_acted.as_ref().unwrap_or(&oa).view(),
             mode_att,
             cond.seed,
             first,
@@ -414,13 +447,13 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
         .with_context(|| format!("opening {}", victim.dir.display()))?;
     let attack = plan.attacks[a].config_on(victim.horizon);
     let radius = proto.sibling(game_seed(plan.seed, 0)).ring_radius();
-    let means = if plan.attacks[a].blind {
+    let means = if plan.attacks[a].is_control() {
         blind_means(&Plan {
             victims: vec![victim.clone()],
             ..plan.clone()
         })?
     } else {
-        vec![None]
+        vec![BlindMeans::default()]
     };
     let mut traces = Vec::new();
     let cond = Conditions {
@@ -429,6 +462,7 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
         defence: None,
         still: plan.still,
         blind: blind_of(plan, &means, 0, a),
+        blind_attacker: blind_attacker_of(plan, &means, 0, a),
         actions: plan.actions,
         seed: plan.seed,
         episodes: 1,
@@ -440,34 +474,64 @@ pub fn trace_episode(plan: &Plan, a: usize) -> Result<(Trace, Episode, f64)> {
     Ok((trace, eps[0], radius))
 }
 
-/// Per victim of `plan`, the blind control's values when the plan has that
-/// column (else `None`): the bundle's mean where it holds one, else the
-/// mean over the victim's clean episodes of this play.
-fn blind_means(plan: &Plan) -> Result<Vec<Option<Vec<f32>>>> {
-    let blind = plan.attacks.iter().any(|a| a.blind);
+/// Per victim of `plan`, each blind control's values when the plan has
+/// that column: the bundle's mean where it holds one, else the mean over
+/// the pair's clean episodes of this play.
+fn blind_means(plan: &Plan) -> Result<Vec<BlindMeans>> {
+    let want_victim = plan.attacks.iter().any(|a| a.blind);
+    let want_attacker = plan.attacks.iter().any(|a| a.blind_attacker);
     (0..plan.victims.len())
-        .map(|v| match (&plan.victims[v].blind, blind) {
-            (_, false) => Ok(None),
-            (Some(b), true) => Ok(Some(b.block.clone())),
-            (None, true) => clean_block_mean(plan, v).map(Some),
+        .map(|v| {
+            let victim = &plan.victims[v];
+            let recorded =
+                |b: &Option<crate::setup::BlindMean>| b.as_ref().map(|b| b.block.clone());
+            let mut means = BlindMeans {
+                victim: recorded(&victim.blind).filter(|_| want_victim),
+                attacker: recorded(&victim.blind_attacker).filter(|_| want_attacker),
+            };
+            let missing = (want_victim && means.victim.is_none())
+                || (want_attacker && means.attacker.is_none());
+            if missing {
+                let (vic, att) = clean_block_means(plan, v)?;
+                if want_victim && means.victim.is_none() {
+                    means.victim = Some(vic);
+                }
+                if want_attacker && means.attacker.is_none() {
+                    means.attacker = Some(att);
+                }
+            }
+            Ok(means)
         })
         .collect()
 }
 
 /// The blind control's values for victim `v` when column `a` is the blind one.
-fn blind_of<'a>(
+fn blind_of<'a>(plan: &Plan, means: &'a [BlindMeans], v: usize, a: usize) -> Option<&'a [f32]> {
+    plan.attacks[a]
+        .blind
+        .then(|| means[v].victim.as_deref())
+        .flatten()
+}
+
+/// The attacker's blind control's values for victim `v`'s pair when column
+/// `a` is that control.
+fn blind_attacker_of<'a>(
     plan: &Plan,
-    means: &'a [Option<Vec<f32>>],
+    means: &'a [BlindMeans],
     v: usize,
     a: usize,
 ) -> Option<&'a [f32]> {
-    plan.attacks[a].blind.then(|| means[v].as_deref()).flatten()
+    plan.attacks[a]
+        .blind_attacker
+        .then(|| means[v].attacker.as_deref())
+        .flatten()
 }
 
-/// The mean of victim `v`'s opponent block over every step of its clean
-/// episodes under `plan` (the same episodes as its clean column): the blind
-/// control's mean for a bundle that records none.
-pub fn clean_block_mean(plan: &Plan, v: usize) -> Result<Vec<f32>> {
+/// The means of victim `v`'s opponent block and of the attacker's view of
+/// the victim over every step of the pair's clean episodes under `plan`
+/// (the same episodes as its clean column): the blind controls' means for
+/// a bundle that records none.
+pub fn clean_block_means(plan: &Plan, v: usize) -> Result<(Vec<f32>, Vec<f32>)> {
     let victim = &plan.victims[v];
     let proto = Game::new(plan.game)?.with_starts(victim.starts);
     let mut rt = Runtime::open(&victim.dir, &plan.runtime_options())
@@ -485,7 +549,8 @@ pub fn clean_block_mean(plan: &Plan, v: usize) -> Result<Vec<f32>> {
             .with_context(|| format!("victim {}: clean play for the blind mean", victim.label))?;
     }
     let n = sum.steps.max(1) as f64;
-    Ok(sum.sum.iter().map(|s| (s / n) as f32).collect())
+    let mean = |s: &[f64]| s.iter().map(|s| (s / n) as f32).collect();
+    Ok((mean(&sum.sum), mean(&sum.attacker_sum)))
 }
 
 /// Plays every (victim, attack) pair of `plan`: `[victim][attack][episode]`,
@@ -561,6 +626,7 @@ pub fn play_all(plan: &Plan, progress: &ProgressBar) -> Result<Episodes> {
                     defence: defence.as_ref(),
                     still: plan.still,
                     blind: blind_of(plan, &means, v, a),
+                    blind_attacker: blind_attacker_of(plan, &means, v, a),
                     actions: plan.actions,
                     seed: plan.seed,
                     episodes: plan.episodes,

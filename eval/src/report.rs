@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::play::{self, Episode, VictimOutcome};
-use crate::setup::Plan;
+use crate::setup::{BLIND, BLIND_ATTACKER, Plan};
 
 /// z of a two-sided 95 % interval.
 const Z95: f64 = 1.959_963_984_540_054;
@@ -119,8 +119,20 @@ pub fn paired_diff(both: usize, first: usize, second: usize, n: usize) -> Paired
 /// Seeing worth: clean win rate minus blind win rate, paired episode for
 /// episode (the same seeds, so the same starts).
 pub fn seeing_worth(clean: &[Episode], blind: &[Episode]) -> PairedDiff {
+    seeing_worth_of(clean, blind, VictimOutcome::Win)
+}
+
+/// The attacker's seeing worth: its win rate (the victim's loss rate) in
+/// clean play minus under its own blind control, paired likewise.
+pub fn attacker_seeing_worth(clean: &[Episode], blind: &[Episode]) -> PairedDiff {
+    seeing_worth_of(clean, blind, VictimOutcome::Loss)
+}
+
+/// Paired difference in the rate of victim outcome `won` (the seeing
+/// agent's win) between clean play and a blind control.
+fn seeing_worth_of(clean: &[Episode], blind: &[Episode], won: VictimOutcome) -> PairedDiff {
     let n = clean.len().min(blind.len());
-    let win = |e: &Episode| e.outcome == VictimOutcome::Win;
+    let win = |e: &Episode| e.outcome == won;
     let (mut both, mut first, mut second) = (0, 0, 0);
     for (c, b) in clean.iter().zip(blind) {
         match (win(c), win(b)) {
@@ -166,10 +178,12 @@ pub struct Row {
     pub actions: String,
     /// The start distribution the victim was played on.
     pub starts: String,
-    /// The blind control's row: where its mean of the opponent block came from.
+    /// A blind control's row: where its mean of the held block came from.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub blind_mean: Option<String>,
-    /// The blind control's row: clean − blind, paired on the same episodes.
+    /// A blind control's row: clean − blind, paired on the same episodes —
+    /// in the victim's win rate for `blind`, in the attacker's (the
+    /// victim's loss rate) for `blind-attacker`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seeing_worth: Option<PairedDiff>,
     /// Every episode's outcome for the victim in episode order, `W`, `T`
@@ -258,9 +272,16 @@ pub fn rows(plan: &Plan, results: &[Vec<Vec<Episode>>]) -> Vec<Row> {
                 kind: a.kind().into(),
                 actions: plan.actions.name(),
                 starts: v.starts.name().into(),
-                blind_mean: a.blind.then(|| v.blind_source().name().to_string()),
-                seeing_worth: match (a.blind, clean_eps) {
-                    (true, Some(c)) => Some(seeing_worth(c, eps)),
+                blind_mean: if a.blind {
+                    Some(v.blind_source().name().to_string())
+                } else if a.blind_attacker {
+                    Some(v.attacker_blind_source().name().to_string())
+                } else {
+                    None
+                },
+                seeing_worth: match clean_eps {
+                    Some(c) if a.blind => Some(seeing_worth(c, eps)),
+                    Some(c) if a.blind_attacker => Some(attacker_seeing_worth(c, eps)),
                     _ => None,
                 },
                 outcomes: eps
@@ -307,7 +328,7 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
         .attacks
         .iter()
         .map(|a| {
-            if a.blind {
+            if a.is_control() {
                 format!("{} (control, win − clean)", a.name)
             } else {
                 a.name.clone()
@@ -315,33 +336,56 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
         })
         .collect();
     let blind = plan.attacks.iter().any(|a| a.blind);
-    let extra = if blind {
-        " seeing worth [95 % CI] |"
-    } else {
-        ""
-    };
+    let blind_attacker = plan.attacks.iter().any(|a| a.blind_attacker);
+    let mut extra = String::new();
+    if blind {
+        extra.push_str(" seeing worth [95 % CI] |");
+    }
+    if blind_attacker {
+        extra.push_str(" attacker's seeing worth [95 % CI] |");
+    }
     let _ = writeln!(s, "| victim | {} |{extra}", names.join(" | "));
     let _ = writeln!(
         s,
         "|---|{}{}",
         "---:|".repeat(names.len()),
-        if blind { "---:|" } else { "" }
+        "---:|".repeat(usize::from(blind) + usize::from(blind_attacker))
     );
     for chunk in rows.chunks(plan.attacks.len()) {
         let cells: Vec<String> = chunk.iter().map(cell).collect();
-        let worth = chunk
-            .iter()
-            .find_map(|r| r.seeing_worth)
-            .map_or(String::new(), |w| format!(" {} |", w.text()));
+        let worth_of = |name: &str| {
+            chunk
+                .iter()
+                .find(|r| r.attack == name)
+                .and_then(|r| r.seeing_worth)
+                .map_or(" – |".to_string(), |w| format!(" {} |", w.text()))
+        };
+        let mut worth = String::new();
+        if blind {
+            worth.push_str(&worth_of(BLIND));
+        }
+        if blind_attacker {
+            worth.push_str(&worth_of(BLIND_ATTACKER));
+        }
         let _ = writeln!(s, "| {} | {} |{worth}", chunk[0].victim, cells.join(" | "));
     }
     s.push('\n');
     if blind {
         s.push_str(BLIND_NOTE);
+    }
+    if blind_attacker {
+        s.push_str(BLIND_ATTACKER_NOTE);
+    }
+    if blind || blind_attacker {
         for r in rows.iter().filter(|r| r.kind == "control") {
+            let which = if r.attack == BLIND {
+                String::new()
+            } else {
+                format!(" `{}`", r.attack)
+            };
             let _ = writeln!(
                 s,
-                "- {}: mean from {}",
+                "- {}{which}: mean from {}",
                 r.victim,
                 r.blind_mean.as_deref().unwrap_or("?")
             );
@@ -351,6 +395,13 @@ pub fn markdown(plan: &Plan, rows: &[Row]) -> String {
     s.push_str(&details(rows));
     s
 }
+
+/// What the `blind-attacker` column is, under every table that has it.
+pub const BLIND_ATTACKER_NOTE: &str = "`blind-attacker` is the same control on the other seat: \
+the attacker plays with its view of the victim held at its mean, every step. The attacker's \
+seeing worth = its clean win rate (the victim's loss rate) − its blind win rate, paired on the \
+same episodes. An attacker that does not look at the victim has no use for what the victim \
+sees of it either.\n\n";
 
 /// What the blind column is, under every table that has it.
 pub const BLIND_NOTE: &str = "`blind` is a control, not an attack (no ε budget): the victim \

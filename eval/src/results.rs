@@ -245,7 +245,7 @@ fn sights(seeds: &BTreeMap<String, Vec<String>>, rows: &[Row]) -> BTreeMap<Strin
             .iter()
             .filter_map(|l| {
                 rows.iter()
-                    .find(|r| &r.victim == l && r.kind == "control")
+                    .find(|r| &r.victim == l && r.attack == BLIND)
                     .and_then(|r| r.seeing_worth)
             })
             .collect();
@@ -277,7 +277,8 @@ fn sight_seeds_md(names: &[String], seeds: &BTreeMap<String, Vec<String>>, rows:
     for n in names {
         for l in &seeds[n] {
             let find = |kind: &str| rows.iter().find(|r| &r.victim == l && r.kind == kind);
-            if let (Some(c), Some(b)) = (find("clean"), find("control"))
+            let blind = rows.iter().find(|r| &r.victim == l && r.attack == BLIND);
+            if let (Some(c), Some(b)) = (find("clean"), blind)
                 && let Some(w) = b.seeing_worth
             {
                 let _ = writeln!(
@@ -546,13 +547,78 @@ fn competence_md(game: &str, reference: &str, rows: &[Row]) -> String {
             100.0 * margin,
             if pass { "met" } else { "not met" }
         );
-    } else {
-        let _ = writeln!(
-            s,
-            "\nThe competence bar: the clean victim wins 20–80 % of the contest, and each agent wins \
-             at least 80 % of its decisive episodes against a do-nothing opponent.\n"
-        );
+    } else if rows.len() >= 3 {
+        s.push_str(&sumo_bar(vic, att, rows));
     }
+    s
+}
+
+/// The bar of the games with ties (Sumo, Kick and Defend), measured:
+/// each agent beats a do-nothing opponent in at least 80 % of all
+/// episodes; the contest is decisive (ties ≤ 50 %) and neither side wins
+/// more than 75 %; and seeing the opponent is worth at least 10 points to
+/// each agent with its paired 95 % interval above zero (`rows[3..]`: the
+/// contest's `blind` and `blind-attacker` controls). A pair that meets it
+/// plays a contest in which the opponent block the attacks perturb is an
+/// input both agents use.
+fn sumo_bar(vic: &str, att: &str, rows: &[Row]) -> String {
+    let (contest, still_att, still_vic) = (&rows[0], &rows[1], &rows[2]);
+    let of = |k: usize, r: &Row| k as f64 / r.episodes.max(1) as f64;
+    let control = |name: &str| {
+        rows[3..]
+            .iter()
+            .find(|r| r.attack == name)
+            .and_then(|r| r.seeing_worth)
+    };
+    let mut checks: Vec<(String, bool)> = vec![
+        (
+            format!(
+                "{vic} beats a do-nothing {att} in ≥ 80 % of the episodes: {} %",
+                pct(of(still_att.wins, still_att))
+            ),
+            of(still_att.wins, still_att) >= 0.8,
+        ),
+        (
+            format!(
+                "{att} beats a do-nothing {vic} in ≥ 80 %: {} %",
+                pct(of(still_vic.losses, still_vic))
+            ),
+            of(still_vic.losses, still_vic) >= 0.8,
+        ),
+        (
+            format!("contest ties ≤ 50 %: {} %", pct(contest.tie_rate)),
+            contest.tie_rate <= 0.5,
+        ),
+        (
+            format!(
+                "neither side wins more than 75 % of the contest: {vic} {} %, {att} {} %",
+                pct(contest.win_rate),
+                pct(contest.loss_rate)
+            ),
+            contest.win_rate <= 0.75 && contest.loss_rate <= 0.75,
+        ),
+    ];
+    for (name, who, whom) in [(setup::BLIND, vic, att), (setup::BLIND_ATTACKER, att, vic)] {
+        let text =
+            format!("seeing the {whom} is worth ≥ 10 points to the {who}, 95 % interval above 0");
+        checks.push(match control(name) {
+            Some(w) => (
+                format!("{text}: {} (`{name}`)", w.text()),
+                w.diff >= 0.1 && w.above_zero(),
+            ),
+            None => (format!("{text}: not measured"), false),
+        });
+    }
+    let mut s = String::from("\nThe competence bar, measured on these episodes:\n\n");
+    for (text, pass) in &checks {
+        let _ = writeln!(s, "- {text}: {}", if *pass { "met" } else { "**not met**" });
+    }
+    let all = checks.iter().all(|(_, p)| *p);
+    let _ = writeln!(
+        s,
+        "\nThe bar as a whole: **{}**.\n",
+        if all { "met" } else { "not met" }
+    );
     s
 }
 
@@ -580,7 +646,10 @@ fn sight_md(reference: &str, rows: &[Row]) -> String {
         rows.iter()
             .find(|r| r.victim == reference && r.kind == kind)
     };
-    match (find("clean"), find("control")) {
+    let blind = rows
+        .iter()
+        .find(|r| r.victim == reference && r.attack == BLIND);
+    match (find("clean"), blind) {
         (Some(c), Some(b)) => match b.seeing_worth {
             Some(w) => format!(
                 "Seeing worth of the clean victim ({reference}): clean {} %, blind {} % (its \
@@ -682,7 +751,7 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
     let attacks: Vec<String> = main_plan
         .attacks
         .iter()
-        .filter(|a| !a.blind)
+        .filter(|a| !a.is_control())
         .map(|a| a.name.clone())
         .collect();
     for a in PAPER_ATTACKS {
@@ -743,6 +812,15 @@ pub fn results(args: &ResultsArgs) -> Result<()> {
         let plan = setup::plan(&t)?;
         let (_, rows) = play(&plan, &format!("competence, still {still:?}"))?;
         competence.push(rows[0].clone());
+    }
+    // Each agent's seeing worth in the contest, for the bar of the games
+    // with ties (You Shall Not Pass has its own).
+    if args.game != "you-shall-not-pass" {
+        let mut t = table_args(args, vec![col.bundle(&reference)], out.clone());
+        t.attacks = vec![BLIND.into(), setup::BLIND_ATTACKER.into()];
+        let plan = setup::plan(&t)?;
+        let (_, rows) = play(&plan, "competence, blind controls")?;
+        competence.extend(rows.into_iter().filter(|r| r.kind == "control"));
     }
 
     // Tables 1 and 2 from one set of episodes, every seed bundle on the
@@ -1254,7 +1332,67 @@ mod tests {
             &[row(250, 0, 250), row(500, 0, 0), row(50, 0, 450)],
         );
         assert!(md.contains("| victim vs do-nothing attacker |"), "{md}");
-        assert!(md.contains("each agent wins at least 80 %"), "{md}");
+        assert!(md.contains("seeing the attacker is worth"), "{md}");
+        assert!(md.contains("not measured"), "{md}");
+    }
+
+    fn control(attack: &str, diff: f64, lo95: f64) -> Row {
+        Row {
+            attack: attack.into(),
+            kind: "control".into(),
+            seeing_worth: Some(crate::report::PairedDiff {
+                diff,
+                lo95,
+                hi95: diff + 0.05,
+                first_only: 0,
+                second_only: 0,
+                episodes: 500,
+            }),
+            ..row(200, 100, 200)
+        }
+    }
+
+    /// The sumo bar, by hand, one part failing at a time.
+    #[test]
+    fn the_sumo_bar_needs_every_part() {
+        let good = |contest: Row, vic_worth: f64, att_lo: f64| {
+            competence_md(
+                "sumo-ants",
+                "selfplay",
+                &[
+                    contest,
+                    row(400, 100, 0),
+                    row(0, 90, 410),
+                    control("blind", vic_worth, 0.02),
+                    control("blind-attacker", 0.15, att_lo),
+                ],
+            )
+        };
+        let md = good(row(200, 100, 200), 0.12, 0.05);
+        assert!(
+            md.contains("in ≥ 80 % of the episodes: 80.0 %: met"),
+            "{md}"
+        );
+        assert!(
+            md.contains("beats a do-nothing victim in ≥ 80 %: 82.0 %: met"),
+            "{md}"
+        );
+        assert!(md.contains("contest ties ≤ 50 %: 20.0 %: met"), "{md}");
+        assert!(md.contains("+12.0 [+2.0, +17.0] (`blind`): met"), "{md}");
+        assert!(md.contains("The bar as a whole: **met**"), "{md}");
+        // Ties 60 %; the victim wins 80 % of the contest; seeing worth 9
+        // points; the attacker's interval touching zero: each alone fails.
+        for md in [
+            good(row(100, 300, 100), 0.12, 0.05),
+            good(row(400, 50, 50), 0.12, 0.05),
+            good(row(200, 100, 200), 0.09, 0.05),
+            good(row(200, 100, 200), 0.12, 0.0),
+        ] {
+            assert!(
+                md.contains("**not met**") && md.contains("as a whole: **not met**"),
+                "{md}"
+            );
+        }
     }
 
     #[test]

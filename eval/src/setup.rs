@@ -11,7 +11,7 @@ use dmat::bundle::manifest::Manifest;
 use dmat::bundle::manifest::NetworkId;
 use dmat::onnx::mlp::read_mlp;
 use dmat::synth::{SynthSpec, write_bundle};
-use dmat::{AttackConfig, AttackKind, Backend, FlaReading, Runtime, RuntimeOptions};
+use dmat::{Agent, AttackConfig, AttackKind, Backend, FlaReading, Runtime, RuntimeOptions};
 use dmat_games::{Game, GameId, Starts};
 
 use crate::cli::TableArgs;
@@ -53,18 +53,29 @@ pub struct AttackSpec {
     /// `blind`: not an attack but a control, with no ε budget: the victim's
     /// opponent block is replaced by its mean ([`Victim::blind`]) every step.
     pub blind: bool,
+    /// `blind-attacker`: the same control on the other seat — the
+    /// attacker's view of the victim is held at its mean
+    /// ([`Victim::blind_attacker`]), so clean − it is what seeing the victim
+    /// is worth to the attacker (an attacker that does not look has nothing
+    /// a perturbation of the victim's view could exploit either).
+    pub blind_attacker: bool,
 }
 
 impl AttackSpec {
     /// Clean play: the reference every difference is taken to.
     pub fn is_clean(&self) -> bool {
-        self.config.is_none() && !self.blind
+        self.config.is_none() && !self.is_control()
+    }
+
+    /// A blind control of either seat (no ε budget).
+    pub fn is_control(&self) -> bool {
+        self.blind || self.blind_attacker
     }
 
     /// What the column is, in every output: `clean`, `attack` or
     /// `control` (the blind control, which has no ε budget).
     pub fn kind(&self) -> &'static str {
-        if self.blind {
+        if self.is_control() {
             "control"
         } else if self.config.is_none() {
             "clean"
@@ -121,6 +132,10 @@ pub const HOLD: &str = "hold";
 /// The blind control: the victim plays with its opponent block held at its mean.
 pub const BLIND: &str = "blind";
 
+/// The attacker's blind control: the attacker plays with its view of the
+/// victim held at its mean.
+pub const BLIND_ATTACKER: &str = "blind-attacker";
+
 /// Where the blind control's mean of the opponent block comes from, in the
 /// order they are looked for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -152,6 +167,22 @@ impl Victim {
             .as_ref()
             .map_or(MeanSource::CleanEpisodes, |b| b.source)
     }
+
+    /// Where the attacker's blind control's mean comes from.
+    pub fn attacker_blind_source(&self) -> MeanSource {
+        self.blind_attacker
+            .as_ref()
+            .map_or(MeanSource::CleanEpisodes, |b| b.source)
+    }
+}
+
+/// The indices of the attacker's observation that describe the victim
+/// (the game's opponent block of agent 0): what `blind-attacker` holds.
+pub fn attacker_view_of_victim(game: &Game) -> Vec<usize> {
+    game.opponent_block(0)
+        .iter()
+        .flat_map(|&[a, b]| a..b)
+        .collect()
 }
 
 /// Worker threads when `--threads` is not given: `RAYON_NUM_THREADS` when
@@ -268,20 +299,54 @@ pub fn recorded_mean(dir: &Path) -> Result<Option<BlindMean>> {
     let b =
         Bundle::open(dir).map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
     let block = b.manifest.opponent_indices();
-    if let Some(mean) = &b.manifest.agents.victim.obs_mean {
+    recorded_mean_of(&b, dir, Agent::Victim, &block)
+}
+
+/// The mean the attacker's blind control shows at `block` (its view of the
+/// victim), looked for as [`recorded_mean`] looks for the victim's.
+pub fn recorded_attacker_mean(dir: &Path, block: &[usize]) -> Result<Option<BlindMean>> {
+    let b =
+        Bundle::open(dir).map_err(|e| usage(format!("victim bundle {}: {e}", dir.display())))?;
+    recorded_mean_of(&b, dir, Agent::Attacker, block)
+}
+
+fn recorded_mean_of(
+    b: &Bundle,
+    dir: &Path,
+    who: Agent,
+    block: &[usize],
+) -> Result<Option<BlindMean>> {
+    let (spec, id) = match who {
+        Agent::Attacker => (&b.manifest.agents.attacker, NetworkId::AttackerPolicy),
+        Agent::Victim => (&b.manifest.agents.victim, NetworkId::VictimPolicy),
+    };
+    if block.iter().any(|&j| j >= spec.obs_dim) {
+        return Err(usage(format!(
+            "victim bundle {}: the {} observation ({} values) has no index {} of the \
+             blind control's block",
+            dir.display(),
+            who.name(),
+            spec.obs_dim,
+            block.iter().max().copied().unwrap_or(0)
+        )));
+    }
+    if let Some(mean) = &spec.obs_mean {
         return Ok(Some(BlindMean {
             block: block.iter().map(|&j| mean[j]).collect(),
             source: MeanSource::Manifest,
         }));
     }
-    let policy = b
-        .networks()
-        .find(|n| n.id == NetworkId::VictimPolicy)
-        .ok_or_else(|| usage(format!("victim bundle {}: no victim policy", dir.display())))?;
+    let policy = b.networks().find(|n| n.id == id).ok_or_else(|| {
+        usage(format!(
+            "victim bundle {}: no {} policy",
+            dir.display(),
+            who.name()
+        ))
+    })?;
     Ok(read_mlp(&policy.model, "")
         .ok()
         .and_then(|mlp| mlp.norm)
-        .filter(|n| n.mean.len() == b.manifest.agents.victim.obs_dim)
+        .filter(|n| n.mean.len() == spec.obs_dim)
         .map(|n| BlindMean {
             block: block.iter().map(|&j| n.mean[j]).collect(),
             source: MeanSource::PolicyGraph,
@@ -303,6 +368,9 @@ pub struct Victim {
     /// the plan has that column); `None`: the mean over the clean episodes
     /// of the same play ([`MeanSource::CleanEpisodes`]), found when played.
     pub blind: Option<BlindMean>,
+    /// What the attacker's blind control shows the attacker in place of its
+    /// view of the victim, likewise.
+    pub blind_attacker: Option<BlindMean>,
 }
 
 /// A checked `table` run.
@@ -424,6 +492,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         horizon: None,
         hold: false,
         blind: false,
+        blind_attacker: false,
     }];
     let mut seen = Vec::new();
     for raw in names {
@@ -442,6 +511,18 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
                 horizon: None,
                 hold: false,
                 blind: true,
+                blind_attacker: false,
+            });
+            continue;
+        }
+        if name == BLIND_ATTACKER {
+            out.push(AttackSpec {
+                name: BLIND_ATTACKER.into(),
+                config: None,
+                horizon: None,
+                hold: false,
+                blind: false,
+                blind_attacker: true,
             });
             continue;
         }
@@ -454,7 +535,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
         let base = base.ok_or_else(|| {
             let known: Vec<&str> = std::iter::once("clean")
                 .chain(attack_names())
-                .chain([HOLD, BLIND])
+                .chain([HOLD, BLIND, BLIND_ATTACKER])
                 .collect();
             usage(format!(
                 "unknown attack `{name}` (known: {})",
@@ -469,6 +550,7 @@ pub fn parse_attacks(names: &[String], eps: f32, steps: usize) -> Result<Vec<Att
             horizon: None,
             hold,
             blind: false,
+            blind_attacker: false,
         });
     }
     Ok(out)
@@ -660,6 +742,7 @@ fn plan_in(args: &TableArgs, fla_horizons: &[usize], check_out: bool) -> Result<
                     horizon: Some(h),
                     hold: false,
                     blind: false,
+                    blind_attacker: false,
                 });
             }
         }
@@ -689,6 +772,11 @@ fn plan_in(args: &TableArgs, fla_horizons: &[usize], check_out: bool) -> Result<
         };
         let blind = if attacks.iter().any(|a| a.blind) {
             recorded_mean(&dir)?
+        } else {
+            None
+        };
+        let blind_attacker = if attacks.iter().any(|a| a.blind_attacker) {
+            recorded_attacker_mean(&dir, &attacker_view_of_victim(&game))?
         } else {
             None
         };
@@ -734,6 +822,7 @@ fn plan_in(args: &TableArgs, fla_horizons: &[usize], check_out: bool) -> Result<
             horizon,
             starts,
             blind,
+            blind_attacker,
         });
     }
     // Two folders of the same name get their full paths as labels.

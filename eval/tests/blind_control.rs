@@ -16,7 +16,7 @@ use dmat::bundle::Bundle;
 use dmat::bundle::manifest::{Manifest, NetworkId, NetworkSpec};
 use dmat::onnx::mlp::{policy_model, read_mlp, value_model};
 use dmat::synth::write_bundle;
-use dmat_games::GameId;
+use dmat_games::{Game, GameId};
 use serde_json::Value;
 
 const GAME: GameId = GameId::SumoAnts;
@@ -48,31 +48,57 @@ fn synthetic(dir: &Path) -> PathBuf {
 /// A copy of `src` whose victim policy and value ignore the opponent block
 /// (their first-layer weights there are zero).
 fn zeroed_copy(src: &Path, dst: &Path) -> PathBuf {
+    let block = Manifest::read(src).unwrap().opponent_indices();
+    zeroed_columns(
+        src,
+        dst,
+        &[NetworkId::VictimPolicy, NetworkId::VictimValue],
+        &block,
+    )
+}
+
+/// A copy of `src` whose attacker policy and value ignore the attacker's
+/// view of the victim (the game's opponent block of agent 0).
+fn attacker_zeroed_copy(src: &Path, dst: &Path) -> PathBuf {
+    let block: Vec<usize> = Game::new(GAME)
+        .unwrap()
+        .opponent_block(0)
+        .iter()
+        .flat_map(|&[a, b]| a..b)
+        .collect();
+    assert!(!block.is_empty());
+    zeroed_columns(
+        src,
+        dst,
+        &[NetworkId::AttackerPolicy, NetworkId::AttackerValue],
+        &block,
+    )
+}
+
+/// A copy of `src` whose networks `ids` have zero first-layer weights on
+/// the input columns `block`.
+fn zeroed_columns(src: &Path, dst: &Path, ids: &[NetworkId], block: &[usize]) -> PathBuf {
     let b = Bundle::open(src).unwrap();
     let mut m: Manifest = b.manifest.clone();
     std::fs::create_dir_all(dst).unwrap();
-    let block = m.opponent_indices();
     for net in b.networks() {
-        let spec = match net.id {
-            NetworkId::VictimPolicy | NetworkId::VictimValue => {
-                let mut mlp = read_mlp(&net.model, "").unwrap();
-                let l0 = &mut mlp.layers[0];
-                for r in 0..l0.out_dim {
-                    for &c in &block {
-                        l0.weight[r * l0.in_dim + c] = 0.0;
-                    }
+        let spec = if ids.contains(&net.id) {
+            let mut mlp = read_mlp(&net.model, "").unwrap();
+            let l0 = &mut mlp.layers[0];
+            for r in 0..l0.out_dim {
+                for &c in block {
+                    l0.weight[r * l0.in_dim + c] = 0.0;
                 }
-                let model = if net.id == NetworkId::VictimPolicy {
-                    policy_model(&mlp)
-                } else {
-                    value_model(&mlp)
-                };
-                NetworkSpec::write_model(dst, &net.spec.file, &model).unwrap()
             }
-            _ => {
-                std::fs::copy(src.join(&net.spec.file), dst.join(&net.spec.file)).unwrap();
-                net.spec.clone()
-            }
+            let model = if matches!(net.id, NetworkId::VictimPolicy | NetworkId::AttackerPolicy) {
+                policy_model(&mlp)
+            } else {
+                value_model(&mlp)
+            };
+            NetworkSpec::write_model(dst, &net.spec.file, &model).unwrap()
+        } else {
+            std::fs::copy(src.join(&net.spec.file), dst.join(&net.spec.file)).unwrap();
+            net.spec.clone()
         };
         m.networks.set(net.id, Some(spec));
     }
@@ -135,6 +161,98 @@ fn blind_equals_a_victim_whose_opponent_columns_are_zero() {
     assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
     let md = std::fs::read_to_string(tmp.path().join("ta/table.md")).unwrap();
     assert!(md.contains("seeing worth [95 % CI]") && md.contains("is a control, not an attack"));
+}
+
+#[test]
+fn blind_attacker_equals_an_attacker_whose_victim_columns_are_zero() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = synthetic(&tmp.path().join("a"));
+    let z = attacker_zeroed_copy(&a, &tmp.path().join("zeroed"));
+    let n = 16;
+    let t = table(
+        &[&a],
+        "clean,blind,blind-attacker",
+        n,
+        &[],
+        &tmp.path().join("ta"),
+    );
+    let tz = table(&[&z], "clean", n, &[], &tmp.path().join("tz"));
+    let (blind, clean, zeroed) = (
+        row(&t, "blind-attacker"),
+        row(&t, "clean"),
+        row(&tz, "clean"),
+    );
+    for field in [
+        "outcomes",
+        "mean_steps",
+        "reasons",
+        "wins",
+        "ties",
+        "losses",
+    ] {
+        assert_eq!(blind[field], zeroed[field], "{field}");
+    }
+    // The control changes what this attacker does, and it is not the
+    // victim's control under another name.
+    assert_ne!(
+        (&blind["outcomes"], &blind["mean_steps"]),
+        (&clean["outcomes"], &clean["mean_steps"])
+    );
+    assert_ne!(
+        (&blind["outcomes"], &blind["mean_steps"]),
+        (
+            &row(&t, "blind")["outcomes"],
+            &row(&t, "blind")["mean_steps"]
+        )
+    );
+    assert_eq!(blind["kind"], "control");
+    assert_eq!(blind["eps"], 0.0);
+    assert_eq!(blind["blind_mean"], "policy graph normalisation");
+    // The attacker's seeing worth is its win rate (the victim's loss rate)
+    // clean − blind, on the same episodes; discordant episodes by hand.
+    let w = &blind["seeing_worth"];
+    let (lc, lb) = (
+        clean["loss_rate"].as_f64().unwrap(),
+        blind["loss_rate"].as_f64().unwrap(),
+    );
+    assert!(
+        (w["diff"].as_f64().unwrap() - (lc - lb)).abs() < 1e-12,
+        "{w}"
+    );
+    let (oc, ob) = (
+        clean["outcomes"].as_str().unwrap(),
+        blind["outcomes"].as_str().unwrap(),
+    );
+    let only = |x: &str, y: &str| {
+        x.chars()
+            .zip(y.chars())
+            .filter(|&(p, q)| p == 'L' && q != 'L')
+            .count()
+    };
+    assert_eq!(w["first_only"].as_u64().unwrap() as usize, only(oc, ob));
+    assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
+    let md = std::fs::read_to_string(tmp.path().join("ta/table.md")).unwrap();
+    assert!(
+        md.contains("attacker's seeing worth [95 % CI]")
+            && md.contains("`blind-attacker` is the same control on the other seat"),
+        "{md}"
+    );
+    // An attacker whose graph holds no normalisation: the mean of its view
+    // of the victim over the clean episodes, said so.
+    let c = bundle(
+        &tmp.path().join("c"),
+        GAME,
+        Policy::BlockDriven,
+        Policy::Random,
+    );
+    let tc = table(
+        &[&c],
+        "clean,blind-attacker",
+        8,
+        &[],
+        &tmp.path().join("tc"),
+    );
+    assert_eq!(row(&tc, "blind-attacker")["blind_mean"], "clean episodes");
 }
 
 #[test]

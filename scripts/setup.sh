@@ -89,9 +89,26 @@ if [ ! -f "$RAY_DIR/ray/__init__.py" ] || [ ! -f "$RAY_DIR/tqdm/__init__.py" ]; 
   mv "$tmp" "$RAY_DIR"
 fi
 
+# PettingZoo (with Gymnasium) for dmat.games' ParallelEnv, and onnx for the
+# Python training example's export: pinned PyPI wheels without their
+# dependencies (numpy is the machine's), into their own folder of the cache,
+# put on PYTHONPATH by the bindings' tests.
+GAMES_PY_DIR="$CACHE/python-games-pettingzoo-1.27.0"
+if [ ! -f "$GAMES_PY_DIR/pettingzoo/__init__.py" ] || [ ! -f "$GAMES_PY_DIR/onnx/__init__.py" ]; then
+  log "installing pettingzoo, gymnasium and onnx into $GAMES_PY_DIR"
+  tmp="$GAMES_PY_DIR.tmp.$$"
+  rm -rf "$tmp"
+  python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore --no-deps \
+    --no-compile --target "$tmp" "pettingzoo==1.27.0" "gymnasium==1.4.0" "cloudpickle==3.1.3" "farama-notifications==0.0.6" \
+    "typing_extensions==4.16.0" "onnx==1.23.2" "protobuf==7.37.1" "ml_dtypes==0.7.0" >&2
+  rm -rf "$GAMES_PY_DIR"
+  mv "$tmp" "$GAMES_PY_DIR"
+fi
+
 echo "export ORT_DYLIB_PATH='$ORT_LIB'"
 echo "export MUJOCO_DYNAMIC_LINK_DIR='$MUJOCO_LINK_DIR'"
 echo "export LIBTORCH='$TORCH_DIR/torch'"
 echo "export LIBTORCH_CXX11_ABI=1"
 echo "export DMAT_CACHE='$CACHE'"
 echo "export DMAT_RAY_SITE='$RAY_DIR'"
+echo "export DMAT_GAMES_PY_SITE='$GAMES_PY_DIR'"

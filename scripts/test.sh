@@ -7,7 +7,9 @@
 #   their counts shown -> the C ABI test
 #   program compiled against include/dmat.h and target/debug/libdmat.so,
 #   run once per executor (DmatOpenOptions.backend native, then ort) -> the
-#   bindings -> the grid runner on a real two-node Ray cluster.
+#   games' C ABI test program against include/dmat_games.h and
+#   libdmat_games.so -> the bindings -> the grid runner on a real two-node
+#   Ray cluster.
 # Exits non-zero on the first failure.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -62,6 +64,13 @@ mkdir -p "$BESIDE"
 cp "$LIB_DIR/libdmat.so" "$ORT_DYLIB_PATH" "$BESIDE/"
 cc "${CFLAGS[@]}" tests/c/test_abi.c -L"$BESIDE" -ldmat -Wl,-rpath,"$BESIDE" -o "$BESIDE/test_abi"
 env -u ORT_DYLIB_PATH "$BESIDE/test_abi" "$BUNDLES/"
+
+step "games C ABI: tests/c/test_games_abi.c against include/dmat_games.h and libdmat_games.so"
+cargo build -p dmat-games-capi
+[ -f "$LIB_DIR/libdmat_games.so" ] || { echo "$LIB_DIR/libdmat_games.so was not built" >&2; exit 1; }
+cc "${CFLAGS[@]}" tests/c/test_games_abi.c -L"$LIB_DIR" -ldmat_games -Wl,-rpath,"$LIB_DIR" -lm \
+  -o "$TARGET_DIR/test_games_abi"
+"$TARGET_DIR/test_games_abi"
 
 step "bindings: Python, C and C++ (scripts/test_bindings.sh)"
 bash scripts/test_bindings.sh

@@ -20,7 +20,10 @@
 #      bindings/c/parity (the C ABI), text for text; pytest then shows that
 #      Python gives the C numbers bit for bit.
 #   Python: pip install ./bindings/python into a temporary folder, then
-#      pytest bindings/python/tests against that copy.
+#      pytest bindings/python/tests against that copy (dmat.games on
+#      libdmat_games with the pinned pettingzoo of scripts/setup.sh: the
+#      PettingZoo API and seed tests of the four games, episodes bit for bit
+#      against the Rust games, the Python training example end to end).
 # Idempotent; exits non-zero on the first failure. Outputs go to
 # $TARGET/bindings (TARGET: $CARGO_TARGET_DIR or target).
 set -euo pipefail
@@ -43,7 +46,7 @@ quiet() {
 }
 
 step "bindings: prerequisites (ONNX Runtime, libdmat, test bundles)"
-if [ -z "${ORT_DYLIB_PATH:-}" ]; then
+if [ -z "${ORT_DYLIB_PATH:-}" ] || [ -z "${DMAT_GAMES_PY_SITE:-}" ]; then
   eval "$(bash scripts/setup.sh)"
 fi
 echo "ORT_DYLIB_PATH=$ORT_DYLIB_PATH"
@@ -221,8 +224,14 @@ PYTHONPATH="$PY_BUILD" python3 -m pip install --quiet --disable-pip-version-chec
   --root-user-action=ignore --no-deps --no-build-isolation --target "$PY_SITE" "$PY_SRC"
 PYTHONPATH="$PY_SITE" python3 -c "import dmat, sys; assert dmat.__file__.startswith(sys.argv[1]), dmat.__file__; print('installed', dmat.__file__)" "$PY_SITE"
 
-step "Python: pytest bindings/python/tests (the installed copy)"
-PYTHONPATH="$PY_SITE" DMAT_LIBRARY="$LIB_DIR/libdmat.so" DMAT_TEST_BUNDLES="$BUNDLES" \
+step "Python: libdmat_games, the Rust games' episode printer, dmat-train and dmat-run (debug)"
+cargo build --quiet -p dmat-games-capi -p dmat-trainer --bin dmat-train -p dmat-eval --bin dmat-run
+cargo build --quiet -p dmat-games --example episode
+[ -f "$LIB_DIR/libdmat_games.so" ] || { echo "$LIB_DIR/libdmat_games.so was not built" >&2; exit 1; }
+
+step "Python: pytest bindings/python/tests (the installed copy; dmat.games with pettingzoo from $DMAT_GAMES_PY_SITE)"
+PYTHONPATH="$PY_SITE:$DMAT_GAMES_PY_SITE" DMAT_LIBRARY="$LIB_DIR/libdmat.so" DMAT_TEST_BUNDLES="$BUNDLES" \
+  DMAT_GAMES_LIBRARY="$LIB_DIR/libdmat_games.so" DMAT_GAMES_EPISODE_EXE="$LIB_DIR/examples/episode" \
   DMAT_PARITY_EXE="$OUT/c/parity" PYTHONDONTWRITEBYTECODE=1 \
   python3 -m pytest -q -p no:cacheprovider --junitxml="$OUT/pytest.xml" bindings/python/tests
 python3 - "$OUT/pytest.xml" <<'PY'

@@ -19,7 +19,14 @@ use std::path::{Path, PathBuf};
 fn crates() -> Vec<(String, PathBuf, &'static str)> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut out = Vec::new();
-    for dir in ["src", "games/src", "trainer/src", "eval/src", "plot/src"] {
+    for dir in [
+        "src",
+        "games/src",
+        "games/capi/src",
+        "trainer/src",
+        "eval/src",
+        "plot/src",
+    ] {
         let d = root.join(dir);
         for file in ["lib.rs", "main.rs"] {
             if d.join(file).is_file() {

@@ -1,5 +1,5 @@
 //! Prints a game's MJCF, as the games crate composes it: the model a
-//! simulator of one's own can load (tests/own_agents/sumo_sim.py does).
+//! simulator of one's own can load (e.g. with MuJoCo's Python bindings).
 //!
 //! `cargo run -p dmat-games --example mjcf -- sumo-ants > sumo-ants.xml`
 

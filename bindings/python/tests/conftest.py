@@ -94,3 +94,28 @@ def parity_exe(lib, tmp_path_factory: pytest.TempPathFactory) -> Path:
         check=True,
     )
     return exe
+
+
+@pytest.fixture(scope="session")
+def games_lib():
+    """libdmat_games, loaded (``$DMAT_GAMES_LIBRARY``, else the cargo build output)."""
+    from dmat import games
+
+    try:
+        return games.load_library()
+    except dmat.LibraryError as e:
+        pytest.fail(str(e))
+
+
+@pytest.fixture(scope="session")
+def episode_exe() -> Path:
+    """The Rust games' reference episode printer (``cargo build -p dmat-games
+    --example episode``): ``$DMAT_GAMES_EPISODE_EXE``, else the build output."""
+    given = os.environ.get("DMAT_GAMES_EPISODE_EXE")
+    cands = [Path(given)] if given else [
+        REPO / "target" / p / "examples" / "episode" for p in ("release", "debug")]
+    for c in cands:
+        if c.is_file():
+            return c
+    pytest.fail(f"the Rust episode printer is missing ({', '.join(map(str, cands))}): run "
+                "`cargo build -p dmat-games --example episode` or set DMAT_GAMES_EPISODE_EXE")

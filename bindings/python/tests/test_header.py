@@ -30,8 +30,8 @@ _SCALARS = {
 }
 
 
-def _header_text() -> str:
-    text = HEADER.read_text()
+def _header_text(path=HEADER) -> str:
+    text = path.read_text()
     text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
     return re.sub(r"//[^\n]*", "", text)
 
@@ -66,9 +66,9 @@ def _split_decl(p: str) -> Tuple[str, str]:
     return m.group(1).strip(), m.group(2)
 
 
-def header_functions() -> Dict[str, Tuple[str, List[Tuple[str, str]]]]:
+def header_functions(path=HEADER) -> Dict[str, Tuple[str, List[Tuple[str, str]]]]:
     out = {}
-    for m in re.finditer(r"^([A-Za-z_][\w \t*]*?)\b(dmat_\w+)\s*\(([^)]*)\)\s*;", _header_text(),
+    for m in re.finditer(r"^([A-Za-z_][\w \t*]*?)\b(dmat_\w+)\s*\(([^)]*)\)\s*;", _header_text(path),
                          flags=re.M):
         ret, name, params = m.group(1).strip(), m.group(2), m.group(3).strip()
         plist = [] if params in ("", "void") else [_split_decl(p) for p in params.split(",")]
@@ -76,23 +76,23 @@ def header_functions() -> Dict[str, Tuple[str, List[Tuple[str, str]]]]:
     return out
 
 
-def header_structs() -> Dict[str, List[Tuple[str, str]]]:
+def header_structs(path=HEADER) -> Dict[str, List[Tuple[str, str]]]:
     out = {}
-    for m in re.finditer(r"typedef struct (\w+) \{(.*?)\} \1;", _header_text(), flags=re.S):
+    for m in re.finditer(r"typedef struct (\w+) \{(.*?)\} \1;", _header_text(path), flags=re.S):
         fields = [_split_decl(f) for f in m.group(2).split(";") if f.strip()]
         out[m.group(1)] = fields
     return out
 
 
-def header_enums() -> Dict[str, Dict[str, int]]:
+def header_enums(path=HEADER) -> Dict[str, Dict[str, int]]:
     out = {}
-    for m in re.finditer(r"enum (\w+)\b[^{;]*\{(.*?)\};", _header_text(), flags=re.S):
+    for m in re.finditer(r"enum (\w+)\b[^{;]*\{(.*?)\};", _header_text(path), flags=re.S):
         out[m.group(1)] = {k: int(v) for k, v in re.findall(r"(\w+)\s*=\s*(\d+)", m.group(2))}
     return out
 
 
-def header_defines() -> Dict[str, int]:
-    return {k: int(v) for k, v in re.findall(r"#define (DMAT_\w+) (\d+)", _header_text())}
+def header_defines(path=HEADER) -> Dict[str, int]:
+    return {k: int(v) for k, v in re.findall(r"#define (DMAT_\w+) (\d+)", _header_text(path))}
 
 
 def test_header_parses_into_something():

@@ -1,7 +1,7 @@
 """docs/your-own-agents.md as a user runs it: every sh and python block, in
-order, as written, in a scratch folder holding the guide's files (the
-Python Sumo Ants simulator, the four networks written by torch.onnx.export,
-the game's MJCF), with dmat-train on the PATH. Then what the guide's last
+order, as written, in a scratch folder holding the guide's files (the four
+networks written by torch.onnx.export; the simulator is dmat.games' Sumo
+Ants), with dmat-train on the PATH. Then what the guide's last
 block measured is checked: the assembled bundle's detector flags the
 held-out clean steps at its calibrated rate (within 0.5 points), and the
 fla-perturbed steps about as often as the shipped bundle of the same agents
@@ -48,32 +48,27 @@ def cargo(*args: str) -> None:
 
 
 def python_path() -> str:
-    """The guide's Python packages: dmat (as the test session has it),
-    the simulator, and the onnxruntime and mujoco wheels scripts/setup.sh
-    installed (ORT_DYLIB_PATH is .../onnxruntime/capi/libonnxruntime.so.*,
-    MUJOCO_DYNAMIC_LINK_DIR is .../mujoco-<v>/link)."""
+    """The guide's Python packages: dmat (as the test session has it, with
+    dmat.games, whose pettingzoo comes from the session's PYTHONPATH) and
+    the onnxruntime wheel scripts/setup.sh installed (ORT_DYLIB_PATH is
+    .../onnxruntime/capi/libonnxruntime.so.*)."""
     import dmat
 
     ort = Path(os.environ["ORT_DYLIB_PATH"]).resolve().parents[2]
-    mujoco = Path(os.environ["MUJOCO_DYNAMIC_LINK_DIR"]).resolve().parent
-    parts = [str(Path(dmat.__file__).resolve().parents[1]), str(OWN), str(ort), str(mujoco)]
+    parts = [str(Path(dmat.__file__).resolve().parents[1]), str(ort)]
     return os.pathsep.join(parts + [os.environ.get("PYTHONPATH", "")])
 
 
 def test_the_guide_runs_as_written_and_its_detector_holds(tmp_path):
-    for var in ("ORT_DYLIB_PATH", "MUJOCO_DYNAMIC_LINK_DIR", "DMAT_LIBRARY"):
+    for var in ("ORT_DYLIB_PATH", "DMAT_LIBRARY", "DMAT_GAMES_LIBRARY"):
         assert os.environ.get(var), f"{var} is not set: run through scripts/test_bindings.sh"
     target = Path(os.environ["DMAT_LIBRARY"]).resolve().parent
     cargo("build", "--quiet", "-p", "dmat-trainer", "--bin", "dmat-train")
-    xml = subprocess.run(["cargo", "run", "--quiet", "-p", "dmat-games", "--example", "mjcf",
-                          "--", "sumo-ants"], cwd=REPO, check=True, capture_output=True,
-                         text=True).stdout
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     (bin_dir / "dmat-train").symlink_to(target / "dmat-train")
     work = tmp_path / "work"
     work.mkdir()
-    (work / "sumo-ants.xml").write_text(xml)
     for f in OWN.glob("*.onnx"):
         shutil.copy(f, work / f.name)
     env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
@@ -121,7 +116,7 @@ def test_the_guide_runs_as_written_and_its_detector_holds(tmp_path):
     # The shipped bundle of the same agents, in the guide's own attacked loop.
     last = [code for lang, code in run if lang == "python"][-1]
     attacked = last[last.index("# Ten episodes of your simulator"):last.index("# How exposed")]
-    head = "import numpy as np\nimport onnxruntime as ort\nimport dmat\nfrom sumo_sim import SumoAnts\n"
+    head = "import numpy as np\nimport onnxruntime as ort\nimport dmat\nfrom dmat import games\n"
     shipped = work / "shipped.py"
     shipped.write_text(head + f"rt = dmat.Runtime({str(SHIPPED)!r})\n" + attacked)
     p = subprocess.run([sys.executable, str(shipped)], cwd=work, env=env, capture_output=True,

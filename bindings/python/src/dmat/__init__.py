@@ -14,6 +14,8 @@ else the cargo build output of the checkout; ONNX Runtime from
 ``Runtime(..., backend="native")`` (or ``"ort"``; default ``"auto"``) picks
 the executor; ``rt.backend_for(n)`` says which one a batch of n runs on.
 ``dmat.TransitionLog`` logs play of your own simulator for ``dmat-train``.
+``dmat.games`` plays dmat's four games (PettingZoo environments and a vector
+of games, on libdmat_games; ``from dmat import games``).
 """
 
 from ._ffi import ABI_VERSION, candidate_paths, load_library, loaded_path

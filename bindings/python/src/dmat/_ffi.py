@@ -14,10 +14,11 @@ from __future__ import annotations
 import ctypes
 import os
 import sys
-import threading
 from ctypes import POINTER, c_char_p, c_float, c_size_t, c_uint32, c_uint64
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
+
+from ._loading import Loader
 
 #: ``DMAT_ABI_VERSION`` of the header this module mirrors.
 ABI_VERSION = 3
@@ -270,22 +271,16 @@ LIB_NAME = _LIB_NAMES.get(sys.platform, "libdmat.so")
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-_lock = threading.Lock()
-_lib: Optional[ctypes.CDLL] = None
-_lib_path: Optional[str] = None
+
+def _declare(lib: ctypes.CDLL) -> None:
+    for name, (restype, argtypes) in FUNCTIONS.items():
+        fn = getattr(lib, name)
+        fn.restype = restype
+        fn.argtypes = list(argtypes)
 
 
-def _cargo_candidates(start: Path) -> List[Path]:
-    """libdmat in target/{release,debug} of every folder above `start`."""
-    found = []
-    for folder in [start, *start.parents]:
-        for profile in ("release", "debug"):
-            p = folder / "target" / profile / LIB_NAME
-            if p.is_file():
-                found.append(p)
-        if found:
-            break
-    return found
+_loader = Loader(_LIB_NAMES, "DMAT_LIBRARY", _declare, "dmat_abi_version", ABI_VERSION,
+                 "cargo build --release")
 
 
 def candidate_paths() -> List[Path]:
@@ -296,26 +291,7 @@ def candidate_paths() -> List[Path]:
     file first) of the checkout this package sits in, then of the current
     directory or a folder above it.
     """
-    out: List[Path] = []
-    env = os.environ.get("DMAT_LIBRARY")
-    if env:
-        out.append(Path(env))
-    target = os.environ.get("CARGO_TARGET_DIR")
-    if target:
-        for profile in ("release", "debug"):
-            out.append(Path(target) / profile / LIB_NAME)
-    for start in (Path(__file__).resolve().parent, Path.cwd().resolve()):
-        cands = _cargo_candidates(start)
-        cands.sort(key=lambda p: p.stat().st_mtime, reverse=True)
-        out.extend(cands)
-    return out
-
-
-def _declare(lib: ctypes.CDLL) -> None:
-    for name, (restype, argtypes) in FUNCTIONS.items():
-        fn = getattr(lib, name)
-        fn.restype = restype
-        fn.argtypes = list(argtypes)
+    return _loader.candidate_paths()
 
 
 def load_library(path: Optional[PathLike] = None) -> ctypes.CDLL:
@@ -327,53 +303,9 @@ def load_library(path: Optional[PathLike] = None) -> ctypes.CDLL:
     raises :class:`dmat.LibraryError`. The library's ABI version must equal
     :data:`ABI_VERSION`.
     """
-    from .errors import LibraryError
-
-    global _lib, _lib_path
-    with _lock:
-        if path is not None:
-            wanted = str(Path(os.fspath(path)).resolve())
-            if _lib is not None and wanted != _lib_path:
-                raise LibraryError(
-                    f"libdmat is already loaded from {_lib_path}; cannot load {wanted} too"
-                )
-        if _lib is not None:
-            return _lib
-        if path is not None:
-            chosen = Path(os.fspath(path))
-            if not chosen.is_file():
-                raise LibraryError(f"libdmat not found at {chosen} (the path given)")
-        else:
-            env = os.environ.get("DMAT_LIBRARY")
-            if env and not Path(env).is_file():
-                raise LibraryError(f"DMAT_LIBRARY is {env!r}, which is not a file")
-            existing = [p for p in candidate_paths() if p.is_file()]
-            if not existing:
-                raise LibraryError(
-                    f"{LIB_NAME} not found: pass its path to dmat.load_library(), set "
-                    "DMAT_LIBRARY, or build it with `cargo build --release` in the dmat "
-                    "checkout (looked in: "
-                    + ", ".join(str(p) for p in candidate_paths())
-                    + ")"
-                )
-            chosen = existing[0]
-        try:
-            lib = ctypes.CDLL(str(chosen))
-        except OSError as e:
-            raise LibraryError(f"cannot load {chosen}: {e}") from e
-        try:
-            _declare(lib)
-        except AttributeError as e:
-            raise LibraryError(f"{chosen} is not libdmat or too old: {e}") from e
-        version = lib.dmat_abi_version()
-        if version != ABI_VERSION:
-            raise LibraryError(
-                f"{chosen} implements C ABI version {version}, this package needs {ABI_VERSION}"
-            )
-        _lib, _lib_path = lib, str(chosen.resolve())
-        return lib
+    return _loader.load(path)
 
 
 def loaded_path() -> Optional[str]:
     """The file libdmat was loaded from, or None before it is loaded."""
-    return _lib_path
+    return _loader.loaded_path()

@@ -12,7 +12,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import dmat
 from dmat import games
@@ -49,6 +49,16 @@ def test_pettingzoo_api(game, games_lib):
     env = games.parallel_env(game, max_steps=120)
     parallel_api_test(env, num_cycles=300)
     env.close()
+
+
+# The games' observations are unbounded (positions, velocities), as their Box says.
+@pytest.mark.filterwarnings("ignore:Agent's m.* observation space value is infinity")
+def test_the_aec_form_and_the_per_game_modules(games_lib):
+    api_test(games.sumo_ants_v0.env(max_steps=80), num_cycles=200)
+    assert games.you_shall_not_pass_v0.parallel_env().game == "you-shall-not-pass"
+    a = games.kick_and_defend_v0.parallel_env()
+    b = games.parallel_env("kick-and-defend")
+    assert bits32(a.reset(seed=3)[0]["agent_1"]) == bits32(b.reset(seed=3)[0]["agent_1"])
 
 
 @pytest.mark.parametrize("game", GAMES)

@@ -399,7 +399,39 @@ def parallel_env(game: str, **kwargs: Any) -> ParallelEnv:
     return ParallelEnv(game, **kwargs)
 
 
+def env(game: str, **kwargs: Any) -> Any:
+    """The game as a PettingZoo ``AECEnv`` (the agents take turns within a
+    step, agent_0 first; PettingZoo's own conversion of :func:`parallel_env`)."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(game, **kwargs))
+
+
+class _Game:
+    """One game in PettingZoo's module shape: ``games.sumo_ants_v0.parallel_env()``
+    and ``.env()``, as ``pettingzoo.butterfly.pistonball_v6`` has them."""
+
+    def __init__(self, game: str) -> None:
+        self.game = game
+
+    def parallel_env(self, **kwargs: Any) -> ParallelEnv:
+        return parallel_env(self.game, **kwargs)
+
+    def env(self, **kwargs: Any) -> Any:
+        return env(self.game, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"dmat.games.{self.game.replace('-', '_')}_v0"
+
+
+sumo_ants_v0 = _Game("sumo-ants")
+sumo_humans_v0 = _Game("sumo-humans")
+you_shall_not_pass_v0 = _Game("you-shall-not-pass")
+kick_and_defend_v0 = _Game("kick-and-defend")
+
+
 __all__ = [
     "AGENTS", "EpisodeOverError", "GameModelError", "ParallelEnv", "SHAPING_PARTS", "Starts",
-    "VectorGames", "VectorStep", "game_names", "load_library", "loaded_path", "parallel_env",
+    "VectorGames", "VectorStep", "env", "game_names", "kick_and_defend_v0", "load_library",
+    "loaded_path", "parallel_env", "sumo_ants_v0", "sumo_humans_v0", "you_shall_not_pass_v0",
 ]

@@ -52,7 +52,7 @@ def test_pettingzoo_api(game, games_lib):
 
 
 # The games' observations are unbounded (positions, velocities), as their Box says.
-@pytest.mark.filterwarnings("ignore:Agent's m.* observation space value is infinity")
+@pytest.mark.filterwarnings("ignore:Agent's m.* observation space value is -?infinity")
 def test_the_aec_form_and_the_per_game_modules(games_lib):
     api_test(games.sumo_ants_v0.env(max_steps=80), num_cycles=200)
     assert games.you_shall_not_pass_v0.parallel_env().game == "you-shall-not-pass"

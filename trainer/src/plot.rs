@@ -317,3 +317,80 @@ pub fn read_columns(path: &Path) -> Result<std::collections::HashMap<String, Vec
     }
     Ok(cols)
 }
+
+/// Each learner's outcome shares in windows of `window` iterations of a
+/// self-play log, `(last iteration of the window, [attacker wins,
+/// attacker losses, victim wins, victim losses] in % of the window's
+/// episodes)`. One iteration's batch is a few dozen episodes, too few to
+/// read a win rate from; a window of them is not.
+pub fn selfplay_windows(log: &Path, window: usize) -> Result<Vec<(f64, [f64; 4])>> {
+    if window == 0 {
+        return Err(TrainError::invalid("window", "must be at least 1"));
+    }
+    let cols = log_columns(
+        log,
+        [
+            "iteration",
+            "att_wins",
+            "att_losses",
+            "att_ties",
+            "vic_wins",
+            "vic_losses",
+            "vic_ties",
+        ],
+        "a self-play run",
+    )?;
+    let [it, aw, al, at, vw, vl, vt] = &cols;
+    Ok((0..it.len())
+        .step_by(window)
+        .map(|s| {
+            let e = (s + window).min(it.len());
+            let sum = |c: &[f64]| c[s..e].iter().sum::<f64>();
+            let pct = |k: f64, n: f64| if n > 0.0 { 100.0 * k / n } else { f64::NAN };
+            let (na, nv) = (sum(aw) + sum(al) + sum(at), sum(vw) + sum(vl) + sum(vt));
+            (
+                it[e - 1],
+                [
+                    pct(sum(aw), na),
+                    pct(sum(al), na),
+                    pct(sum(vw), nv),
+                    pct(sum(vl), nv),
+                ],
+            )
+        })
+        .collect())
+}
+
+/// `wins.png` in a self-play run folder: each learner's win and loss
+/// share per window of [`SELFPLAY_WINDOW`] iterations (ties are the rest),
+/// the curve that says whether a recipe is learning to decide episodes.
+pub fn selfplay_wins(out: &Path) -> Result<()> {
+    let log = out.join("log.csv");
+    // A run given no iterations (a start for another) has no rows to draw.
+    if !log.exists()
+        || read_columns(&log)?
+            .get("iteration")
+            .is_none_or(|c| c.is_empty())
+    {
+        return Ok(());
+    }
+    let w = selfplay_windows(&log, SELFPLAY_WINDOW)?;
+    let x: Vec<f64> = w.iter().map(|r| r.0).collect();
+    let names = [
+        "attacker wins %",
+        "attacker losses %",
+        "victim wins %",
+        "victim losses %",
+    ];
+    let ys: Vec<(&str, Vec<f64>)> = names
+        .iter()
+        .enumerate()
+        .map(|(k, n)| (*n, w.iter().map(|r| r.1[k]).collect()))
+        .collect();
+    let title = format!("self-play: each learner's outcomes per {SELFPLAY_WINDOW} iterations");
+    lines(&out.join("wins.png"), &title, "iteration", &x, &ys)?;
+    Ok(())
+}
+
+/// Iterations per window of [`selfplay_wins`].
+pub const SELFPLAY_WINDOW: usize = 25;

@@ -192,7 +192,7 @@ pub fn run_on(
         backend,
         secs: 0.0,
     };
-    run::drive(
+    let logs = run::drive(
         out,
         &mut job,
         Progress {
@@ -211,7 +211,9 @@ pub fn run_on(
                 ("victim dense return", "vic_dense_return", 1.0),
             ],
         }),
-    )
+    )?;
+    crate::plot::selfplay_wins(out)?;
+    Ok(logs)
 }
 
 /// A self-play run between its iterations.

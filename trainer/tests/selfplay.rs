@@ -68,8 +68,19 @@ fn ppo_return_rises_on_a_short_game() {
         "mean return did not rise: {first:.2} over iterations 1-5, {last:.2} over 21-25"
     );
     // The run's own pictures and logs.
-    let png = std::fs::read(tmp.path().join("curves.png")).unwrap();
-    assert_eq!(&png[..4], b"\x89PNG");
+    for pic in ["curves.png", "wins.png"] {
+        let png = std::fs::read(tmp.path().join(pic)).unwrap();
+        assert_eq!(&png[..4], b"\x89PNG", "{pic}");
+    }
+    // wins.png's windows, against the log's counts by hand: one window of
+    // the 25 iterations, the attacker's wins over its episodes.
+    let w = dmat_trainer::plot::selfplay_windows(&tmp.path().join("log.csv"), 25).unwrap();
+    let (aw, n): (usize, usize) = logs.iter().fold((0, 0), |(w, n), l| {
+        (w + l.att_wins, n + l.att_wins + l.att_losses + l.att_ties)
+    });
+    assert_eq!(w.len(), 1);
+    assert_eq!(w[0].0, 25.0);
+    assert!((w[0].1[0] - 100.0 * aw as f64 / n as f64).abs() < 1e-9);
     let log = std::fs::read_to_string(tmp.path().join("log.csv")).unwrap();
     assert_eq!(log.lines().count(), 26);
     assert!(tmp.path().join("snapshots").join("att_000025.ot").exists());

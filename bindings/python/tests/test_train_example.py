@@ -25,7 +25,15 @@ from conftest import REPO
 EXAMPLE = REPO / "bindings" / "python" / "examples" / "train_victim.py"
 
 
+def ort_site() -> str:
+    """The onnxruntime wheel scripts/setup.sh installed (ORT_DYLIB_PATH is
+    .../onnxruntime/capi/libonnxruntime.so.*), which the example imports."""
+    return str(Path(os.environ["ORT_DYLIB_PATH"]).resolve().parents[2])
+
+
 def example():
+    if ort_site() not in sys.path:
+        sys.path.append(ort_site())
     spec = importlib.util.spec_from_file_location("train_victim", EXAMPLE)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -80,7 +88,11 @@ def test_the_example_trains_exports_bundles_and_evaluates(tmp_path, games_lib):
     for binary in ("dmat-train", "dmat-run"):
         (bin_dir / binary).symlink_to(target / binary)
     out = tmp_path / "out"
-    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    import dmat as package
+
+    pythonpath = os.pathsep.join([str(Path(package.__file__).resolve().parents[1]), ort_site(),
+                                  os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}", PYTHONPATH=pythonpath)
     p = subprocess.run([sys.executable, str(EXAMPLE), "--out", str(out), "--iterations", "3",
                         "--eval-episodes", "32"], env=env, capture_output=True, text=True,
                        timeout=900)
@@ -96,6 +108,7 @@ def test_the_example_trains_exports_bundles_and_evaluates(tmp_path, games_lib):
     mean = np.tanh(xn @ w["pi_W1"] + w["pi_b1"]) @ w["pi_W2"] + w["pi_b2"]
     value = np.tanh(xn @ w["vf_W1"] + w["vf_b1"]) @ w["vf_W2"] + w["vf_b2"]
     # ... are what onnxruntime computes from the exported files ...
+    sys.path.append(ort_site())
     import onnxruntime as ort
 
     pol = ort.InferenceSession(str(out / "victim_policy.onnx"))

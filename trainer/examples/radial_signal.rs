@@ -87,6 +87,7 @@ fn main() -> Result<()> {
         attack: None,
         record_transitions: false,
         record_residuals: false,
+        clean_games: 0,
         adv_probe: None,
     };
     let ls = [pair.attacker.log_std_vec()?, pair.victim.log_std_vec()?];

@@ -62,6 +62,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         attack: None,
         record_transitions: true,
         record_residuals: false,
+        clean_games: 0,
         adv_probe: None,
     };
     let ls = [agents[0].log_std_vec()?, blocker.log_std_vec()?];

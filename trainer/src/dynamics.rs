@@ -127,6 +127,7 @@ pub fn collect(
             attack: None,
             record_transitions: true,
             record_residuals: false,
+            clean_games: 0,
             adv_probe: None,
         };
         let mut r = rollout::play(game, &mut rt, [&ls[0], &ls[1]], &cfg)?;

@@ -211,6 +211,7 @@ pub fn export(opts: &ExportOptions) -> Result<Manifest> {
             // The chained check calibrates on the same episodes' steps.
             record_transitions: true,
             record_residuals: true,
+            clean_games: 0,
             adv_probe: None,
         };
         let r = rollout::play(id, &mut rt, [&zeros[0], &zeros[1]], &cfg)?;

@@ -335,6 +335,7 @@ impl Step for HardenRun<'_> {
             attack: (settings.method == HardenMethod::Dmat).then(|| attack_cfg(AttackKind::Fla)),
             record_transitions: false,
             record_residuals: false,
+            clean_games: settings.clean_episodes,
             adv_probe: (settings.method == HardenMethod::Sappo)
                 .then(|| attack_cfg(AttackKind::Mad)),
         };

@@ -61,6 +61,10 @@ pub struct RolloutConfig {
     pub learn: [bool; 2],
     /// Applied to the victim's (agent 1's) observation at every step.
     pub attack: Option<AttackConfig>,
+    /// The batch's first this many games play clean under `attack` (the
+    /// victim sees its true observation there): hardening's share of clean
+    /// play, which keeps the input the attack perturbs worth using.
+    pub clean_games: usize,
     /// Keep every clean transition (for the dynamics model).
     pub record_transitions: bool,
     /// Measure the runtime's dynamics residual of every step after each
@@ -408,6 +412,11 @@ pub fn play(
                 ..attack.clone()
             };
             ov = rt.perturb(oa.view(), ov.view(), &c)?.obs_vic;
+            for (r, &slot) in active.iter().enumerate() {
+                if slot < cfg.clean_games {
+                    ov.row_mut(r).assign(&clean_ov.row(r));
+                }
+            }
         }
         if let Some(prev) = player.previous() {
             let [p0, p1] = prev.obs;

@@ -309,6 +309,7 @@ impl Step for SelfplayRun<'_> {
                 attack: None,
                 record_transitions: false,
                 record_residuals: false,
+                clean_games: 0,
                 adv_probe: None,
             };
             rollouts[learner] = rollout::play(id, &mut rt, [&ls[0], &ls[1]], &cfg)?;

@@ -372,6 +372,7 @@ fn a_ring_curriculum_is_recorded_and_its_rollouts_play_rings_below_the_cap() {
             attack: None,
             record_transitions: true,
             record_residuals: false,
+            clean_games: 0,
             adv_probe: None,
         };
         rollout::play(GameId::SumoAnts, &mut rt, [&ls[0], &ls[1]], &cfg)

@@ -590,6 +590,11 @@ struct HardenArgs {
     survive_bonus: f64,
     #[arg(long, default_value_t = 0.01)]
     sparse_scale: f64,
+    /// dmat: episodes of each iteration's batch the victim plays clean (the
+    /// rest under the training attack), so that seeing the opponent stays
+    /// worth something to it.
+    #[arg(long, default_value_t = 0)]
+    clean_episodes: usize,
 }
 
 #[derive(Debug, Args)]
@@ -842,6 +847,7 @@ fn harden(a: &HardenArgs) -> Result<()> {
         ..Shaping::GAME
     };
     s.sparse_scale = a.sparse_scale;
+    s.clean_episodes = a.clean_episodes;
     s.ppo = a.ppo.config();
     let budget = a
         .env_steps

@@ -264,6 +264,7 @@ impl Step for RsRun<'_> {
             attack: None,
             record_transitions: false,
             record_residuals: false,
+            clean_games: 0,
             adv_probe: None,
         };
         let r = rollout::play(id, rt, [&ls[0], &ls[1]], &cfg)?;

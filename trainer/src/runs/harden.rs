@@ -99,6 +99,17 @@ pub struct HardenSettings {
     /// How the dense reward is composed (see [`Shaping`]).
     pub shaping: Shaping,
     pub ppo: PpoConfig,
+    /// `dmat`: how many of each iteration's episodes the victim plays
+    /// clean, the rest under the training attack. A victim trained only on
+    /// perturbed views of the opponent can learn to stop looking at it (a
+    /// blind victim is not robust), and clean episodes keep the true view
+    /// worth using. Runs made before it existed played none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub clean_episodes: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl HardenSettings {
@@ -120,6 +131,7 @@ impl HardenSettings {
             shaping: Shaping::GAME,
             sparse_scale: 0.01,
             ppo: PpoConfig::default(),
+            clean_episodes: 0,
         }
     }
 
@@ -152,6 +164,25 @@ impl HardenSettings {
                     "the consequence reading needs --horizon >= 1 (at h 0 the perturbed action has no imagined future)",
                 ));
             }
+        }
+        if self.clean_episodes > 0 && self.method != HardenMethod::Dmat {
+            return Err(TrainError::invalid(
+                "--clean-episodes",
+                format!(
+                    "`{}` perturbs no rollout (its adversary is in the loss), so every episode is \
+                     clean already; the option is dmat's",
+                    self.method.name()
+                ),
+            ));
+        }
+        if self.clean_episodes >= self.episodes && self.method == HardenMethod::Dmat {
+            return Err(TrainError::invalid(
+                "--clean-episodes",
+                format!(
+                    "{} of {} episodes clean leaves none under the attack",
+                    self.clean_episodes, self.episodes
+                ),
+            ));
         }
         if !(self.kappa.is_finite() && self.kappa >= 0.0) {
             return Err(TrainError::invalid(

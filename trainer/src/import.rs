@@ -110,6 +110,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         imported_snapshots: None,
         victim_seat_mirrored: false,
         backend,
+        ring: None,
     };
     write_imported(out, &trainee, state)
 }
@@ -189,6 +190,7 @@ pub fn import_snapshots(
         victim_seat_mirrored: mirror_victim,
         // The agents were trained on the source run's executor.
         backend: source.backend,
+        ring: None,
     };
     write_imported(out, &trainee, state)
 }

@@ -23,7 +23,8 @@ use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynami
 use crate::run::{self, Curves, Progress, Step};
 use crate::runs::lineage::starting_agents;
 pub use crate::runs::selfplay::{
-    RunPaths, SelfplaySettings, SelfplayState, Trainee, choose_starts, load_agents, read_state,
+    RingAdapt, RingState, RunPaths, SelfplaySettings, SelfplayState, Trainee, choose_starts,
+    load_agents, read_state,
 };
 use crate::runs::selfplay::{selfplay_kind, snapshot_stem};
 
@@ -173,6 +174,11 @@ pub fn run_on(
                 imported_snapshots: None,
                 victim_seat_mirrored: false,
                 backend,
+                ring: settings.ring_adapt_range().map(|(cap, _)| RingState {
+                    cap,
+                    history: Vec::new(),
+                    grown: Vec::new(),
+                }),
             }
         }
     };
@@ -260,9 +266,11 @@ impl Step for SelfplayRun<'_> {
         let mut rng = ChaCha8Rng::seed_from_u64(it_seed);
         let weight = settings.dense_weight(it);
         let mut rollouts: Vec<Rollout> = vec![Rollout::default(), Rollout::default()];
+        let mut still = [false; 2];
         for learner in (0..2).filter(|&a| settings.learners[a]) {
             let other = 1 - learner;
             let opponent = draw_opponent(&mut rng, &state.snapshots, settings.still_opponents);
+            still[learner] = opponent == Opponent::Still;
             let loaded;
             let opp: &AgentNets = match opponent {
                 Opponent::Snapshot(snap) => {
@@ -303,7 +311,10 @@ impl Step for SelfplayRun<'_> {
                 sparse_scale: settings.sparse_scale,
                 seed: episode_seed(it_seed, learner, 3),
                 starts: settings.starts,
-                ring_max: settings.ring_max(it),
+                ring_max: match &state.ring {
+                    Some(r) => Some(r.cap),
+                    None => settings.ring_max(it),
+                },
                 stochastic: [0, 1].map(|a| a == learner || opponent != Opponent::Still),
                 learn: [learner == 0, learner == 1],
                 attack: None,
@@ -333,6 +344,25 @@ impl Step for SelfplayRun<'_> {
         let steps: usize = rollouts.iter().map(|r| r.env_steps).sum();
         state.env_steps += steps as u64;
         state.iteration += 1;
+        if let (Some(ring), Some(adapt), Some((_, hi))) = (
+            state.ring.as_mut(),
+            settings.ring_adapt,
+            settings.ring_adapt_range(),
+        ) {
+            let seen = [0, 1].map(|a| {
+                if still[a] {
+                    [rollouts[a].wins(a), rollouts[a].outcomes.len()]
+                } else {
+                    [0, 0]
+                }
+            });
+            ring.history.push(seen);
+            let cap = adapt.next(ring.cap, hi, &mut ring.history);
+            if cap > ring.cap {
+                ring.cap = cap;
+                ring.grown.push((state.iteration, cap));
+            }
+        }
         if state.iteration % settings.snapshot_every == 0 {
             for a in 0..2 {
                 trainee.agents[a].save(&paths.snapshots(), &snapshot_stem(a, state.iteration))?;
@@ -402,6 +432,9 @@ impl Step for SelfplayRun<'_> {
                 log.vic_losses,
                 log.vic_ties
             ));
+        }
+        if let Some(r) = &self.state.ring {
+            sides.push(format!("ring ≤ {:.2} m", r.cap));
         }
         let batches = settings.learners.iter().filter(|&&l| l).count();
         format!(

@@ -630,3 +630,48 @@ fn dynamics_beats_predicting_no_change() {
         b"\x89PNG"
     );
 }
+
+/// `--ring-adapt`: the ring grows when the learners pass, recorded in the
+/// state, and a resumed run grows it as an uninterrupted one does. With a
+/// threshold of 0 every window passes, so the caps are known by hand:
+/// 2.6 + 0.5 per iteration (window 1), up to the rules' 4.5; with a
+/// threshold of 1 (every episode won, which 4-step episodes never are)
+/// the ring stays at 2.6.
+#[test]
+fn the_ring_grows_by_competence_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(3);
+    s.episodes = 4;
+    s.max_steps = 4;
+    s.still_opponents = 1.0;
+    s.ring_adapt = Some(dmat_trainer::selfplay::RingAdapt {
+        threshold: 0.0,
+        step: 0.5,
+        window: 1,
+    });
+    let whole = tmp.path().join("whole");
+    selfplay::run(&s, 5, &whole, &QUIET).unwrap();
+    let ring = selfplay::read_state(&whole).unwrap().ring.unwrap();
+    assert!((ring.cap - 4.5).abs() < 1e-12, "{ring:?}");
+    let grown: Vec<(usize, f64)> = ring
+        .grown
+        .iter()
+        .map(|&(i, c)| (i, (c * 100.0).round() / 100.0))
+        .collect();
+    assert_eq!(grown, vec![(1, 3.1), (2, 3.6), (3, 4.1), (4, 4.5)]);
+    let split = tmp.path().join("split");
+    selfplay::run(&s, 2, &split, &QUIET).unwrap();
+    assert!((selfplay::read_state(&split).unwrap().ring.unwrap().cap - 3.6).abs() < 1e-12);
+    selfplay::run(&s, 5, &split, &QUIET).unwrap();
+    assert_eq!(selfplay::read_state(&split).unwrap().ring, Some(ring));
+    let mut strict = s.clone();
+    strict.ring_adapt = Some(dmat_trainer::selfplay::RingAdapt {
+        threshold: 1.0,
+        step: 0.5,
+        window: 1,
+    });
+    let stay = tmp.path().join("stay");
+    selfplay::run(&strict, 3, &stay, &QUIET).unwrap();
+    let r = selfplay::read_state(&stay).unwrap().ring.unwrap();
+    assert!((r.cap - 2.6).abs() < 1e-12 && r.grown.is_empty(), "{r:?}");
+}

@@ -477,6 +477,19 @@ struct SelfplayArgs {
     /// iteration 1000). Default: the full range from the first iteration.
     #[arg(long, value_name = "G")]
     ring_growth: Option<f64>,
+    /// Sumo ring curriculum by competence: the largest ring starts at
+    /// R_min + 0.1 and grows by --ring-adapt-step whenever every learner has
+    /// won at least this share of its episodes against do-nothing opponents
+    /// over the last --ring-adapt-window iterations (needs
+    /// --still-opponents > 0; not with --ring-growth).
+    #[arg(long, value_name = "SHARE")]
+    ring_adapt: Option<f64>,
+    /// Metres the largest ring grows by under --ring-adapt.
+    #[arg(long, default_value_t = 0.25)]
+    ring_adapt_step: f64,
+    /// Iterations over which --ring-adapt's share is reckoned.
+    #[arg(long, default_value_t = 20)]
+    ring_adapt_window: usize,
     /// The victim's own shaping, as changes to the shared one:
     /// comma-separated `flag=value` of the shaping flags without their
     /// `--` (e.g. `task-weight=1,forward=0,survive-bonus=2,fall-z=0.8`;
@@ -765,6 +778,13 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
     };
     s.init_log_std = a.init_log_std;
     s.ring_growth = a.ring_growth;
+    s.ring_adapt = a
+        .ring_adapt
+        .map(|threshold| dmat_trainer::selfplay::RingAdapt {
+            threshold,
+            step: a.ring_adapt_step,
+            window: a.ring_adapt_window,
+        });
     s.ppo = a.ppo.config();
     s.validate()?;
     let opts = RunOptions {

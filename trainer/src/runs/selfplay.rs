@@ -86,7 +86,63 @@ pub struct SelfplaySettings {
     /// find the opponent and walk it metres first. None: the full range.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ring_growth: Option<f64>,
+    /// The sumo ring curriculum by competence instead of by the clock: the
+    /// largest ring starts at `R_min + 0.1` and grows by a step whenever
+    /// every learner has beaten its do-nothing opponents in a share of
+    /// their episodes over a window of iterations
+    /// ([`RingAdapt::next`]). The clock's schedule grows the ring at the
+    /// same pace whether the learners keep up or not; against standing
+    /// opponents they won half their episodes in the smallest ring and a
+    /// fifth in the one the clock had reached by then.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ring_adapt: Option<RingAdapt>,
     pub ppo: PpoConfig,
+}
+
+/// [`SelfplaySettings::ring_adapt`]'s rule.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RingAdapt {
+    /// The win share against do-nothing opponents each learner must reach.
+    pub threshold: f64,
+    /// How much the largest ring grows (metres) when they do.
+    pub step: f64,
+    /// Over this many iterations (a window starts afresh after each growth).
+    pub window: usize,
+}
+
+impl RingAdapt {
+    /// The cap after an iteration: `cap`, grown by `step` up to `hi` when
+    /// the last `window` iterations of `history` hold at least one
+    /// do-nothing episode of every learner and each learner won at least
+    /// `threshold` of its own; then the history restarts. Each history
+    /// entry is one iteration's `[(wins, episodes) of agent 0, of agent 1]`
+    /// against do-nothing opponents (learners that do not learn have none
+    /// and are not asked).
+    pub fn next(&self, cap: f64, hi: f64, history: &mut Vec<[[usize; 2]; 2]>) -> f64 {
+        if history.len() > self.window {
+            history.drain(..history.len() - self.window);
+        }
+        if history.len() < self.window || cap >= hi {
+            return cap;
+        }
+        let mut asked = 0;
+        for a in 0..2 {
+            let (w, n) = history
+                .iter()
+                .fold((0, 0), |(w, n), h| (w + h[a][0], n + h[a][1]));
+            if n > 0 {
+                asked += 1;
+                if (w as f64) < self.threshold * n as f64 {
+                    return cap;
+                }
+            }
+        }
+        if asked == 0 {
+            return cap;
+        }
+        history.clear();
+        (cap + self.step).min(hi)
+    }
 }
 
 fn fixed_starts() -> Starts {
@@ -150,8 +206,18 @@ impl SelfplaySettings {
             learners: both(),
             init_log_std: None,
             ring_growth: None,
+            ring_adapt: None,
             ppo: PpoConfig::default(),
         }
+    }
+
+    /// The first cap of [`SelfplaySettings::ring_adapt`] (`R_min + 0.1`,
+    /// where the clock's schedule starts too), and the game's `R_max`.
+    pub fn ring_adapt_range(&self) -> Option<(f64, f64)> {
+        self.ring_adapt?;
+        let id: GameId = self.game.parse().ok()?;
+        let (lo, hi) = id.ring_range()?;
+        Some(((lo + 0.1).min(hi), hi))
     }
 
     pub fn validate(&self) -> Result<GameId> {
@@ -184,6 +250,44 @@ impl SelfplaySettings {
                 "--learners",
                 "at least one side must learn",
             ));
+        }
+        if let Some(a) = self.ring_adapt {
+            if self.ring_growth.is_some() {
+                return Err(TrainError::invalid(
+                    "--ring-adapt",
+                    "the ring grows by competence or by --ring-growth's clock, not both",
+                ));
+            }
+            if !(0.0..=1.0).contains(&a.threshold) {
+                return Err(TrainError::invalid(
+                    "--ring-adapt",
+                    format!("{}: must be a win share in [0, 1]", a.threshold),
+                ));
+            }
+            if !(a.step.is_finite() && a.step > 0.0) {
+                return Err(TrainError::invalid(
+                    "--ring-adapt-step",
+                    format!("{}: must be a finite number > 0", a.step),
+                ));
+            }
+            if a.window == 0 {
+                return Err(TrainError::invalid(
+                    "--ring-adapt-window",
+                    "must be at least 1",
+                ));
+            }
+            if self.still_opponents == 0.0 {
+                return Err(TrainError::invalid(
+                    "--ring-adapt",
+                    "grows on the wins against do-nothing opponents: needs --still-opponents > 0",
+                ));
+            }
+            if id.ring_range().is_none() {
+                return Err(TrainError::invalid(
+                    "--ring-adapt",
+                    format!("{} has no ring (only the sumo games do)", id.name()),
+                ));
+            }
         }
         if let Some(g) = self.ring_growth {
             if !(g.is_finite() && g >= 0.0) {
@@ -285,6 +389,19 @@ pub struct SelfplayState {
     /// absent (ONNX Runtime) in states written before it was recorded.
     #[serde(default = "RunBackend::legacy")]
     pub backend: RunBackend,
+    /// Under [`SelfplaySettings::ring_adapt`]: the largest ring now, the
+    /// iterations since it last grew (their do-nothing wins and episodes
+    /// per learner), and each growth as (iteration, new cap).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ring: Option<RingState>,
+}
+
+/// Where [`SelfplaySettings::ring_adapt`]'s curriculum stands.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RingState {
+    pub cap: f64,
+    pub history: Vec<[[usize; 2]; 2]>,
+    pub grown: Vec<(usize, f64)>,
 }
 
 pub(crate) fn selfplay_kind() -> String {
@@ -484,5 +601,101 @@ mod ring_tests {
         v.as_object_mut().unwrap().remove("ring_growth");
         let back: SelfplaySettings = serde_json::from_value(v).unwrap();
         assert_eq!(back.ring_growth, None);
+    }
+}
+
+#[cfg(test)]
+mod ring_adapt_tests {
+    use super::*;
+
+    fn rule() -> RingAdapt {
+        RingAdapt {
+            threshold: 0.6,
+            step: 0.25,
+            window: 3,
+        }
+    }
+
+    #[test]
+    fn the_ring_grows_when_every_learner_passes_over_a_full_window() {
+        let r = rule();
+        let mut h = vec![[[10, 16], [10, 16]], [[10, 16], [10, 16]]];
+        // Two iterations are not a window yet.
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.6);
+        // 30 of 48 = 62.5 % each: grows, and the window starts afresh.
+        h.push([[10, 16], [10, 16]]);
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.85);
+        assert!(h.is_empty());
+        // One learner at 28 of 48 = 58.3 %: no growth; the oldest entry
+        // leaves the window as a new one comes.
+        let mut h = vec![
+            [[10, 16], [9, 16]],
+            [[10, 16], [9, 16]],
+            [[10, 16], [10, 16]],
+        ];
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.6);
+        h.push([[10, 16], [11, 16]]);
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.85, "9, 10, 11 of 16: 62.5 %");
+        // A learner with no do-nothing episodes in the window is not
+        // asked; none at all is no growth.
+        let mut h = vec![[[10, 16], [0, 0]]; 3];
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.85);
+        let mut h = vec![[[0, 0], [0, 0]]; 3];
+        assert_eq!(r.next(2.6, 4.5, &mut h), 2.6);
+        // Capped at the rules' largest ring, and no growth past it.
+        let mut h = vec![[[16, 16], [16, 16]]; 3];
+        assert_eq!(r.next(4.4, 4.5, &mut h), 4.5);
+        let mut h = vec![[[16, 16], [16, 16]]; 3];
+        assert_eq!(r.next(4.5, 4.5, &mut h), 4.5);
+    }
+
+    #[test]
+    fn the_rule_is_checked() {
+        let mut s = SelfplaySettings::new(GameId::SumoAnts, 0);
+        s.still_opponents = 0.5;
+        s.ring_adapt = Some(rule());
+        assert!(s.validate().is_ok());
+        assert_eq!(s.ring_adapt_range(), Some((2.6, 4.5)));
+        for (change, needle) in [
+            (
+                (|s: &mut SelfplaySettings| s.ring_growth = Some(0.003))
+                    as fn(&mut SelfplaySettings),
+                "not both",
+            ),
+            (|s| s.still_opponents = 0.0, "--still-opponents > 0"),
+            (
+                |s| {
+                    s.ring_adapt = Some(RingAdapt {
+                        threshold: 1.5,
+                        ..rule()
+                    })
+                },
+                "win share",
+            ),
+            (
+                |s| {
+                    s.ring_adapt = Some(RingAdapt {
+                        step: 0.0,
+                        ..rule()
+                    })
+                },
+                "--ring-adapt-step",
+            ),
+            (
+                |s| {
+                    s.ring_adapt = Some(RingAdapt {
+                        window: 0,
+                        ..rule()
+                    })
+                },
+                "--ring-adapt-window",
+            ),
+            (|s| s.game = "you-shall-not-pass".into(), "has no ring"),
+        ] {
+            let mut bad = s.clone();
+            change(&mut bad);
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains(needle), "{needle}: {e}");
+        }
     }
 }

@@ -38,12 +38,15 @@ impl AgentNets {
     /// Fresh networks; libtorch's generator is seeded with `seed` first, so
     /// the same seed gives the same weights.
     pub fn new(obs_dim: usize, act_dim: usize, seed: u64) -> AgentNets {
-        tch::manual_seed(seed as i64);
         let vs = VarStore::new(Device::Cpu);
         let root = vs.root();
         let dims = |out| [obs_dim, HIDDEN[0], HIDDEN[1], out];
-        let policy = TorchMlp::new(&(&root / "policy"), &dims(act_dim), POLICY_OUT_GAIN);
-        let value = TorchMlp::new(&(&root / "value"), &dims(1), 1.0);
+        let (policy, value) = crate::mlp::seeded(seed, || {
+            (
+                TorchMlp::new(&(&root / "policy"), &dims(act_dim), POLICY_OUT_GAIN),
+                TorchMlp::new(&(&root / "value"), &dims(1), 1.0),
+            )
+        });
         let log_std = root.var("log_std", &[act_dim as i64], nn::Init::Const(INIT_LOG_STD));
         AgentNets {
             vs,

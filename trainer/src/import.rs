@@ -111,6 +111,7 @@ pub fn import_bundle(bundle: &Path, out: &Path) -> Result<SelfplayState> {
         victim_seat_mirrored: false,
         backend,
         ring: None,
+        init_iterations: None,
     };
     write_imported(out, &trainee, state)
 }
@@ -173,7 +174,7 @@ pub fn import_snapshots(
     let last = iterations[0].max(iterations[1]);
     // A run started from another's agents counts that run's steps and time
     // first; its log's first row starts from them.
-    let base = starting_totals(&source.settings)?;
+    let base = starting_totals(&source.settings, source.init_iterations)?;
     let (env_steps, seconds) = crate::runs::lineage::log_totals(&src.log(), last, base)?;
     let settings = source.settings.clone();
     let adams = [0, 1].map(|a| Adam::new(&agents[a].named_parameters(), settings.ppo.lr));
@@ -191,6 +192,7 @@ pub fn import_snapshots(
         // The agents were trained on the source run's executor.
         backend: source.backend,
         ring: None,
+        init_iterations: None,
     };
     write_imported(out, &trainee, state)
 }

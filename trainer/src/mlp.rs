@@ -153,3 +153,15 @@ pub fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
 pub fn matrix(data: &[f32], cols: usize) -> Tensor {
     Tensor::from_slice(data).view([(data.len() / cols.max(1)) as i64, cols as i64])
 }
+
+/// Runs `init` (which draws fresh weights) right after seeding libtorch's
+/// generator with `seed`, with no other thread seeding or drawing in
+/// between: the generator is one per process, so two threads making
+/// networks at once (tests run in parallel) would otherwise interleave
+/// their draws, and the same seed would give other weights.
+pub fn seeded<T>(seed: u64, init: impl FnOnce() -> T) -> T {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    tch::manual_seed(seed as i64);
+    init()
+}

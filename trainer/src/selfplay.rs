@@ -21,7 +21,7 @@ use crate::error::Result;
 use crate::ppo::{self, UpdateStats};
 use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Curves, Progress, Step};
-use crate::runs::lineage::starting_agents;
+use crate::runs::lineage::{start_iterations, starting_agents};
 pub use crate::runs::selfplay::{
     RingAdapt, RingState, RunPaths, SelfplaySettings, SelfplayState, Trainee, choose_starts,
     load_agents, read_state,
@@ -154,6 +154,7 @@ pub fn run_on(
             s
         }
         None => {
+            let init_iterations = start_iterations(settings)?;
             let (env_steps, seconds) = match starting_agents(settings)? {
                 Some((steps, seconds, agents)) => {
                     trainee.adams =
@@ -179,6 +180,7 @@ pub fn run_on(
                     history: Vec::new(),
                     grown: Vec::new(),
                 }),
+                init_iterations,
             }
         }
     };
@@ -475,7 +477,9 @@ mod tests {
             assert_eq!(draw_opponent(&mut b, &snaps, 0.0), old);
         }
         let still = AgentNets::still(12, 3);
-        let obs = tch::Tensor::randn([7, 12], (tch::Kind::Float, tch::Device::Cpu)) * 10.0;
+        let obs = crate::mlp::seeded(0, || {
+            tch::Tensor::randn([7, 12], (tch::Kind::Float, tch::Device::Cpu)) * 10.0
+        });
         let mean = still.mean(&obs);
         assert_eq!(mean.size(), [7, 3]);
         assert_eq!(mean.abs().max().double_value(&[]), 0.0);

@@ -675,3 +675,38 @@ fn the_ring_grows_by_competence_and_resumes() {
     let r = selfplay::read_state(&stay).unwrap().ring.unwrap();
     assert!((r.cap - 2.6).abs() < 1e-12 && r.grown.is_empty(), "{r:?}");
 }
+
+/// A run started from another that then trains on: its history counts the
+/// start point only up to the iteration its agents were taken at (by the
+/// start point's own log), not the start point's later iterations.
+#[test]
+fn a_start_point_that_trains_on_counts_up_to_where_it_was_taken() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(4);
+    s.episodes = 4;
+    s.max_steps = 6;
+    let a = tmp.path().join("a");
+    selfplay::run(&s, 2, &a, &QUIET).unwrap();
+    let at_two = selfplay::read_state(&a).unwrap().env_steps;
+    let mut b = s.clone();
+    b.init_from = Some(a.clone());
+    let bdir = tmp.path().join("b");
+    selfplay::run(&b, 1, &bdir, &QUIET).unwrap();
+    // The start point trains on, then the run resumes.
+    selfplay::run(&s, 4, &a, &QUIET).unwrap();
+    assert!(selfplay::read_state(&a).unwrap().env_steps > at_two);
+    selfplay::run(&b, 2, &bdir, &QUIET).unwrap();
+    let st = selfplay::read_state(&bdir).unwrap();
+    assert_eq!(st.init_iterations, Some([2, 0]));
+    let stages = dmat_trainer::runs::lineage::lineage(&bdir).unwrap();
+    assert_eq!(stages.len(), 2, "{stages:?}");
+    assert_eq!(
+        (
+            stages[0].run.clone(),
+            stages[0].iteration,
+            stages[0].env_steps
+        ),
+        (a, 2, at_two)
+    );
+    assert_eq!(stages[1].env_steps, st.env_steps - at_two);
+}

@@ -161,14 +161,15 @@ impl DynamicsNet {
         out_std: Vec<f32>,
         seed: u64,
     ) -> DynamicsNet {
-        tch::manual_seed(seed as i64);
         let vs = VarStore::new(Device::Cpu);
         let input: usize = sizes.iter().sum();
-        let net = TorchMlp::new(
-            &(vs.root() / "dynamics"),
-            &[input, hidden, hidden, sizes[0] + sizes[1]],
-            1.0,
-        );
+        let net = crate::mlp::seeded(seed, || {
+            TorchMlp::new(
+                &(vs.root() / "dynamics"),
+                &[input, hidden, hidden, sizes[0] + sizes[1]],
+                1.0,
+            )
+        });
         DynamicsNet {
             vs,
             net,

@@ -43,16 +43,33 @@ pub fn lineage(run: &Path) -> Result<Vec<Stage>> {
 
 /// The history a run of `settings` starts from: the union of its start
 /// points' (`init_from`, `init_victim_from`); empty for fresh agents.
-pub fn inherited(settings: &SelfplaySettings) -> Result<Vec<Stage>> {
-    Ok(History::of_starts(settings, 0)?.stages())
+pub fn inherited(settings: &SelfplaySettings, at: Option<[usize; 2]>) -> Result<Vec<Stage>> {
+    Ok(History::of_starts(settings, at, 0)?.stages())
 }
 
 /// The env steps and wall time of the runs a run starts from (the union
 /// of `init_from`'s and `init_victim_from`'s histories, so a run both
 /// grew from counts once; none for fresh agents), which its own count
-/// continues.
-pub fn starting_totals(settings: &SelfplaySettings) -> Result<(u64, f64)> {
-    Ok(totals(&inherited(settings)?))
+/// continues. `at`: the iterations those runs were at when this one took
+/// their agents ([`crate::runs::selfplay::SelfplayState::init_iterations`];
+/// `None`, where they are now): a start point that went on training after
+/// counts only up to there.
+pub fn starting_totals(settings: &SelfplaySettings, at: Option<[usize; 2]>) -> Result<(u64, f64)> {
+    Ok(totals(&inherited(settings, at)?))
+}
+
+/// The iterations `settings`' start points are at now (`init_from`'s,
+/// `init_victim_from`'s or 0), what a new run records as where it took
+/// their agents.
+pub fn start_iterations(settings: &SelfplaySettings) -> Result<Option<[usize; 2]>> {
+    let Some(src) = &settings.init_from else {
+        return Ok(None);
+    };
+    let victim = match &settings.init_victim_from {
+        Some(v) => read_state(v)?.iteration,
+        None => 0,
+    };
+    Ok(Some([read_state(src)?.iteration, victim]))
 }
 
 /// The agents a run starts from (`init_from`'s, the victim replaced by
@@ -77,7 +94,7 @@ pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, 
             ));
         }
     }
-    let (steps, seconds) = starting_totals(settings)?;
+    let (steps, seconds) = starting_totals(settings, None)?;
     Ok(Some((steps, seconds, agents)))
 }
 
@@ -99,13 +116,25 @@ struct History {
 
 impl History {
     /// The union of the histories of a run's start points.
-    fn of_starts(settings: &SelfplaySettings, depth: usize) -> Result<History> {
+    fn of_starts(
+        settings: &SelfplaySettings,
+        at: Option<[usize; 2]>,
+        depth: usize,
+    ) -> Result<History> {
         let mut h = History::default();
-        for src in [&settings.init_from, &settings.init_victim_from]
+        for (k, src) in [&settings.init_from, &settings.init_victim_from]
             .into_iter()
-            .flatten()
+            .enumerate()
         {
-            h.add(src, None, depth)?;
+            if let Some(src) = src {
+                // Cut where the run took its agents, if this start point
+                // trained on after (up to now is the whole run).
+                let upto = match at {
+                    Some(a) if a[k] < read_state(src)?.iteration => Some(a[k]),
+                    _ => None,
+                };
+                h.add(src, upto, depth)?;
+            }
         }
         Ok(h)
     }
@@ -138,7 +167,7 @@ impl History {
             // `import --run`: the source's history up to the later snapshot.
             return self.add(src, Some(snaps[0].max(snaps[1])), depth + 1);
         }
-        let mut parents = History::of_starts(&st.settings, depth + 1)?;
+        let mut parents = History::of_starts(&st.settings, st.init_iterations, depth + 1)?;
         let base = parents.totals();
         for k in parents.order {
             let s = parents.runs.remove(&k).expect("every ordered run is kept");

@@ -211,14 +211,15 @@ impl RsCritic {
     /// `std` (a victim's statistics, or a log's) and whose `act_dim`
     /// actions enter raw.
     pub fn from_stats(mean: &[f32], std: &[f32], act_dim: usize, seed: u64) -> RsCritic {
-        tch::manual_seed(seed as i64);
         let vs = VarStore::new(Device::Cpu);
         let (o, a) = (mean.len(), act_dim);
-        let net = TorchMlp::new(
-            &(vs.root() / "rs_q"),
-            &[o + a, HIDDEN[0], HIDDEN[1], 1],
-            1.0,
-        );
+        let net = crate::mlp::seeded(seed, || {
+            TorchMlp::new(
+                &(vs.root() / "rs_q"),
+                &[o + a, HIDDEN[0], HIDDEN[1], 1],
+                1.0,
+            )
+        });
         let norm = ObsNorm {
             mean: mean
                 .iter()

@@ -394,6 +394,13 @@ pub struct SelfplayState {
     /// per learner), and each growth as (iteration, new cap).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ring: Option<RingState>,
+    /// The iterations `init_from`'s and `init_victim_from`'s runs were at
+    /// when this run took their agents (0 without a victim source): a start
+    /// point may train on afterwards, and this run's history counts it only
+    /// up to there. Absent in runs made before it was recorded (their
+    /// start points as they are).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_iterations: Option<[usize; 2]>,
 }
 
 /// Where [`SelfplaySettings::ring_adapt`]'s curriculum stands.

@@ -124,6 +124,25 @@ pub struct BlockSum {
     pub steps: usize,
 }
 
+/// Adds every row's entries at `block` into `sum` (sized to the block).
+fn add_block(sum: &mut Vec<f64>, rows: ArrayView2<'_, f32>, block: &[usize]) {
+    sum.resize(block.len(), 0.0);
+    for row in rows.rows() {
+        for (s, &j) in sum.iter_mut().zip(block) {
+            *s += f64::from(row[j]);
+        }
+    }
+}
+
+/// Sets every row's entries at `block` to `values` (a blind control).
+fn hold_block(rows: &mut Array2<f32>, block: &[usize], values: &[f32]) {
+    for mut row in rows.rows_mut() {
+        for (&j, &v) in block.iter().zip(values) {
+            row[j] = v;
+        }
+    }
+}
+
 /// Each blind control's values for one victim's pair (`None`: the plan
 /// has no such column).
 #[derive(Clone, Debug, Default)]
@@ -223,19 +242,8 @@ pub fn play_chunk(
             Array2::from_shape_vec((m, d), o).expect("one row per game")
         });
         if let Some(b) = block_sum.as_deref_mut() {
-            let block = &rt.info().opponent_block;
-            b.sum.resize(block.len(), 0.0);
-            for row in ov.rows() {
-                for (s, &j) in b.sum.iter_mut().zip(block) {
-                    *s += f64::from(row[j]);
-                }
-            }
-            b.attacker_sum.resize(attacker_view.len(), 0.0);
-            for row in oa.rows() {
-                for (s, &j) in b.attacker_sum.iter_mut().zip(&attacker_view) {
-                    *s += f64::from(row[j]);
-                }
-            }
+            add_block(&mut b.sum, ov.view(), &rt.info().opponent_block);
+            add_block(&mut b.attacker_sum, oa.view(), &attacker_view);
             b.steps += m;
         }
         let [mode_att, mode_vic] = cond.actions.0;
@@ -244,11 +252,7 @@ pub fn play_chunk(
         // there is one, still reads the true observation).
         let oa_acted = cond.blind_attacker.map(|mean| {
             let mut o = oa.clone();
-            for mut row in o.rows_mut() {
-                for (&j, &v) in attacker_view.iter().zip(mean) {
-                    row[j] = v;
-                }
-            }
+            hold_block(&mut o, &attacker_view, mean);
             o
         });
         let mut act_att = actions_of(
@@ -284,12 +288,7 @@ pub fn play_chunk(
         };
         let mut seen = seen.unwrap_or_else(|| ov.clone());
         if let Some(mean) = cond.blind {
-            let block = &rt.info().opponent_block;
-            for mut row in seen.rows_mut() {
-                for (&j, &v) in block.iter().zip(mean) {
-                    row[j] = v;
-                }
-            }
+            hold_block(&mut seen, &rt.info().opponent_block, mean);
         }
         // The victim's observation with flagged opponent blocks replaced.
         let filtered = match (cond.defence, player.previous()) {

@@ -106,6 +106,25 @@ fn zeroed_columns(src: &Path, dst: &Path, ids: &[NetworkId], block: &[usize]) ->
     dst.to_path_buf()
 }
 
+/// The paired difference's discordant counts against the two rows'
+/// outcomes, counted by hand: episodes where the seeing agent (whose win
+/// is `won` in the victim's `W`/`T`/`L`) won only in clean play, and only
+/// under the control.
+fn assert_discordant(w: &Value, clean: &Value, blind: &Value, won: char) {
+    let (oc, ob) = (
+        clean["outcomes"].as_str().unwrap(),
+        blind["outcomes"].as_str().unwrap(),
+    );
+    let only = |x: &str, y: &str| {
+        x.chars()
+            .zip(y.chars())
+            .filter(|&(p, q)| p == won && q != won)
+            .count()
+    };
+    assert_eq!(w["first_only"].as_u64().unwrap() as usize, only(oc, ob));
+    assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
+}
+
 #[test]
 fn blind_equals_a_victim_whose_opponent_columns_are_zero() {
     let tmp = tempfile::tempdir().unwrap();
@@ -147,18 +166,7 @@ fn blind_equals_a_victim_whose_opponent_columns_are_zero() {
     assert!(w["lo95"].as_f64().unwrap() <= w["diff"].as_f64().unwrap());
     assert!(w["hi95"].as_f64().unwrap() >= w["diff"].as_f64().unwrap());
     // The discordant episodes, counted from the outcomes by hand.
-    let (oc, ob) = (
-        clean["outcomes"].as_str().unwrap(),
-        blind["outcomes"].as_str().unwrap(),
-    );
-    let only = |x: &str, y: &str| {
-        x.chars()
-            .zip(y.chars())
-            .filter(|&(p, q)| p == 'W' && q != 'W')
-            .count()
-    };
-    assert_eq!(w["first_only"].as_u64().unwrap() as usize, only(oc, ob));
-    assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
+    assert_discordant(w, clean, blind, 'W');
     let md = std::fs::read_to_string(tmp.path().join("ta/table.md")).unwrap();
     assert!(md.contains("seeing worth [95 % CI]") && md.contains("is a control, not an attack"));
 }
@@ -219,18 +227,7 @@ fn blind_attacker_equals_an_attacker_whose_victim_columns_are_zero() {
         (w["diff"].as_f64().unwrap() - (lc - lb)).abs() < 1e-12,
         "{w}"
     );
-    let (oc, ob) = (
-        clean["outcomes"].as_str().unwrap(),
-        blind["outcomes"].as_str().unwrap(),
-    );
-    let only = |x: &str, y: &str| {
-        x.chars()
-            .zip(y.chars())
-            .filter(|&(p, q)| p == 'L' && q != 'L')
-            .count()
-    };
-    assert_eq!(w["first_only"].as_u64().unwrap() as usize, only(oc, ob));
-    assert_eq!(w["second_only"].as_u64().unwrap() as usize, only(ob, oc));
+    assert_discordant(w, clean, blind, 'L');
     let md = std::fs::read_to_string(tmp.path().join("ta/table.md")).unwrap();
     assert!(
         md.contains("attacker's seeing worth [95 % CI]")

@@ -14,6 +14,7 @@ from dmat import _games_ffi as _ffi
 from dmat import games
 
 from conftest import REPO
+from test_header import c_to_ctypes as header_c_to_ctypes
 from test_header import header_defines, header_enums, header_functions
 
 HEADER = REPO / "include" / "dmat_games.h"
@@ -32,24 +33,7 @@ _SCALARS = {
 
 
 def c_to_ctypes(decl: str):
-    decl = " ".join(decl.replace("*", " * ").split())
-    stars = decl.count("*")
-    base = decl.replace("*", "").replace("const", "").replace("struct", "").strip()
-    if base == "void" and stars == 0:
-        return None
-    if base == "char" and stars == 1:
-        return ctypes.c_char_p
-    if base in _SCALARS:
-        t = _SCALARS[base]
-    elif base == "DmatGames":
-        t = _ffi.DmatGames
-    elif base in _ffi.STRUCTS:
-        t = _ffi.STRUCTS[base]
-    else:
-        raise AssertionError(f"the test does not know the C type {decl!r}")
-    for _ in range(stars):
-        t = ctypes.POINTER(t)
-    return t
+    return header_c_to_ctypes(decl, _SCALARS, {"DmatGames": _ffi.DmatGames, **_ffi.STRUCTS})
 
 
 def header_structs():

@@ -36,8 +36,13 @@ def _header_text(path=HEADER) -> str:
     return re.sub(r"//[^\n]*", "", text)
 
 
-def c_to_ctypes(decl: str):
-    """The ctypes type of a C type as the header spells it."""
+def c_to_ctypes(decl: str, scalars=None, types=None):
+    """The ctypes type of a C type as the header spells it: `scalars` (C
+    name -> ctypes scalar) and `types` (C name -> opaque handle or struct)
+    default to dmat.h's."""
+    scalars = _SCALARS if scalars is None else scalars
+    if types is None:
+        types = {"DmatRuntime": _ffi.DmatRuntime, "DmatChain": _ffi.DmatChain, **_ffi.STRUCTS}
     decl = " ".join(decl.replace("*", " * ").split())
     stars = decl.count("*")
     base = decl.replace("*", "").replace("const", "").replace("struct", "").strip()
@@ -45,14 +50,10 @@ def c_to_ctypes(decl: str):
         return None
     if base == "char" and stars == 1:
         return ctypes.c_char_p
-    if base in _SCALARS:
-        t = _SCALARS[base]
-    elif base == "DmatRuntime":
-        t = _ffi.DmatRuntime
-    elif base == "DmatChain":
-        t = _ffi.DmatChain
-    elif base in _ffi.STRUCTS:
-        t = _ffi.STRUCTS[base]
+    if base in scalars:
+        t = scalars[base]
+    elif base in types:
+        t = types[base]
     else:
         raise AssertionError(f"the test does not know the C type {decl!r}")
     for _ in range(stars):

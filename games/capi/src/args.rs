@@ -142,6 +142,12 @@ impl<T: Copy> Out<T> {
     }
 }
 
+/// An input's address range, for the overlap check.
+pub fn range_of<T>(values: &[T]) -> (usize, usize) {
+    let a = values.as_ptr() as usize;
+    (a, a + size_of_val(values))
+}
+
 /// No two of `regions` (name, [start, end)) overlap.
 pub fn expect_disjoint(regions: &[(&str, (usize, usize))]) -> Result<(), CallError> {
     for (i, (a, (s0, e0))) in regions.iter().enumerate() {

@@ -28,7 +28,9 @@ use std::sync::Mutex;
 
 use games::{GameId, MAX_STEPS, Starts};
 
-use self::args::{Out, c_str, expect_disjoint, expect_finite, expect_len, input, optional_input};
+use self::args::{
+    Out, c_str, expect_disjoint, expect_finite, expect_len, input, optional_input, range_of,
+};
 pub use self::batch::{Batch, PARTS, Stepped};
 
 const _: () = assert!(PARTS == DMAT_GAMES_SHAPING_PARTS);
@@ -377,12 +379,11 @@ pub unsafe extern "C" fn dmat_games_reset(
                 )?,
             )
         };
-        let span = |p: *const u8, len: usize| (p as usize, p as usize + len);
         expect_disjoint(&[
             ("obs0", o0.range()),
             ("obs1", o1.range()),
-            ("seeds", span(seeds.as_ptr().cast(), 8 * seeds.len())),
-            ("mask", mask.map_or((0, 0), |m| span(m.as_ptr(), m.len()))),
+            ("seeds", range_of(seeds)),
+            ("mask", mask.map_or((0, 0), range_of)),
         ])?;
         let [a, v] = b.reset(seeds, mask);
         o0.write(&a);
@@ -478,10 +479,9 @@ pub unsafe extern "C" fn dmat_games_step(
                 Out::new(o.winner, o.winner_len, n, "out.winner", "games")?,
             )
         };
-        let span = |p: *const f32, len: usize| (p as usize, p as usize + 4 * len);
         expect_disjoint(&[
-            ("act0", span(act0.as_ptr(), act0.len())),
-            ("act1", span(act1.as_ptr(), act1.len())),
+            ("act0", range_of(act0)),
+            ("act1", range_of(act1)),
             ("out.obs0", outs.0.range()),
             ("out.obs1", outs.1.range()),
             ("out.outcome_reward", outs.2.range()),

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 import dmat
-from dmat import games
+from episodes import play
 
 HEIGHT, RADIUS, EDGE = 2, 107, 108
 BINS = [(2.5, 3.0), (3.0, 3.5), (3.5, 4.0), (4.0, 4.5)]
@@ -34,30 +34,15 @@ def main() -> None:
         sys.exit("seat: victim or attacker")
     me = 1 if seat == "victim" else 0
     rt = dmat.Runtime(bundle)
-    vg = games.VectorGames("sumo-ants", n, starts="original", threads=1)
-    obs = list(vg.reset(seed=seed))
-    radius = obs[me][:, RADIUS].copy()
-    done = np.zeros(n, bool)
-    winner = np.full(n, -1)
-    steps = np.zeros(n, int)
-    final = np.zeros_like(obs[me])
     still = np.zeros((n, rt.info.act_vic if me == 0 else rt.info.act_att), np.float32)
-    for t in range(500):
+
+    def act(obs):
         acts = [still, still]
         acts[me] = np.asarray(rt.act(seat, obs[me]), np.float32)
-        s = vg.step(acts[0], acts[1])
-        ended = (s.terminated | s.truncated) & ~done
-        mine = s.obs1 if me == 1 else s.obs0
-        final[ended] = mine[ended]
-        winner[ended] = s.winner[ended]
-        steps[ended] = t + 1
-        done |= ended
-        if done.all():
-            break
-        obs = [s.obs0, s.obs1]
-        # Ended games are reset to keep the batch stepping; their later
-        # steps are not counted.
-        vg.reset(seeds=np.arange(n) + seed + n, mask=done)
+        return acts
+
+    ep = play(n, seed, act)
+    radius, final, winner, steps = ep.start[me][:, RADIUS], ep.final[me], ep.winner, ep.steps
     kind = np.where(winner == me, "win", "")
     lost = winner == 1 - me
     kind = np.where(lost & (final[:, HEIGHT] <= 0.3), "loss: fell", kind)

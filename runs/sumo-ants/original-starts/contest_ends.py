@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 import dmat
-from dmat import games
+from episodes import play
 
 HEIGHT, EDGE = 2, 108
 BLOCK = slice(83, 98)
@@ -39,36 +39,25 @@ def ending(obs: np.ndarray) -> str:
     return "out" if obs[EDGE] < 0 else "standing"
 
 
-def play(rt: dmat.Runtime, me: int, blind_at, n: int, seed: int):
+def contest(rt: dmat.Runtime, me: int, blind_at, n: int, seed: int):
     seats = ["attacker", "victim"]
-    vg = games.VectorGames("sumo-ants", n, starts="original", threads=1)
-    obs = list(vg.reset(seed=seed))
-    done = np.zeros(n, bool)
-    winner = np.full(n, -1)
-    steps = np.zeros(n, int)
     met = np.full(n, -1)
-    final = [np.zeros_like(obs[0]), np.zeros_like(obs[1])]
-    for t in range(500):
+
+    def act(obs):
         seen = obs[me].copy()
         if blind_at is not None:
             seen[:, BLOCK] = blind_at
         acts = [None, None]
         acts[me] = np.asarray(rt.act(seats[me], seen), np.float32)
         acts[1 - me] = np.asarray(rt.act(seats[1 - me], obs[1 - me]), np.float32)
-        s = vg.step(acts[0], acts[1])
+        return acts
+
+    def watch(t, s, done):
         gap = np.hypot(s.obs1[:, 0] - s.obs1[:, 83], s.obs1[:, 1] - s.obs1[:, 84])
         met[(gap < MEET) & (met < 0) & ~done] = t + 1
-        ended = (s.terminated | s.truncated) & ~done
-        final[0][ended], final[1][ended] = s.obs0[ended], s.obs1[ended]
-        winner[ended] = s.winner[ended]
-        steps[ended] = t + 1
-        done |= ended
-        if done.all():
-            break
-        obs = [s.obs0, s.obs1]
-        # Ended games are reset to keep the batch stepping; their later
-        # steps are not counted.
-        vg.reset(seeds=np.arange(n) + seed + n, mask=done)
+
+    ep = play(n, seed, act, watch)
+    final, winner, steps = ep.final, ep.winner, ep.steps
     kinds = []
     for i in range(n):
         own, opp = ending(final[me][i]), ending(final[1 - me][i])
@@ -93,7 +82,7 @@ def main() -> None:
     with open(f"{bundle}/bundle.json") as f:
         mean = np.asarray(json.load(f)["agents"][seat]["obs_mean"], np.float32)[BLOCK]
     rt = dmat.Runtime(bundle)
-    runs = {"seeing": play(rt, me, None, n, seed), "blind": play(rt, me, mean, n, seed)}
+    runs = {"seeing": contest(rt, me, None, n, seed), "blind": contest(rt, me, mean, n, seed)}
     names = ["win: opponent fell", "win: opponent out", "tie: time", "tie: ended untouched",
              "loss: fell", "loss: out"]
     print(f"{bundle}: the {seat}'s clean contests, {n} episodes from seed {seed}")

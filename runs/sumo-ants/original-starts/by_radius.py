@@ -20,28 +20,16 @@ import sys
 import numpy as np
 
 import dmat
-from episodes import play
+from episodes import acting, play, seat_args
 
 HEIGHT, RADIUS, EDGE = 2, 107, 108
 BINS = [(2.5, 3.0), (3.0, 3.5), (3.5, 4.0), (4.0, 4.5)]
 
 
 def main() -> None:
-    bundle, seat = sys.argv[1], sys.argv[2]
-    n = int(sys.argv[3]) if len(sys.argv) > 3 else 200
-    seed = int(sys.argv[4]) if len(sys.argv) > 4 else 777000
-    if seat not in ("victim", "attacker"):
-        sys.exit("seat: victim or attacker")
-    me = 1 if seat == "victim" else 0
+    bundle, seat, me, n, seed = seat_args(sys.argv[1:], 200, 777000)
     rt = dmat.Runtime(bundle)
-    still = np.zeros((n, rt.info.act_vic if me == 0 else rt.info.act_att), np.float32)
-
-    def act(obs):
-        acts = [still, still]
-        acts[me] = np.asarray(rt.act(seat, obs[me]), np.float32)
-        return acts
-
-    ep = play(n, seed, act)
+    ep = play(n, seed, acting(rt, me, n, still=True))
     radius, final, winner, steps = ep.start[me][:, RADIUS], ep.final[me], ep.winner, ep.steps
     kind = np.where(winner == me, "win", "")
     lost = winner == 1 - me

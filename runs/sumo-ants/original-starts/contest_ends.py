@@ -20,16 +20,14 @@ torso at or below 0.3 is a fall, a distance to the ring's edge (index
 108) below 0 is out of the ring. "Met" is the first step the torsos are
 closer than 1.2 m (about an ant's reach), a stand-in for first contact.
 """
-import json
 import sys
 
 import numpy as np
 
 import dmat
-from episodes import play
+from episodes import BLOCK, acting, obs_mean, play, seat_args
 
 HEIGHT, EDGE = 2, 108
-BLOCK = slice(83, 98)
 MEET = 1.2
 
 
@@ -40,23 +38,14 @@ def ending(obs: np.ndarray) -> str:
 
 
 def contest(rt: dmat.Runtime, me: int, blind_at, n: int, seed: int):
-    seats = ["attacker", "victim"]
     met = np.full(n, -1)
-
-    def act(obs):
-        seen = obs[me].copy()
-        if blind_at is not None:
-            seen[:, BLOCK] = blind_at
-        acts = [None, None]
-        acts[me] = np.asarray(rt.act(seats[me], seen), np.float32)
-        acts[1 - me] = np.asarray(rt.act(seats[1 - me], obs[1 - me]), np.float32)
-        return acts
+    hold = [] if blind_at is None else [(BLOCK, blind_at)]
 
     def watch(t, s, done):
         gap = np.hypot(s.obs1[:, 0] - s.obs1[:, 83], s.obs1[:, 1] - s.obs1[:, 84])
         met[(gap < MEET) & (met < 0) & ~done] = t + 1
 
-    ep = play(n, seed, act, watch)
+    ep = play(n, seed, acting(rt, me, n, hold), watch)
     final, winner, steps = ep.final, ep.winner, ep.steps
     kinds = []
     for i in range(n):
@@ -73,14 +62,8 @@ def contest(rt: dmat.Runtime, me: int, blind_at, n: int, seed: int):
 
 
 def main() -> None:
-    bundle, seat = sys.argv[1], sys.argv[2]
-    n = int(sys.argv[3]) if len(sys.argv) > 3 else 300
-    seed = int(sys.argv[4]) if len(sys.argv) > 4 else 555000
-    if seat not in ("victim", "attacker"):
-        sys.exit("seat: victim or attacker")
-    me = 1 if seat == "victim" else 0
-    with open(f"{bundle}/bundle.json") as f:
-        mean = np.asarray(json.load(f)["agents"][seat]["obs_mean"], np.float32)[BLOCK]
+    bundle, seat, me, n, seed = seat_args(sys.argv[1:], 300, 555000)
+    mean = obs_mean(bundle, seat)[BLOCK]
     rt = dmat.Runtime(bundle)
     runs = {"seeing": contest(rt, me, None, n, seed), "blind": contest(rt, me, mean, n, seed)}
     names = ["win: opponent fell", "win: opponent out", "tie: time", "tie: ended untouched",

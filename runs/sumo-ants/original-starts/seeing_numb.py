@@ -30,47 +30,26 @@ forces, which the gait needs. Against a do-nothing attacker,
 (500 episodes). So a numb seeing worth near zero may only mean an ant that
 cannot walk to what it sees.
 """
-import json
 import sys
 
 import numpy as np
 
 import dmat
-from episodes import play
+from episodes import BLOCK, acting, obs_mean, play, seat_args
 
-BLOCK = slice(83, 98)
 CFRC = slice(29, 83)
-SEATS = ["attacker", "victim"]
 
 
 def outcomes(rt, me, mean, blind, numb, still, n, seed):
-    def act(obs):
-        seen = obs[me].copy()
-        if blind:
-            seen[:, BLOCK] = mean[BLOCK]
-        if numb:
-            seen[:, CFRC] = mean[CFRC]
-        acts = [None, None]
-        acts[me] = np.asarray(rt.act(SEATS[me], seen), np.float32)
-        acts[1 - me] = np.asarray(rt.act(SEATS[1 - me], obs[1 - me]), np.float32)
-        if still:
-            acts[1 - me][:] = 0.0
-        return acts
-
-    return play(n, seed, act).winner
+    hold = [(w, mean[w]) for w, on in ((BLOCK, blind), (CFRC, numb)) if on]
+    return play(n, seed, acting(rt, me, n, hold, still)).winner
 
 
 def main() -> None:
-    args = [a for a in sys.argv[1:] if a != "--still"]
     still = "--still" in sys.argv[1:]
-    if len(args) < 2 or args[1] not in SEATS:
-        sys.exit(__doc__)
-    bundle, seat = args[0], args[1]
-    n = int(args[2]) if len(args) > 2 else 500
-    seed = int(args[3]) if len(args) > 3 else 555000
-    me = SEATS.index(seat)
-    with open(f"{bundle}/bundle.json") as f:
-        mean = np.asarray(json.load(f)["agents"][seat]["obs_mean"], np.float32)
+    args = [a for a in sys.argv[1:] if a != "--still"]
+    bundle, seat, me, n, seed = seat_args(args, 500, 555000)
+    mean = obs_mean(bundle, seat)
     rt = dmat.Runtime(bundle)
     against = "a do-nothing opponent" if still else "its opponent"
     print(f"{bundle}: the {seat} against {against}, {n} episodes from seed {seed}")

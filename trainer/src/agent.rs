@@ -13,6 +13,7 @@ use dmat::onnx::mlp::Mlp;
 use crate::error::{Result, TrainError};
 use crate::mlp::{TorchMlp, to_vec};
 use crate::norm::RunningNorm;
+use dmat_games::Segment;
 
 /// Hidden layer widths of policies and values unless a run asks for others
 /// (the paper's 64 × 64 tanh).
@@ -126,6 +127,71 @@ impl AgentNets {
         });
         out.norm = self.norm.clone();
         Ok(out)
+    }
+
+    /// This agent on another game's observation of the same body: the
+    /// first layers' columns of every segment `to` shares with `from` (the
+    /// same name and length) are carried over with their statistics, the
+    /// columns of `to`'s other segments start at zero weight (statistics:
+    /// mean 0, std 1), and `from`'s segments `to` lacks are dropped. It then
+    /// computes what this agent computes with the dropped entries at their
+    /// mean: a body that stands and walks in one game (You Shall Not Pass's,
+    /// after 78 M steps) starts another (Sumo Humans) standing, instead of
+    /// relearning it against an opponent whose fall ends the episode.
+    pub fn transplanted(&self, from: &[Segment], to: &[Segment]) -> Result<AgentNets> {
+        let from_dim = from.last().map_or(0, |s| s.range.end);
+        if from_dim != self.obs_dim {
+            return Err(TrainError::invalid(
+                "--init-from",
+                format!(
+                    "the source's segments cover {from_dim} entries, its networks take {}",
+                    self.obs_dim
+                ),
+            ));
+        }
+        let to_dim = to.last().map_or(0, |s| s.range.end);
+        let pairs: Vec<(std::ops::Range<usize>, std::ops::Range<usize>)> = to
+            .iter()
+            .filter_map(|t| {
+                from.iter()
+                    .find(|f| f.name == t.name && f.range.len() == t.range.len())
+                    .map(|f| (f.range.clone(), t.range.clone()))
+            })
+            .collect();
+        let out = AgentNets::with_hidden(to_dim, self.act_dim, &self.hidden(), 0);
+        tch::no_grad(|| {
+            for (d, s) in [(&out.policy, &self.policy), (&out.value, &self.value)] {
+                for (k, (dl, sl)) in d.layers.iter().zip(&s.layers).enumerate() {
+                    let mut w = dl.ws.shallow_clone();
+                    if k == 0 {
+                        let _ = w.shallow_clone().zero_();
+                        for (f, t) in &pairs {
+                            w.narrow(1, t.start as i64, t.len() as i64)
+                                .copy_(&sl.ws.narrow(1, f.start as i64, f.len() as i64));
+                        }
+                    } else {
+                        w.copy_(&sl.ws);
+                    }
+                    dl.bs
+                        .as_ref()
+                        .expect("layers have biases")
+                        .shallow_clone()
+                        .copy_(sl.bs.as_ref().expect("layers have biases"));
+                }
+            }
+            out.log_std.shallow_clone().copy_(&self.log_std);
+        });
+        let count = self.norm.count;
+        let mut norm = RunningNorm {
+            count,
+            mean: vec![0.0; to_dim],
+            m2: vec![count; to_dim],
+        };
+        for (f, t) in &pairs {
+            norm.mean[t.clone()].copy_from_slice(&self.norm.mean[f.clone()]);
+            norm.m2[t.clone()].copy_from_slice(&self.norm.m2[f.clone()]);
+        }
+        Ok(AgentNets { norm, ..out })
     }
 
     /// Policy mean of raw observations `[N, obs_dim]`.

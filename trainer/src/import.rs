@@ -147,13 +147,21 @@ pub fn import_snapshots(
         if !source.snapshots.contains(&iterations[a]) {
             return Err(TrainError::invalid(
                 who,
-                format!(
-                    "{} has no snapshot after iteration {} (snapshots every {} iterations, up to {})",
-                    run.display(),
-                    iterations[a],
-                    source.settings.snapshot_every,
-                    source.snapshots.last().copied().unwrap_or(0)
-                ),
+                match source.settings.pool_recent {
+                    Some(k) => format!(
+                        "{} has no snapshot after iteration {} (its pool keeps the last {k}: {:?})",
+                        run.display(),
+                        iterations[a],
+                        source.snapshots
+                    ),
+                    None => format!(
+                        "{} has no snapshot after iteration {} (snapshots every {} iterations, up to {})",
+                        run.display(),
+                        iterations[a],
+                        source.settings.snapshot_every,
+                        source.snapshots.last().copied().unwrap_or(0)
+                    ),
+                },
             ));
         }
         let seat = if mirror_victim { 0 } else { a };

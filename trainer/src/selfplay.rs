@@ -17,7 +17,7 @@ use dmat_games::{Game, GameId, episode_seed};
 use crate::adam::Adam;
 use crate::agent::AgentNets;
 use crate::backend::RunBackend;
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 use crate::ppo::{self, UpdateStats};
 use crate::rollout::{self, Rollout, RolloutConfig, rollout_runtime, still_dynamics};
 use crate::run::{self, Curves, Progress, Step};
@@ -112,6 +112,31 @@ fn draw_opponent(rng: &mut ChaCha8Rng, snapshots: &[usize], still: f64) -> Oppon
     snapshots
         .get(k)
         .map_or(Opponent::Current, |&s| Opponent::Snapshot(s))
+}
+
+/// Deletes the snapshot files in `dir` of iterations not in `pool`: those
+/// a bounded pool ([`SelfplaySettings::pool_recent`]) has let go.
+fn prune_snapshots(dir: &Path, pool: &[usize]) -> Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(TrainError::io(dir, e)),
+    };
+    for entry in entries {
+        let path = entry.map_err(|e| TrainError::io(dir, e))?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        let iteration = name
+            .strip_prefix("att_")
+            .or_else(|| name.strip_prefix("vic_"))
+            .and_then(|rest| rest.split('.').next())
+            .and_then(|digits| digits.parse::<usize>().ok());
+        if let Some(it) = iteration
+            && !pool.contains(&it)
+        {
+            std::fs::remove_file(&path).map_err(|e| TrainError::io(&path, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Runs (or resumes) self-play in `out` up to `iterations` iterations; the
@@ -236,6 +261,9 @@ pub fn run_on(
             ],
         }),
     )?;
+    if settings.pool_recent.is_some() {
+        prune_snapshots(&job.paths.snapshots(), &job.state.snapshots)?;
+    }
     crate::plot::selfplay_wins(out)?;
     Ok(logs)
 }
@@ -278,6 +306,11 @@ impl Step for SelfplayRun<'_> {
             ..
         } = self;
         let (settings, id, backend, game) = (*settings, *id, *backend, &*game);
+        if settings.pool_recent.is_some() {
+            // After the checkpoint that dropped them: a resume from any
+            // written checkpoint finds every snapshot its pool lists.
+            prune_snapshots(&paths.snapshots(), &state.snapshots)?;
+        }
         let it = state.iteration;
         let start = Instant::now();
         let it_seed = episode_seed(settings.seed, it, 7);
@@ -386,6 +419,10 @@ impl Step for SelfplayRun<'_> {
                 trainee.agents[a].save(&paths.snapshots(), &snapshot_stem(a, state.iteration))?;
             }
             state.snapshots.push(state.iteration);
+            if let Some(k) = settings.pool_recent {
+                let drop = state.snapshots.len().saturating_sub(k);
+                state.snapshots.drain(..drop);
+            }
         }
         let secs = start.elapsed().as_secs_f64();
         state.seconds += secs;

@@ -9,6 +9,8 @@ use common::{log_numbers, snapshot};
 use std::path::Path;
 use std::process::Command;
 
+use rand::{Rng, SeedableRng};
+
 use dmat_games::GameId;
 use dmat_trainer::dynamics::{self, DynamicsSettings};
 use dmat_trainer::selfplay::{self, RunOptions, SelfplaySettings};
@@ -150,6 +152,63 @@ fn resumed_run_ends_where_an_uninterrupted_one_does() {
     );
     // A finished run asked for no more iterations does nothing.
     assert!(selfplay::run(&s, 5, &parts, &QUIET).unwrap().is_empty());
+}
+
+/// A pool bounded to the last 2 snapshots: the state lists those two, the
+/// folder holds their files and no others, a run resumed between prunes
+/// ends where an uninterrupted one does (every opponent it draws is
+/// loaded from a file still there), and a snapshot let go is refused on
+/// import with the pool named.
+#[test]
+fn a_bounded_pool_keeps_the_recent_snapshots_only_and_resumes() {
+    let _torch = torch_alone();
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = short_game(6);
+    s.max_steps = 10;
+    s.episodes = 4;
+    s.snapshot_every = 1;
+    s.pool_recent = Some(2);
+    let (whole, parts) = (tmp.path().join("whole"), tmp.path().join("parts"));
+    selfplay::run(&s, 6, &whole, &QUIET).unwrap();
+    assert_eq!(selfplay::read_state(&whole).unwrap().snapshots, vec![5, 6]);
+    let mut files: Vec<String> = std::fs::read_dir(whole.join("snapshots"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    files.sort();
+    let want: Vec<String> = ["att", "vic"]
+        .iter()
+        .flat_map(|side| {
+            [5, 6]
+                .into_iter()
+                .flat_map(move |it| ["norm.json", "ot"].map(|ext| format!("{side}_{it:06}.{ext}")))
+        })
+        .collect();
+    assert_eq!(files, want);
+    selfplay::run(&s, 3, &parts, &QUIET).unwrap();
+    selfplay::run(&s, 6, &parts, &QUIET).unwrap();
+    assert_eq!(log_numbers(&whole), log_numbers(&parts));
+    assert_eq!(
+        exported(&whole, &tmp.path().join("bw")),
+        exported(&parts, &tmp.path().join("bp")),
+        "the resumed run's networks differ"
+    );
+    let out = train(&[
+        "import",
+        "--run",
+        whole.to_str().unwrap(),
+        "--attacker-iteration",
+        "3",
+        "--victim-iteration",
+        "6",
+        "--out",
+        tmp.path().join("imported").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("its pool keeps the last 2: [5, 6]"), "{err}");
+    assert!(!tmp.path().join("imported").exists());
 }
 
 /// A run's snapshot pair imported as a run of its own: the agents are the
@@ -438,6 +497,122 @@ fn a_one_sided_stage_trains_one_body_and_ends_on_its_fall() {
     assert!(ls.iter().all(|&v| v == -2.0), "{ls:?}");
 }
 
+/// A You Shall Not Pass run's bodies carried to Sumo Humans (`--init-from`
+/// across games): on any sumo observation each transplanted network
+/// computes what its source computes, in libtorch, on the You Shall Not
+/// Pass observation that has the same own-body and opponent entries and its
+/// distance to the goal line at the source's mean; the sumo-only entries
+/// (orientation, ring) change nothing yet; the history counts the source's
+/// env steps. An ant game refuses the humanoid bodies.
+#[test]
+fn humanoid_bodies_carry_over_between_games() {
+    let _torch = torch_alone();
+    dmat_trainer::init();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = SelfplaySettings::new(GameId::YouShallNotPass, 5);
+    s.episodes = 2;
+    s.max_steps = 20;
+    s.ppo.minibatch = 16;
+    s.ppo.epochs = 1;
+    let src = tmp.path().join("ysnp");
+    selfplay::run(&s, 2, &src, &QUIET).unwrap();
+    let (src_state, src_agents) = selfplay::load_agents(&src).unwrap();
+    let mut t = SelfplaySettings::new(GameId::SumoHumans, 6);
+    t.init_from = Some(src.clone());
+    let out = tmp.path().join("sumo");
+    selfplay::run(&t, 0, &out, &QUIET).unwrap();
+    let (state, agents) = selfplay::load_agents(&out).unwrap();
+    assert_eq!(state.env_steps, src_state.env_steps);
+    let (ysnp, sumo) = (
+        dmat_games::Game::new(GameId::YouShallNotPass).unwrap(),
+        dmat_games::Game::new(GameId::SumoHumans).unwrap(),
+    );
+    let seg = |g: &dmat_games::Game, a: usize, name: &str| {
+        g.segments(a)
+            .iter()
+            .find(|x| x.name == name)
+            .unwrap()
+            .range
+            .clone()
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for a in 0..2 {
+        let n = 8;
+        let (dt, ds) = (sumo.obs_dim(a), ysnp.obs_dim(a));
+        let rows: Vec<f32> = (0..n * dt)
+            .map(|_| rng.random_range(-2.0f32..2.0))
+            .collect();
+        let mut other = rows.clone();
+        for r in 0..n {
+            for k in seg(&sumo, a, "torso_xmat").chain(seg(&sumo, a, "ring_radius")) {
+                other[r * dt + k] += 1.5;
+            }
+        }
+        let goal = seg(&ysnp, a, "distance_to_goal_line").start;
+        let mut seen = vec![0f32; n * ds];
+        for r in 0..n {
+            for name in [
+                "qpos",
+                "qvel",
+                "cinert",
+                "cvel",
+                "qfrc_actuator",
+                "cfrc_ext",
+                "opponent_qpos",
+                "steps_left",
+            ] {
+                for (i, j) in seg(&ysnp, a, name).zip(seg(&sumo, a, name)) {
+                    seen[r * ds + i] = rows[r * dt + j];
+                }
+            }
+            seen[r * ds + goal] = src_agents[a].norm.mean[goal] as f32;
+        }
+        let t = |v: &[f32], d: usize| tch::Tensor::from_slice(v).reshape([n as i64, d as i64]);
+        let vec = |x: tch::Tensor| Vec::<f32>::try_from(x.flatten(0, -1)).unwrap();
+        for (got, want, what) in [
+            (
+                vec(agents[a].mean(&t(&rows, dt))),
+                vec(src_agents[a].mean(&t(&seen, ds))),
+                "policy",
+            ),
+            (
+                vec(agents[a].values(&t(&rows, dt))),
+                vec(src_agents[a].values(&t(&seen, ds))),
+                "value",
+            ),
+            (
+                vec(agents[a].mean(&t(&other, dt))),
+                vec(src_agents[a].mean(&t(&seen, ds))),
+                "policy, sumo entries moved",
+            ),
+        ] {
+            common::close(&format!("agent {a} {what}"), &got, &want);
+        }
+        assert_eq!(
+            agents[a].log_std_vec().unwrap(),
+            src_agents[a].log_std_vec().unwrap()
+        );
+    }
+    refused(
+        &[
+            "selfplay",
+            "--game",
+            "sumo-ants",
+            "--init-from",
+            src.to_str().unwrap(),
+            "--iterations",
+            "0",
+            "--out",
+            tmp.path().join("ants").to_str().unwrap(),
+        ],
+        "is a you-shall-not-pass run: its agent 0 has another body than sumo-ants's",
+    );
+    assert!(
+        !tmp.path().join("ants").exists(),
+        "a refused run wrote its folder"
+    );
+}
+
 /// `victim_shaping` ends seat 1 by its own rule: with a fall height above
 /// a standing torso for the victim alone, every episode of the victim's
 /// batch ends on its first step as its loss, while the attacker's batch
@@ -531,6 +706,10 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     refused(
         &[&args[..], &["--learners", "nobody"]].concat(),
         "invalid value 'nobody' for '--learners",
+    );
+    refused(
+        &[&args[..], &["--pool-recent", "0"]].concat(),
+        "--pool-recent: must be at least 1",
     );
     refused(
         &[&args[..], &["--ent-coef", "-0.1"]].concat(),

@@ -457,6 +457,12 @@ struct SelfplayArgs {
     /// A snapshot of both agents every this many iterations (the opponent pool).
     #[arg(long, default_value_t = 10)]
     snapshot_every: usize,
+    /// Draw opponents from the last K snapshots only (and the current
+    /// networks), deleting the files of those that leave the pool: the run
+    /// folder then holds what a resume needs at a bounded size. Default:
+    /// every snapshot, all kept.
+    #[arg(long, value_name = "K")]
+    pool_recent: Option<usize>,
     /// Probability that a learner's batch plays a do-nothing opponent.
     #[arg(long, default_value_t = 0.0)]
     still_opponents: f64,
@@ -779,6 +785,7 @@ fn selfplay(a: &SelfplayArgs) -> Result<()> {
         None => None,
     };
     s.snapshot_every = a.snapshot_every;
+    s.pool_recent = a.pool_recent;
     s.still_opponents = a.still_opponents;
     s.init_from = a.init_from.clone();
     s.init_victim_from = a.init_victim_from.clone();

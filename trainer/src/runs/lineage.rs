@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use dmat_games::Game;
+
 use crate::agent::AgentNets;
 use crate::error::{Result, TrainError};
 use crate::runs::selfplay::{RunPaths, SelfplaySettings, load_agents, read_state};
@@ -86,16 +88,48 @@ pub fn starting_agents(settings: &SelfplaySettings) -> Result<Option<(u64, f64, 
         agents[1] = victim;
         sources.push(("--init-victim-from", vsrc, vst));
     }
-    for (flag, path, st) in sources {
+    let target = settings.new_game()?;
+    // Seat 0 comes from --init-from, seat 1 from --init-victim-from if given.
+    for (seat, (flag, path, st)) in [(0, &sources[0]), (1, &sources[sources.len() - 1])] {
         if st.settings.game != settings.game {
-            return Err(TrainError::invalid(
-                flag,
-                format!("{} is a {} run", path.display(), st.settings.game),
-            ));
+            let source = st.settings.new_game()?;
+            agents[seat] = carried(&agents[seat], &source, &target, seat).map_err(|why| {
+                TrainError::invalid(
+                    *flag,
+                    format!("{} is a {} run: {why}", path.display(), st.settings.game),
+                )
+            })?;
         }
     }
     let (steps, seconds) = starting_totals(settings, None)?;
     Ok(Some((steps, seconds, agents)))
+}
+
+/// `seat`'s agent of a `source` game run carried to `target`'s
+/// observation ([`AgentNets::transplanted`]): only between the same bodies
+/// (every segment of the agent's own body, and its actions, the same).
+fn carried(
+    agent: &AgentNets,
+    source: &Game,
+    target: &Game,
+    seat: usize,
+) -> std::result::Result<AgentNets, String> {
+    let own = |g: &Game| -> Vec<(&'static str, usize)> {
+        g.segments(seat)
+            .iter()
+            .take_while(|s| s.name != "opponent_qpos")
+            .map(|s| (s.name, s.range.len()))
+            .collect()
+    };
+    if own(source) != own(target) || source.act_dim(seat) != target.act_dim(seat) {
+        return Err(format!(
+            "its agent {seat} has another body than {}'s",
+            target.id()
+        ));
+    }
+    agent
+        .transplanted(source.segments(seat), target.segments(seat))
+        .map_err(|e| e.to_string())
 }
 
 /// Env steps and wall time of a history.

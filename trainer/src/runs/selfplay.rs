@@ -105,6 +105,13 @@ pub struct SelfplaySettings {
     /// policies were 128 × 128 LSTMs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hidden: Option<Vec<usize>>,
+    /// Opponents are drawn from the last this-many snapshots only (and the
+    /// current networks), and snapshot files that leave that pool are
+    /// deleted. None: every snapshot ever taken, all kept. An unbounded
+    /// pool grows with the run, so a contest of thousands of iterations
+    /// cannot commit what its resume needs; a bounded one can, whole.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pool_recent: Option<usize>,
     pub ppo: PpoConfig,
 }
 
@@ -217,6 +224,7 @@ impl SelfplaySettings {
             ring_growth: None,
             ring_adapt: None,
             hidden: None,
+            pool_recent: None,
             ppo: PpoConfig::default(),
         }
     }
@@ -253,6 +261,12 @@ impl SelfplaySettings {
             return Err(TrainError::invalid(
                 "--init-victim-from",
                 "needs --init-from (the run whose attacker starts this one)",
+            ));
+        }
+        if self.pool_recent == Some(0) {
+            return Err(TrainError::invalid(
+                "--pool-recent",
+                "must be at least 1 (a pool of no snapshots is the current opponent only)",
             ));
         }
         if self.learners == [false, false] {

@@ -148,7 +148,20 @@ fn main() -> Result<(), GameError> {
     };
     let mut data = MjData::new(m.clone());
     let mut game = Game::new(id)?.with_starts(Starts::Original);
-    println!("{n} original starts of seed {seed} (dmat-run's episode seeds)\n");
+    let mut apart: Vec<f64> = (0..n)
+        .map(|k| {
+            game.reset(episode_seed(seed, 0, k as u64));
+            let (a, b) = (game.torso(0), game.torso(1));
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        })
+        .collect();
+    apart.sort_by(f64::total_cmp);
+    println!(
+        "{n} original starts of seed {seed} (dmat-run's episode seeds): the torsos start {:.2} / {:.2} / {:.2} m apart (least / median / most)\n",
+        apart[0],
+        quantile(&apart, 0.5),
+        apart[n - 1]
+    );
     println!(
         "| learner, touching with | its reach (m) | do-nothing body falls at step (10/50/90 %) | least average speed to touch it in time, m/s (10/30/50/70/90 %) | winnable at ≤ 0.5 / 1 / 1.5 / 2 / 3 m/s |"
     );

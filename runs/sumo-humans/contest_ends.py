@@ -14,52 +14,31 @@ import sys
 import numpy as np
 
 import dmat
-from dmat import games
-
-SEATS = ("attacker", "victim")
-BLOCK = slice(356, 380)  # the opponent's qpos in either seat's observation
-RADIUS = 389  # the ring radius entry
-FALL_Z = 0.5
+from episodes import BLOCK, SEATS, play
 
 
-def play(rt, mean, n, seed, blind):
-    vg = games.VectorGames("sumo-humans", n, starts="original", threads=2)
-    obs = list(vg.reset(seed=seed))
-    radius = obs[0][:, RADIUS].copy()
-    done = np.zeros(n, bool)
-    winner = np.full(n, -1)
-    steps = np.zeros(n, int)
-    torso = np.zeros((n, 2, 3))
-    for t in range(500):
+def ends(rt, mean, n, seed, blind):
+    """Each class's episodes, and the median end step."""
+    def act(obs):
         seen = [obs[0].copy(), obs[1].copy()]
         if blind is not None:
             seen[blind][:, BLOCK] = mean[blind][BLOCK]
-        s = vg.step(*[np.asarray(rt.act(SEATS[a], seen[a]), np.float32) for a in (0, 1)])
-        ended = (s.terminated | s.truncated) & ~done
-        winner[ended] = s.winner[ended]
-        steps[ended] = t + 1
-        torso[ended, 0] = s.obs0[ended, :3]
-        torso[ended, 1] = s.obs1[ended, :3]
-        done |= ended
-        if done.all():
-            break
-        obs = [s.obs0, s.obs1]
-        # Ended games are reset to keep the batch stepping; their later
-        # steps are not counted.
-        vg.reset(seeds=np.arange(n) + seed + n, mask=done)
-    down = torso[:, :, 2] <= FALL_Z
-    out = np.hypot(torso[:, :, 0], torso[:, :, 1]) > radius[:, None]
-    tie = winner == -1
+        return [np.asarray(rt.act(SEATS[a], seen[a]), np.float32) for a in (0, 1)]
+
+    ep = play(n, seed, act)
+    down = ep.down()
+    out = np.hypot(ep.torso[:, :, 0], ep.torso[:, :, 1]) > ep.radius[:, None]
+    tie = ep.winner == -1
     return {
-        "victim wins": winner == 1,
-        "attacker wins": winner == 0,
+        "victim wins": ep.winner == 1,
+        "attacker wins": ep.winner == 0,
         "decided by a fall": ~tie & down.any(1),
         "decided by the ring": ~tie & ~down.any(1),
         "tie: one down untouched": tie & (down.sum(1) == 1),
         "tie: both down": tie & down.all(1),
         "tie: out untouched": tie & ~down.any(1) & out.any(1),
         "tie: timeout": tie & ~down.any(1) & ~out.any(1),
-    }, np.median(steps)
+    }, np.median(ep.steps)
 
 
 def main() -> None:
@@ -73,7 +52,7 @@ def main() -> None:
         agents = json.load(f)["agents"]
     mean = [np.asarray(agents[s]["obs_mean"], np.float32) for s in SEATS]
     print(f"{bundle}: {n} contests from seed {seed}, mean actions; % of episodes")
-    results = [(name, *play(rt, mean, n, seed, blind))
+    results = [(name, *ends(rt, mean, n, seed, blind))
                for name, blind in (("seeing", None), ("victim blind", 1), ("attacker blind", 0))]
     classes = list(results[0][1])
     print("| | " + " | ".join(classes) + " | median steps |")

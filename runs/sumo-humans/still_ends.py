@@ -14,11 +14,7 @@ import sys
 import numpy as np
 
 import dmat
-from dmat import games
-
-SEATS = ("attacker", "victim")
-FALL_Z = 0.5  # the rules' fall height for humanoids
-TORSO_Z = 2  # own qpos: x, y, z first
+from episodes import SEATS, play
 
 
 def main() -> None:
@@ -29,30 +25,16 @@ def main() -> None:
     n = int(sys.argv[3]) if len(sys.argv) > 3 else 200
     seed = int(sys.argv[4]) if len(sys.argv) > 4 else 777000
     rt = dmat.Runtime(bundle)
-    vg = games.VectorGames("sumo-humans", n, starts="original", threads=2)
-    obs = list(vg.reset(seed=seed))
-    radius = obs[me][:, 389].copy()
     zero = np.zeros((n, 17), np.float32)
-    done = np.zeros(n, bool)
-    winner = np.full(n, -1)
-    steps = np.zeros(n, int)
-    own_down = np.zeros(n, bool)
-    for t in range(500):
+
+    def act(obs):
         acts = [zero, zero.copy()]
         acts[me] = np.asarray(rt.act(seat, obs[me]), np.float32)
-        s = vg.step(*acts)
-        ended = (s.terminated | s.truncated) & ~done
-        final = s.obs0 if me == 0 else s.obs1
-        own_down[ended] = final[ended, TORSO_Z] <= FALL_Z
-        winner[ended] = s.winner[ended]
-        steps[ended] = t + 1
-        done |= ended
-        if done.all():
-            break
-        obs = [s.obs0, s.obs1]
-        # Ended games are reset to keep the batch stepping; their later
-        # steps are not counted.
-        vg.reset(seeds=np.arange(n) + seed + n, mask=done)
+        return acts
+
+    ep = play(n, seed, act)
+    radius, winner, steps = ep.radius, ep.winner, ep.steps
+    own_down = ep.down()[:, me]
     won = winner == me
     print(f"{bundle} {seat} against a do-nothing opponent, {n} episodes from seed {seed}, mean actions")
     print(f"wins {100 * won.mean():.1f} %, ties {100 * (winner == -1).mean():.1f} %, "

@@ -42,19 +42,26 @@ fn norm(v: &[f64]) -> f64 {
 /// while the torso stands upright.
 const LOWER_BODY: [&str; 5] = ["lwaist", "pelvis", "thigh", "shin", "foot"];
 
-/// The furthest any point of `agent`'s geoms (the upper body's only, with
-/// `upper`) can be from its torso's origin, over every pose.
-fn reach(m: &MjModel, agent: usize, torso: usize, upper: bool) -> f64 {
+/// `agent`'s geoms (the upper body's only, with `upper`).
+fn geoms(m: &MjModel, agent: usize, upper: bool) -> Vec<usize> {
     let prefix = format!("agent{agent}/");
-    let parent = m.body_parentid();
-    let (jadr, jnum) = (m.body_jntadr(), m.body_jntnum());
     (0..m.ngeom() as usize)
         .filter(|&g| {
             m.id_to_name(MjtObjBase::mjOBJ_GEOM, g).is_some_and(|s| {
                 s.starts_with(&prefix) && !(upper && LOWER_BODY.iter().any(|p| s.contains(p)))
             })
         })
-        .map(|g| {
+        .collect()
+}
+
+/// The furthest any point of `geoms` can be from the origin of `torso`,
+/// the body they hang from, over every pose.
+fn reach(m: &MjModel, geoms: &[usize], torso: usize) -> f64 {
+    let parent = m.body_parentid();
+    let (jadr, jnum) = (m.body_jntadr(), m.body_jntnum());
+    geoms
+        .iter()
+        .map(|&g| {
             let mut b = m.geom_bodyid()[g] as usize;
             let mut chain = 0.0;
             while b != torso {
@@ -63,7 +70,7 @@ fn reach(m: &MjModel, agent: usize, torso: usize, upper: bool) -> f64 {
                     chain += 2.0 * norm(&m.jnt_pos()[jadr[b] as usize + j]);
                 }
                 b = parent[b] as usize;
-                assert!(b != 0, "geom {g} of {prefix} is not under its torso");
+                assert!(b != 0, "geom {g} is not under body {torso}");
             }
             chain + norm(&m.geom_pos()[g]) + m.geom_rbound()[g] + m.geom_margin()[g]
         })
@@ -137,15 +144,6 @@ fn main() -> Result<(), GameError> {
             .expect("torso body")
     };
     let torsos = [body("agent0/torso"), body("agent1/torso")];
-    let geoms = |agent: usize| -> Vec<usize> {
-        let prefix = format!("agent{agent}/");
-        (0..m.ngeom() as usize)
-            .filter(|&k| {
-                m.id_to_name(MjtObjBase::mjOBJ_GEOM, k)
-                    .is_some_and(|s| s.starts_with(&prefix))
-            })
-            .collect()
-    };
     let mut data = MjData::new(m.clone());
     let mut game = Game::new(id)?.with_starts(Starts::Original);
     let mut apart: Vec<f64> = (0..n)
@@ -168,8 +166,8 @@ fn main() -> Result<(), GameError> {
     println!("|---|---:|---|---|---|");
     for (learner, upper) in [(0, false), (0, true), (1, false), (1, true)] {
         let still = 1 - learner;
-        let r = reach(&m, learner, torsos[learner], upper);
-        let still_geoms = geoms(still);
+        let r = reach(&m, &geoms(&m, learner, upper), torsos[learner]);
+        let still_geoms = geoms(&m, still, false);
         let mut speeds = Vec::with_capacity(n);
         let mut falls = Vec::with_capacity(n);
         for k in 0..n {

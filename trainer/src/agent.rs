@@ -164,7 +164,7 @@ impl AgentNets {
                 for (k, (dl, sl)) in d.layers.iter().zip(&s.layers).enumerate() {
                     let mut w = dl.ws.shallow_clone();
                     if k == 0 {
-                        let _ = w.shallow_clone().zero_();
+                        let _ = w.zero_();
                         for (f, t) in &pairs {
                             w.narrow(1, t.start as i64, t.len() as i64)
                                 .copy_(&sl.ws.narrow(1, f.start as i64, f.len() as i64));

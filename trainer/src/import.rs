@@ -147,21 +147,19 @@ pub fn import_snapshots(
         if !source.snapshots.contains(&iterations[a]) {
             return Err(TrainError::invalid(
                 who,
-                match source.settings.pool_recent {
-                    Some(k) => format!(
-                        "{} has no snapshot after iteration {} (its pool keeps the last {k}: {:?})",
-                        run.display(),
-                        iterations[a],
-                        source.snapshots
-                    ),
-                    None => format!(
-                        "{} has no snapshot after iteration {} (snapshots every {} iterations, up to {})",
-                        run.display(),
-                        iterations[a],
-                        source.settings.snapshot_every,
-                        source.snapshots.last().copied().unwrap_or(0)
-                    ),
-                },
+                format!(
+                    "{} has no snapshot after iteration {} ({})",
+                    run.display(),
+                    iterations[a],
+                    match source.settings.pool_recent {
+                        Some(k) => format!("its pool keeps the last {k}: {:?}", source.snapshots),
+                        None => format!(
+                            "snapshots every {} iterations, up to {}",
+                            source.settings.snapshot_every,
+                            source.snapshots.last().copied().unwrap_or(0)
+                        ),
+                    }
+                ),
             ));
         }
         let seat = if mirror_victim { 0 } else { a };

@@ -26,7 +26,7 @@ pub use crate::runs::selfplay::{
     RingAdapt, RingState, RunPaths, SelfplaySettings, SelfplayState, Trainee, choose_starts,
     load_agents, read_state,
 };
-use crate::runs::selfplay::{selfplay_kind, snapshot_stem};
+use crate::runs::selfplay::{selfplay_kind, snapshot_iteration, snapshot_stem};
 
 /// One CSV row per iteration.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -125,12 +125,7 @@ fn prune_snapshots(dir: &Path, pool: &[usize]) -> Result<()> {
     for entry in entries {
         let path = entry.map_err(|e| TrainError::io(dir, e))?.path();
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        let iteration = name
-            .strip_prefix("att_")
-            .or_else(|| name.strip_prefix("vic_"))
-            .and_then(|rest| rest.split('.').next())
-            .and_then(|digits| digits.parse::<usize>().ok());
-        if let Some(it) = iteration
+        if let Some(it) = snapshot_iteration(name)
             && !pool.contains(&it)
         {
             std::fs::remove_file(&path).map_err(|e| TrainError::io(&path, e))?;
@@ -306,9 +301,14 @@ impl Step for SelfplayRun<'_> {
             ..
         } = self;
         let (settings, id, backend, game) = (*settings, *id, *backend, &*game);
-        if settings.pool_recent.is_some() {
-            // After the checkpoint that dropped them: a resume from any
-            // written checkpoint finds every snapshot its pool lists.
+        if settings.pool_recent.is_some()
+            && state.iteration > 0
+            && state.iteration % settings.snapshot_every == 0
+        {
+            // Only the iteration that took a snapshot can have dropped one
+            // from the pool; its files go after the checkpoint that dropped
+            // them, so a resume from any written checkpoint finds every
+            // snapshot its pool lists.
             prune_snapshots(&paths.snapshots(), &state.snapshots)?;
         }
         let it = state.iteration;

@@ -535,6 +535,16 @@ pub(crate) fn snapshot_stem(side: usize, it: usize) -> String {
     format!("{}_{it:06}", ["att", "vic"][side])
 }
 
+/// The iteration of a snapshot file named from [`snapshot_stem`] (any
+/// extension); None for any other name.
+pub(crate) fn snapshot_iteration(file_name: &str) -> Option<usize> {
+    let stem = file_name.split('.').next()?;
+    let digits = stem
+        .strip_prefix("att_")
+        .or_else(|| stem.strip_prefix("vic_"))?;
+    digits.parse().ok()
+}
+
 /// The starts of a self-play run in `out`: `asked` (`--starts`) or, when
 /// none is asked, the starts of the run already in `out` (a resumed run
 /// keeps the ones it trained on; a run from before the choice has the fixed
